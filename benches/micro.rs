@@ -1,0 +1,197 @@
+//! Micro benches of every stage on graftd's hot path, at KITTI size (1242x375), one stage at a
+//! time:
+//!
+//! ```text
+//! cargo bench --bench micro                      # all stages
+//! cargo bench --bench micro -- ip_basic          # a filter, as for any divan bench
+//! cargo bench --bench micro -- --sample-count 5  # quicker, noisier
+//! ```
+//!
+//! Inputs are a `graft-sim` frame (its full 64-beam scan, 300 visible points for the pre-fill)
+//! so the bench needs nothing outside the repository. The network stages use `models/default`
+//! (override with `GRAFT_BENCH_MODEL=DIR`) with 2 intra-op threads, as graftd runs it; the
+//! pixel stages run on the calling thread (one core). Read medians: the machine is shared.
+
+use graft_client::schemas::{CameraId, PixelEncoding};
+use graft_client::testing::ShmDomain;
+use graft_client::{transport, CameraPublisher, GraftNode};
+use graft_service::engine::lookup::{lookup, CorrLevel};
+use graft_service::engine::model::ModelSpec;
+use graft_service::engine::network::Network;
+use graft_service::prefill::{PrefillConfig, PrefillMethod, Prefiller};
+use graft_service::projection::{sample_visible_points, ProjectionConfig, Projector};
+use graft_service::runtime::SessionOptions;
+use graft_sim::{Frame, SceneConfig, Simulator};
+use std::hint::black_box;
+use std::path::PathBuf;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+fn main() {
+    divan::main();
+}
+
+/// One simulated KITTI-size frame, rendered once for all benches.
+fn frame() -> &'static Frame {
+    static FRAME: OnceLock<Frame> = OnceLock::new();
+    FRAME.get_or_init(|| Simulator::new(SceneConfig::default()).expect("sim config").render(0))
+}
+
+fn size() -> (usize, usize) {
+    (frame().width() as usize, frame().height() as usize)
+}
+
+/// The frame's sparse depth map with 300 visible LiDAR points (the paper's setting).
+fn sparse_depth_300() -> Vec<f32> {
+    let f = frame();
+    let (w, h) = size();
+    let points = sample_visible_points(&f.scan.points, &f.calib, w, h, 300, 7);
+    let projector = Projector::new(&f.calib, w, h, ProjectionConfig::default()).expect("projector");
+    let mut scan = projector.scan_buffer(points.len());
+    projector.project(&points, &mut scan).expect("project");
+    scan.depth().to_vec()
+}
+
+#[divan::bench]
+fn lidar_projection_full_scan(bencher: divan::Bencher) {
+    let f = frame();
+    let (w, h) = size();
+    let projector = Projector::new(&f.calib, w, h, ProjectionConfig::default()).expect("projector");
+    let mut scan = projector.scan_buffer(f.scan.points.len());
+    bencher.bench_local(|| projector.project(black_box(&f.scan.points), &mut scan).expect("project"));
+}
+
+#[divan::bench(args = ["fast", "multiscale", "nearest", "fast_nearest"])]
+fn ip_basic_300_points(bencher: divan::Bencher, method: &str) {
+    let (w, h) = size();
+    let method = PrefillMethod::ALL.into_iter().find(|m| m.name() == method).expect("method");
+    let config = PrefillConfig { method, ..Default::default() };
+    let sparse = sparse_depth_300();
+    let mut prefiller = Prefiller::new(w, h).expect("prefiller");
+    let mut out = vec![0.0; w * h];
+    bencher.bench_local(|| prefiller.prefill(&config, black_box(&sparse), &mut out).expect("prefill"));
+}
+
+/// The model's network prepared for the padded KITTI frame, encoded once.
+fn network() -> Network {
+    let dir = std::env::var_os("GRAFT_BENCH_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models/default")));
+    let spec = ModelSpec::load(&dir).unwrap_or_else(|e| panic!("model {}: {e}", dir.display()));
+    let multiple = spec.input.pad_multiple;
+    let mut network = Network::load(spec, SessionOptions { intra_threads: 2 }).expect("load model");
+    let (w, h) = size();
+    network.prepare(h.div_ceil(multiple) * multiple, w.div_ceil(multiple) * multiple).expect("prepare");
+    // Texture in the inputs, so that nothing runs on all-zero data.
+    for name in ["left", "right"] {
+        if let Some(input) = network.image_input(name) {
+            for (i, v) in input.iter_mut().enumerate() {
+                *v = ((i * 2_654_435_761) % 255) as f32 / 127.5 - 1.0;
+            }
+        }
+    }
+    network.encode().expect("encode");
+    network.disparity_mut().fill(4.0);
+    network
+}
+
+#[divan::bench(sample_count = 30)]
+fn encoder(bencher: divan::Bencher) {
+    let mut network = network();
+    bencher.bench_local(|| network.encode().expect("encode"));
+}
+
+/// One refinement step: the Rust lookup, `update.onnx`, `D += ΔD`.
+#[divan::bench(sample_count = 50)]
+fn update_step(bencher: divan::Bencher) {
+    let mut network = network();
+    bencher.bench_local(|| {
+        network.disparity_mut().fill(4.0); // stay in range however long it runs
+        network.step().expect("step")
+    });
+}
+
+/// The correlation lookup of one step alone (all levels, 2r+1 taps each).
+#[divan::bench]
+fn correlation_lookup(bencher: divan::Bencher) {
+    let mut network = network();
+    network.step().expect("step"); // fills the taps once
+    let (fh, fw) = network.feature_size();
+    let radius = network.spec().network.corr_radius;
+    let levels = network.spec().network.corr_levels;
+    let pyramid: Vec<Vec<f32>> = (0..levels).map(|i| network.corr_level(i).to_vec()).collect();
+    let corr: Vec<CorrLevel<'_>> =
+        pyramid.iter().map(|data| CorrLevel { data, row_len: data.len() / (fh * fw) }).collect();
+    let disparity = vec![4.0f32; fh * fw];
+    let mut taps = vec![0.0f32; network.taps().len()];
+    bencher.bench_local(|| lookup(&corr, radius, black_box(&disparity), fh, fw, &mut taps));
+}
+
+/// Convex upsampling of the feature-grid disparity to the padded frame.
+#[divan::bench(sample_count = 50)]
+fn convex_upsample(bencher: divan::Bencher) {
+    let mut network = network();
+    network.step().expect("step");
+    bencher.bench_local(|| network.upsample().expect("upsample").len());
+}
+
+/// A 1242x375 RGB frame (1.4 MB) loaned, written in place and sent with its event by
+/// graft-client's camera publisher; a second thread wakes on the event, takes the sample,
+/// reads it and answers with an event of its own, which the first thread waits for.
+#[divan::bench(sample_count = 200)]
+fn iceoryx2_round_trip_1_4_mb(bencher: divan::Bencher) {
+    let domain = ShmDomain::new("bench-round-trip");
+    let node = GraftNode::builder().prefix("bench").shm_prefix(domain.prefix()).create().expect("node");
+    let names = node.names().clone();
+    let camera = CameraPublisher::builder(CameraId::Left).create(&node).expect("publisher");
+    let (w, h) = (1242u32, 375u32);
+    let pixels: Vec<u8> = (0..(w * h * 3) as usize).map(|i| (i % 251) as u8).collect();
+    let pong_name = format!("{}/bench/pong", names.prefix());
+
+    let pong = transport::open_event(node.iceoryx2(), &pong_name).expect("pong service");
+    let pong_listener = pong.listener_builder().create().expect("pong listener");
+
+    // iceoryx2 ports stay on the thread that made them: the echo side opens its own, then
+    // says it is ready, so that no event of the first round trip is missed.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let echo = {
+        let (stop, shm, names) = (stop.clone(), domain.prefix().to_string(), names.clone());
+        std::thread::spawn(move || {
+            let node = GraftNode::builder().prefix("bench").shm_prefix(shm).create().expect("node");
+            let camera = names.left_camera();
+            let frames = transport::open_camera(node.iceoryx2(), &camera).expect("camera service");
+            let subscriber = frames.subscriber_builder().create().expect("subscriber");
+            let events = transport::open_event(node.iceoryx2(), &camera).expect("events");
+            let listener = events.listener_builder().create().expect("listener");
+            let pong = transport::open_event(node.iceoryx2(), &pong_name).expect("pong service");
+            let pong = pong.notifier_builder().create().expect("pong notifier");
+            ready_tx.send(()).expect("ready");
+            let mut checksum = 0u64;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let _ = listener.timed_wait(|_| {}, Duration::from_millis(100));
+                while let Ok(Some(sample)) = subscriber.receive() {
+                    let payload = sample.payload();
+                    checksum = checksum.wrapping_add(u64::from(payload[payload.len() / 2]));
+                    drop(sample);
+                    pong.notify().expect("pong");
+                }
+            }
+            checksum
+        })
+    };
+    ready_rx.recv().expect("echo thread started");
+
+    bencher.bench_local(|| {
+        let mut loan = camera.loan(PixelEncoding::Rgb8, w, h).expect("loan");
+        loan.pixels_mut().copy_from_slice(&pixels);
+        loan.send().expect("send");
+        let mut answered = false;
+        while !answered {
+            pong_listener.timed_wait(|_| answered = true, Duration::from_secs(5)).expect("wait");
+            assert!(answered, "no answer within 5 s");
+        }
+    });
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    black_box(echo.join().expect("echo thread"));
+}
