@@ -248,6 +248,9 @@ def main() -> int:
     p.add_argument("--stop-after-minutes", type=float, default=None,
                    help="save and exit after this much wall time in this invocation (resume later)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/last.pth")
+    p.add_argument("--init", type=Path, default=None,
+                   help="start from these weights (a checkpoint or weights.pth) with a fresh optimizer "
+                        "and schedule: a second phase, e.g. with more --iters")
     args = p.parse_args()
 
     torch.set_num_threads(args.threads)
@@ -261,6 +264,10 @@ def main() -> int:
     optimizer, scheduler = build_optim(model, args.lr, args.wd, args.steps, args.pct_start)
     step, elapsed = 0, 0.0
     last = args.out / "last.pth"
+    if args.init is not None and not (args.resume and last.exists()):
+        data = torch.load(args.init, map_location=device, weights_only=True)
+        model.load_state_dict(data["model"])
+        print(f"initialised from {args.init} (step {data.get('step', '?')} of its run)", flush=True)
     if args.resume and last.exists():
         data = torch.load(last, map_location=device, weights_only=True)
         model.load_state_dict(data["model"])

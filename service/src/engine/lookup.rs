@@ -39,10 +39,21 @@ pub fn lookup(
         for pixel in 0..plane {
             let x = (pixel % width) as f32;
             let row = &corr.data[pixel * row_len..(pixel + 1) * row_len];
-            let centre = (x - disparity[pixel]) * scale;
-            for k in 0..taps {
-                let p = centre + k as f32 - radius as f32;
-                out_level[k * plane + pixel] = sample_row(row, p);
+            // The taps sit at integer steps from the first one, so they share its
+            // interpolation weights: 2r + 2 reads instead of 2 per tap.
+            let first = (x - disparity[pixel]) * scale - radius as f32;
+            let x0 = first.floor();
+            let i0 = x0 as isize;
+            if i0 >= 0 && i0 as usize + taps < row_len {
+                let (w1, window) = (first - x0, &row[i0 as usize..i0 as usize + taps + 1]);
+                let w0 = 1.0 - w1;
+                for (k, pair) in window.windows(2).enumerate() {
+                    out_level[k * plane + pixel] = w0 * pair[0] + w1 * pair[1];
+                }
+            } else {
+                for k in 0..taps {
+                    out_level[k * plane + pixel] = sample_row(row, first + k as f32);
+                }
             }
         }
     }
@@ -74,6 +85,27 @@ mod tests {
         assert_eq!(sample_row(&row, 3.5), 20.0);
         assert_eq!(sample_row(&row, -1.0), 0.0);
         assert_eq!(sample_row(&row, 4.0), 0.0);
+    }
+
+    #[test]
+    fn shared_weights_match_sampling_each_tap() {
+        // One row of 16 per pixel, disparities that put the taps inside, across either edge
+        // and fully outside.
+        let (height, width, row_len, radius) = (1, 6, 16, 4);
+        let data: Vec<f32> = (0..width * row_len).map(|i| ((i * 37) % 23) as f32 - 11.0).collect();
+        let levels = [CorrLevel { data: &data, row_len }];
+        let disparity = [0.0, -3.3, 7.75, -20.0, 30.0, 2.5];
+        let mut out = vec![0.0; (2 * radius + 1) * width];
+        lookup(&levels, radius, &disparity, height, width, &mut out);
+        for (pixel, d) in disparity.iter().enumerate() {
+            let row = &data[pixel * row_len..(pixel + 1) * row_len];
+            for k in 0..2 * radius + 1 {
+                let p = pixel as f32 - d + k as f32 - radius as f32;
+                let expected = sample_row(row, p);
+                let found = out[k * width + pixel];
+                assert!((found - expected).abs() <= 1e-5, "pixel {pixel} tap {k}: {found} vs {expected}");
+            }
+        }
     }
 
     #[test]
