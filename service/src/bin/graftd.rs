@@ -146,6 +146,10 @@ struct InferArgs {
     model: Option<PathBuf>,
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Run the frame this many times and print each stage's median and 90th percentile
+    /// (the per-stage cost table of the README).
+    #[arg(long, default_value_t = 1)]
+    repeat: usize,
     /// Output KITTI disparity PNG (uint16, value/256); a colourised `<out>.color.png` beside it.
     #[arg(long)]
     out: PathBuf,
@@ -206,32 +210,74 @@ fn infer(args: InferArgs) -> Result<()> {
         row_stride: w * 3,
     };
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
-    let start = Instant::now();
-    let load =
-        engine.load_frame((&ll, left.as_raw()), (&rl, right.as_raw()), scan.as_deref(), calib.as_ref())?;
-    let refined = engine.refine(Instant::now() + budget)?;
-    let total = start.elapsed();
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
-    println!(
-        "{}x{}: guidance {:?}, {} iterations ({:?}); preprocess {:.1} ms, projection {:.1} ms, prefill {:.1} ms, \
-         encoder {:.1} ms, iterations {:.1} ms, upsample {:.1} ms, total {:.1} ms",
-        w,
-        h,
-        load.guidance.map(|g| g.name()).unwrap_or("none"),
-        refined.iterations,
-        refined.stop,
-        ms(load.preprocess),
-        ms(load.projection_time),
-        ms(load.prefill_time),
-        ms(refined.encoder),
-        ms(refined.iterations_time),
-        ms(refined.upsample),
-        ms(total)
-    );
+    let mut runs: Vec<[f64; 7]> = Vec::with_capacity(args.repeat.max(1));
+    let mut iterations = Vec::with_capacity(args.repeat.max(1));
+    for run in 0..args.repeat.max(1) {
+        let start = Instant::now();
+        let load = engine.load_frame(
+            (&ll, left.as_raw()),
+            (&rl, right.as_raw()),
+            scan.as_deref(),
+            calib.as_ref(),
+        )?;
+        let refined = engine.refine(Instant::now() + budget)?;
+        let total = start.elapsed();
+        let stages = [
+            load.preprocess,
+            load.projection_time,
+            load.prefill_time,
+            refined.encoder,
+            refined.iterations_time,
+            refined.upsample,
+            total,
+        ];
+        runs.push(stages.map(ms));
+        iterations.push(refined.iterations);
+        if run == 0 {
+            println!(
+                "{}x{}: guidance {:?}, {} iterations ({:?}); preprocess {:.1} ms, projection {:.1} ms, \
+                 prefill {:.1} ms, encoder {:.1} ms, iterations {:.1} ms, upsample {:.1} ms, total {:.1} ms",
+                w,
+                h,
+                load.guidance.map(|g| g.name()).unwrap_or("none"),
+                refined.iterations,
+                refined.stop,
+                ms(load.preprocess),
+                ms(load.projection_time),
+                ms(load.prefill_time),
+                ms(refined.encoder),
+                ms(refined.iterations_time),
+                ms(refined.upsample),
+                ms(total)
+            );
+        }
+    }
+    if runs.len() > 1 {
+        print_stage_table(&runs, &iterations);
+    }
     let disparity = engine.disparity();
     graft_client::save_kitti_disparity_png(&args.out, disparity, w, h)?;
     let color = args.out.with_extension("color.png");
     graft_client::colorize_disparity(disparity, w, h, 96.0).save(&color)?;
     println!("wrote {} and {}", args.out.display(), color.display());
     Ok(())
+}
+
+/// Median and 90th percentile of each stage over repeated runs of one frame.
+fn print_stage_table(runs: &[[f64; 7]], iterations: &[u32]) {
+    const NAMES: [&str; 7] =
+        ["preprocess", "projection", "pre-fill", "encoder", "iterations", "upsample", "total"];
+    let quantile = |mut v: Vec<f64>, q: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * q).round() as usize]
+    };
+    let mut iters: Vec<u32> = iterations.to_vec();
+    iters.sort_unstable();
+    println!("\n{} runs, median iterations {}", runs.len(), iters[iters.len() / 2]);
+    println!("| stage | median ms | p90 ms |\n|---|---:|---:|");
+    for (i, name) in NAMES.iter().enumerate() {
+        let column: Vec<f64> = runs.iter().map(|r| r[i]).collect();
+        println!("| {name} | {:.2} | {:.2} |", quantile(column.clone(), 0.5), quantile(column, 0.9));
+    }
 }
