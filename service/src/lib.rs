@@ -4,6 +4,7 @@
 
 pub mod daemon;
 pub mod engine;
+pub mod eval;
 pub mod prefill;
 pub mod projection;
 pub mod runtime;

@@ -40,6 +40,9 @@ enum Command {
     },
     /// Run one stereo pair (+ LiDAR scan) through the engine and write the disparity.
     Infer(InferArgs),
+    /// Score the engine's accuracy on a dataset, swept over guidance, sparsity, iterations
+    /// and time budgets; writes a Markdown table, JSON and anytime-curve PNGs.
+    Eval(Box<EvalArgs>),
     /// Print the effective configuration (defaults merged with --config) as TOML.
     PrintConfig {
         #[arg(long)]
@@ -86,6 +89,7 @@ fn main() -> Result<()> {
             Ok(())
         }
         Command::Infer(args) => infer(args),
+        Command::Eval(args) => eval(*args),
         Command::PrintConfig { config } => {
             print!("{}", toml::to_string(&load_config(config)?)?);
             Ok(())
@@ -233,5 +237,115 @@ fn infer(args: InferArgs) -> Result<()> {
     let color = args.out.with_extension("color.png");
     graft_client::colorize_disparity(disparity, w, h, 96.0).save(&color)?;
     println!("wrote {} and {}", args.out.display(), color.display());
+    Ok(())
+}
+
+/// Dataset formats (`--format`; detected from the folders when left out):
+///
+///   sim           graft-sim output: image_2/, image_3/, calib/, disp_occ_0/ (ground truth),
+///                 velodyne/ (+ velodyne_ring/), sparse_uniform_N/ and sparse_beams_N/ (the
+///                 guidance; graft-sim's sparsifier is run on the fly when a folder is missing)
+///   kitti-object  KITTI object layout: image_2/, image_3/, velodyne/, calib/; guided with N
+///                 random visible scan points (or N beams) and scored on the rest of the
+///                 projected scan (up to 100 m)
+///   kitti-2015    KITTI 2015 stereo: image_2/ and image_3/ NNNNNN_10.png, disp_occ_0/,
+///                 calib_cam_to_cam/NNNNNN.txt (or object-format calib/); guided with N
+///                 ground-truth pixels (the paper's uniform setting); no beams
+///   kitti-dc      depth completion, simplified to one folder with the same names in
+///                 image_2/, image_3/, velodyne_raw/ and groundtruth/ (uint16 PNG depth,
+///                 value/256 m) and calib/ (object format); guided with N random pixels of
+///                 velodyne_raw; no beams
+///
+/// Metrics (as models/evaluate.py): valid pixels 0 < GT < 192 px; Bad1/Bad2 % with error
+/// above 1 / 2 px; EPE px; depth MAE/RMSE mm over valid pixels with true depth up to 80 m,
+/// predicted disparity clamped to at least 0.5 px; also split by true depth 0-30 m and
+/// 30-100 m; mean over frames. --iters 0 scores the IP-Basic pre-fill alone.
+#[derive(clap::Args)]
+#[command(verbatim_doc_comment)]
+struct EvalArgs {
+    /// Dataset folder.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// sim, kitti-object, kitti-2015 or kitti-dc (default: detected).
+    #[arg(long)]
+    format: Option<graft_service::eval::dataset::Format>,
+    /// Uniform point counts.
+    #[arg(long, value_delimiter = ',', default_value = "300,1000,3000")]
+    points: Vec<usize>,
+    /// Beam counts (default 4,8,16 where the format has a LiDAR scan; empty list: none).
+    #[arg(long, value_delimiter = ',', num_args = 0..)]
+    beams: Option<Vec<usize>>,
+    /// Iteration counts to score (0: the pre-fill alone).
+    #[arg(long, value_delimiter = ',', default_value = "0,1,2,4,8,16,32")]
+    iters: Vec<u32>,
+    /// Time budgets to score, ms from the start of refinement (the deadline loop).
+    #[arg(long, value_delimiter = ',')]
+    budget_ms: Vec<f64>,
+    /// Most iterations a budget run may take.
+    #[arg(long, default_value_t = 32)]
+    budget_max_iters: u32,
+    /// none, naive, ipbasic, neural; a bare name runs every sparsity, NAME_N / NAME_beamsN one
+    /// (the model card's: none,naive_300,ipbasic).
+    #[arg(long, value_delimiter = ',', default_value = "none,naive_300,ipbasic")]
+    guidance: Vec<String>,
+    /// Seed of the uniform draws (kitti-object, kitti-2015, kitti-dc, sim without sparse_*/).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Exported model directory (default: models/default).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// First N frames only.
+    #[arg(long)]
+    frames: Option<usize>,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Write the records as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Write the Markdown table here (it is printed to stdout either way).
+    #[arg(long)]
+    markdown: Option<PathBuf>,
+    /// Write the anytime curves here (PNG); budget sweeps add NAME.budget.png beside it.
+    #[arg(long)]
+    plot: Option<PathBuf>,
+}
+
+fn eval(args: EvalArgs) -> Result<()> {
+    use graft_service::eval::{self, EvalConfig, GuidanceSpec};
+    let guidance = args.guidance.iter().map(|g| g.parse::<GuidanceSpec>()).collect::<Result<Vec<_>, _>>()?;
+    let mut config = EvalConfig {
+        dataset: args.dataset,
+        format: args.format,
+        points: args.points,
+        beams: args.beams,
+        iters: args.iters,
+        budget_ms: args.budget_ms,
+        budget_max_iters: args.budget_max_iters,
+        guidance,
+        seed: args.seed,
+        frames: args.frames,
+        threads: args.threads,
+        progress: true,
+        ..Default::default()
+    };
+    if let Some(model) = args.model {
+        config.model_dir = model;
+    }
+    let report = eval::run(&config).context("evaluation failed")?;
+    let md = report.markdown();
+    print!("{md}");
+    if let Some(path) = &args.markdown {
+        std::fs::write(path, &md).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &args.json {
+        std::fs::write(path, report.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some(path) = &args.plot {
+        for p in eval::plot::write_plots(&report, path)? {
+            eprintln!("wrote {}", p.display());
+        }
+    }
+    eprintln!("{} frames in {:.1} s", report.frames, report.seconds);
     Ok(())
 }

@@ -124,6 +124,25 @@ pub enum EngineError {
     SizeMismatch { left_width: u32, left_height: u32, right_width: u32, right_height: u32 },
     #[error("no frame loaded")]
     NoFrame,
+    #[error("sparse guidance holds {found} values, the frame is {width}x{height}")]
+    SparseSize { found: usize, width: usize, height: usize },
+}
+
+/// A sparse guidance map at frame resolution, row-major, `<= 0` = no point.
+#[derive(Debug, Clone, Copy)]
+pub enum SparseGuidance<'a> {
+    /// Disparity in pixels (graft-sim's `sparse_*/`, KITTI 2015 samples).
+    Disparity(&'a [f32]),
+    /// Depth in metres (KITTI depth completion's `velodyne_raw`).
+    Depth(&'a [f32]),
+}
+
+impl<'a> SparseGuidance<'a> {
+    fn values(self) -> &'a [f32] {
+        match self {
+            SparseGuidance::Disparity(v) | SparseGuidance::Depth(v) => v,
+        }
+    }
 }
 
 /// What [`Engine::load_frame`] did.
@@ -167,6 +186,8 @@ struct FrameBuffers {
     padding: Padding,
     prefiller: Prefiller,
     scan: SparseScan,
+    /// Sparse depth given directly ([`Engine::load_frame_sparse`]), the pre-fill's input.
+    sparse_depth: Vec<f32>,
     dense_depth: Vec<f32>,
     /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity.
     prefill_disparity: Vec<f32>,
@@ -235,29 +256,9 @@ impl Engine {
         lidar: Option<&[LidarPoint]>,
         calibration: Option<&StereoCalibration>,
     ) -> Result<FrameLoad, EngineError> {
-        let (ll, rl) = (left.0, right.0);
-        if (ll.width, ll.height) != (rl.width, rl.height) {
-            return Err(EngineError::SizeMismatch {
-                left_width: ll.width,
-                left_height: ll.height,
-                right_width: rl.width,
-                right_height: rl.height,
-            });
-        }
-        let (width, height) = (ll.width as usize, ll.height as usize);
-        let start = Instant::now();
-        self.ensure_size(width, height)?;
-        let frame = self.frame.as_mut().expect("sized above");
-        let padding = frame.padding;
-        for (name, (layout, pixels)) in [("left", left), ("right", right)] {
-            let input = self.network.image_input(name).ok_or_else(|| {
-                NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
-                    "encoder has no `{name}` input"
-                )))
-            })?;
-            image::camera_to_planar_rgb(layout, pixels, &padding, input);
-        }
-        let mut load = FrameLoad { preprocess: start.elapsed(), ..Default::default() };
+        let (width, height, preprocess) = self.load_images(left, right)?;
+        let mut load = FrameLoad { preprocess, ..Default::default() };
+        let frame = self.frame.as_mut().expect("sized by load_images");
 
         // Project the scan (when there is one and a rig to project it with).
         let t = Instant::now();
@@ -280,37 +281,122 @@ impl Engine {
         load.projection = projected;
         load.projection_time = t.elapsed();
 
-        // Initial disparity at frame resolution: the t = 0 answer.
-        let t = Instant::now();
         // Without a single usable point the configured guidance has nothing to guide with.
         let guidance = if projected.is_some_and(|p| p.kept > 0) { self.guidance } else { Guidance::None };
+        let fb = self.calibration.as_ref().map(|(_, p)| p.focal_baseline()).unwrap_or(0.0) as f32;
+        self.finish_load(guidance, true, fb, &mut load)?;
+        Ok(load)
+    }
+
+    /// Loads one frame whose guidance is a sparse map at frame resolution instead of a scan
+    /// (evaluation sets: graft-sim's `sparse_*/`, KITTI depth completion's `velodyne_raw`),
+    /// through the same pre-fill as [`Self::load_frame`]. `focal_baseline` is `f·b` (px·m);
+    /// values `<= 0` mean "no point".
+    pub fn load_frame_sparse(
+        &mut self,
+        left: (&FrameLayout, &[u8]),
+        right: (&FrameLayout, &[u8]),
+        sparse: SparseGuidance<'_>,
+        focal_baseline: f32,
+    ) -> Result<FrameLoad, EngineError> {
+        let (width, height, preprocess) = self.load_images(left, right)?;
+        let mut load = FrameLoad { preprocess, ..Default::default() };
+        let values = sparse.values();
+        if values.len() != width * height {
+            return Err(EngineError::SparseSize { found: values.len(), width, height });
+        }
+        let frame = self.frame.as_mut().expect("sized by load_images");
+        // Both forms, as the projection gives them: depth for IP-Basic, and disparity for
+        // naive, written straight into the t = 0 answer (finish_load replaces it otherwise).
+        let fb = focal_baseline;
+        let (depth, disparity) = (&mut frame.sparse_depth, &mut frame.prefill_disparity);
+        let mut points = 0;
+        for ((z, d), &v) in depth.iter_mut().zip(disparity.iter_mut()).zip(values) {
+            (*z, *d) = if v > 0.0 {
+                points += 1;
+                match sparse {
+                    SparseGuidance::Disparity(_) => (fb / v, v),
+                    SparseGuidance::Depth(_) => (v, fb / v),
+                }
+            } else {
+                (0.0, 0.0)
+            };
+        }
+        let guidance = if points > 0 { self.guidance } else { Guidance::None };
+        self.finish_load(guidance, false, fb, &mut load)?;
+        Ok(load)
+    }
+
+    /// Checks sizes, allocates for them and copies both images into the padded network inputs.
+    fn load_images(
+        &mut self,
+        left: (&FrameLayout, &[u8]),
+        right: (&FrameLayout, &[u8]),
+    ) -> Result<(usize, usize, Duration), EngineError> {
+        let (ll, rl) = (left.0, right.0);
+        if (ll.width, ll.height) != (rl.width, rl.height) {
+            return Err(EngineError::SizeMismatch {
+                left_width: ll.width,
+                left_height: ll.height,
+                right_width: rl.width,
+                right_height: rl.height,
+            });
+        }
+        let (width, height) = (ll.width as usize, ll.height as usize);
+        let start = Instant::now();
+        self.ensure_size(width, height)?;
+        let padding = self.frame.as_ref().expect("sized above").padding;
+        for (name, (layout, pixels)) in [("left", left), ("right", right)] {
+            let input = self.network.image_input(name).ok_or_else(|| {
+                NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
+                    "encoder has no `{name}` input"
+                )))
+            })?;
+            image::camera_to_planar_rgb(layout, pixels, &padding, input);
+        }
+        Ok((width, height, start.elapsed()))
+    }
+
+    /// The initial disparity at frame resolution (the t = 0 answer) and at feature resolution
+    /// (the loop's start), from the projected scan, or (`from_scan` false) from the sparse
+    /// maps already in `sparse_depth` and `prefill_disparity` (naive).
+    fn finish_load(
+        &mut self,
+        guidance: Guidance,
+        from_scan: bool,
+        focal_baseline: f32,
+        load: &mut FrameLoad,
+    ) -> Result<(), EngineError> {
+        let t = Instant::now();
+        let frame = self.frame.as_mut().expect("sized by load_images");
         match guidance {
             Guidance::None | Guidance::Neural => frame.prefill_disparity.fill(0.0),
-            Guidance::Naive => frame.prefill_disparity.copy_from_slice(frame.scan.disparity()),
+            Guidance::Naive => {
+                if from_scan {
+                    frame.prefill_disparity.copy_from_slice(frame.scan.disparity());
+                }
+            }
             Guidance::IpBasic => {
-                let fb = self.calibration.as_ref().map(|(_, p)| p.focal_baseline()).unwrap_or(0.0) as f32;
-                load.prefill = Some(frame.prefiller.prefill(
-                    &self.prefill_config,
-                    frame.scan.depth(),
-                    &mut frame.dense_depth,
-                )?);
-                depth_to_disparity(&frame.dense_depth, fb, &mut frame.prefill_disparity);
+                let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+                load.prefill =
+                    Some(frame.prefiller.prefill(&self.prefill_config, depth, &mut frame.dense_depth)?);
+                depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
             }
         }
         load.guidance = Some(guidance);
         // ... and at feature resolution, as the loop's starting point.
-        padding.pad_plane(&frame.prefill_disparity, &mut frame.padded_scratch);
+        frame.padding.pad_plane(&frame.prefill_disparity, &mut frame.padded_scratch);
         let block = self.network.spec().network.feature_stride;
         image::init_disparity_to_features(
             &frame.padded_scratch,
-            padding.padded_width(),
-            padding.padded_height(),
+            frame.padding.padded_width(),
+            frame.padding.padded_height(),
             block,
             self.network.disparity_mut(),
         );
         load.prefill_time = t.elapsed();
         frame.loaded = true;
-        Ok(load)
+        Ok(())
     }
 
     /// Refines the loaded frame until `deadline` allows no more, leaving the answer in
@@ -358,6 +444,54 @@ impl Engine {
         Ok(report)
     }
 
+    /// Refines the loaded frame for exactly `max(checkpoints)` iterations, ignoring the
+    /// deadline policy, and hands the answer at frame resolution to `report(t, disparity)`
+    /// after each step count `t` in `checkpoints` (`t = 0`: the pre-fill, without running the
+    /// network). One encoder run serves a whole iteration sweep (evaluation); the buffers
+    /// are the ones [`Self::refine`] uses, and [`Self::disparity`] holds the last answer.
+    pub fn refine_checkpoints(
+        &mut self,
+        checkpoints: &[u32],
+        mut report: impl FnMut(u32, &[f32]),
+    ) -> Result<(), EngineError> {
+        let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
+        frame.loaded = false;
+        frame.output.copy_from_slice(&frame.prefill_disparity);
+        if checkpoints.contains(&0) {
+            report(0, &frame.output);
+        }
+        let last = checkpoints.iter().copied().max().unwrap_or(0);
+        if last == 0 {
+            return Ok(());
+        }
+        let t = Instant::now();
+        self.network.encode()?;
+        self.encoder_cost.observe(t.elapsed());
+        for i in 1..=last {
+            let t = Instant::now();
+            self.network.step()?;
+            self.step_cost.observe(t.elapsed());
+            if checkpoints.contains(&i) {
+                let t = Instant::now();
+                let full = self.network.upsample()?;
+                frame.padding.unpad_plane(full, &mut frame.output);
+                self.finish_cost.observe(t.elapsed());
+                report(i, &frame.output);
+            }
+        }
+        Ok(())
+    }
+
+    /// Switches the guidance for the next loaded frame (evaluation sweeps one engine over
+    /// every guidance). `Neural` is refused: the neural pre-fill does not exist yet.
+    pub fn set_guidance(&mut self, guidance: Guidance) -> Result<(), EngineError> {
+        if guidance == Guidance::Neural {
+            return Err(EngineError::Config("neural guidance is not implemented yet".into()));
+        }
+        self.guidance = guidance;
+        Ok(())
+    }
+
     /// The latest answer, `width × height` of the frame, disparity in pixels (0 = invalid).
     pub fn disparity(&self) -> &[f32] {
         self.frame.as_ref().map(|f| f.output.as_slice()).unwrap_or(&[])
@@ -398,6 +532,7 @@ impl Engine {
             padding,
             prefiller: Prefiller::new(width, height)?,
             scan: SparseScan::new(width, height, 4096),
+            sparse_depth: vec![0.0; n],
             dense_depth: vec![0.0; n],
             prefill_disparity: vec![0.0; n],
             padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],

@@ -1,0 +1,131 @@
+//! The results of a sweep: one [`Record`] per dataset × guidance × sparsity × iterations (or
+//! budget), as JSON and as a Markdown table laid out like the model card's.
+
+use super::metrics::Metrics;
+use serde::{Deserialize, Serialize};
+
+/// One row: the mean over frames of every metric.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Record {
+    /// The dataset format.
+    pub dataset: String,
+    /// `evaluate.py`'s guidance name: `none`, `naive_300`, `ipbasic_beams8`.
+    pub label: String,
+    /// `none`, `naive`, `ipbasic`.
+    pub guidance: String,
+    /// `points:N` or `beams:N`; `None` without guidance.
+    pub sparsity: Option<String>,
+    /// Iterations of an iteration sweep (0 = the pre-fill alone).
+    pub iters: Option<u32>,
+    /// Time budget of a budget sweep, ms.
+    pub budget_ms: Option<f64>,
+    /// Mean iterations run (equal to `iters` in an iteration sweep).
+    pub mean_iterations: f64,
+    pub frames: usize,
+    /// All valid pixels (depth metrics: true depth <= 80 m).
+    pub all: Option<Metrics>,
+    /// True depth in (0, 30] m.
+    pub near: Option<Metrics>,
+    /// True depth in (30, 100] m.
+    pub far: Option<Metrics>,
+}
+
+/// A whole evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub dataset: String,
+    pub format: String,
+    pub model: String,
+    pub frames: usize,
+    pub seed: u64,
+    pub max_disp: f64,
+    pub depth_cap_m: f64,
+    pub min_pred_disp: f64,
+    /// Wall time of the sweep.
+    pub seconds: f64,
+    pub records: Vec<Record>,
+}
+
+impl EvalReport {
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).expect("reports serialise") + "\n"
+    }
+
+    pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
+        serde_json::from_str(text)
+    }
+
+    /// Records of the iteration sweep.
+    pub fn iteration_records(&self) -> impl Iterator<Item = &Record> {
+        self.records.iter().filter(|r| r.iters.is_some())
+    }
+
+    /// Records of the budget sweep.
+    pub fn budget_records(&self) -> impl Iterator<Item = &Record> {
+        self.records.iter().filter(|r| r.budget_ms.is_some())
+    }
+
+    /// The tables: the iteration sweep in the model card's columns plus the depth-range
+    /// split, then the budget sweep (if any) with the iterations it afforded.
+    pub fn markdown(&self) -> String {
+        let mut out = format!(
+            "{} frames of {} ({}), model {}; Bad1/Bad2 % of valid pixels (0 < GT < {} px), EPE px, \
+             depth MAE/RMSE mm (true depth <= {} m; split columns: 0-30 m and 30-100 m).\n\n",
+            self.frames, self.dataset, self.format, self.model, self.max_disp, self.depth_cap_m
+        );
+        let split_head = "EPE 0-30 | MAE 0-30 | RMSE 0-30 | EPE 30-100 | MAE 30-100 | RMSE 30-100 |";
+        let split_rule = "---:|---:|---:|---:|---:|---:|";
+        if self.iteration_records().next().is_some() {
+            out += &format!(
+                "| guidance | t | Bad1 % | Bad2 % | EPE px | depth MAE mm | depth RMSE mm | {split_head}\n\
+                 |---|---:|---:|---:|---:|---:|---:|{split_rule}\n"
+            );
+            for r in self.iteration_records() {
+                let t = r.iters.unwrap_or(0);
+                let label = if t == 0 { "0 (pre-fill alone)".to_string() } else { t.to_string() };
+                out += &format!("| {} | {label} | {} | {} |\n", r.label, main_cells(&r.all), split_cells(r));
+            }
+        }
+        if self.budget_records().next().is_some() {
+            out += &format!(
+                "\n| guidance | budget ms | iterations | Bad1 % | Bad2 % | EPE px | depth MAE mm | \
+                 depth RMSE mm | {split_head}\n|---|---:|---:|---:|---:|---:|---:|---:|{split_rule}\n"
+            );
+            for r in self.budget_records() {
+                out += &format!(
+                    "| {} | {} | {:.2} | {} | {} |\n",
+                    r.label,
+                    r.budget_ms.unwrap_or(0.0),
+                    r.mean_iterations,
+                    main_cells(&r.all),
+                    split_cells(r)
+                );
+            }
+        }
+        out
+    }
+}
+
+fn mm(v: Option<f64>) -> String {
+    v.map(|v| format!("{v:.0}")).unwrap_or_else(|| "-".into())
+}
+
+fn main_cells(m: &Option<Metrics>) -> String {
+    match m {
+        Some(m) => {
+            format!("{:.2} | {:.2} | {:.3} | {} | {}", m.bad1, m.bad2, m.epe, mm(m.mae_mm), mm(m.rmse_mm))
+        }
+        None => "- | - | - | - | -".into(),
+    }
+}
+
+fn split_cells(r: &Record) -> String {
+    [&r.near, &r.far]
+        .iter()
+        .map(|m| match m {
+            Some(m) => format!("{:.3} | {} | {}", m.epe, mm(m.mae_mm), mm(m.rmse_mm)),
+            None => "- | - | -".into(),
+        })
+        .collect::<Vec<_>>()
+        .join(" | ")
+}
