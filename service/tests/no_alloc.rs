@@ -76,4 +76,23 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     });
     assert_eq!(iterations, 6);
     assert_eq!((n_load, n_refine), (0, 0), "a warmed-up frame allocated (load, refine) times");
+    drop(engine);
+
+    // The same frame pre-filled by the neural network.
+    let config = EngineConfig {
+        model_dir: golden_dir(),
+        prefill_model: Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/golden-prefill"),
+        guidance: "neural".into(),
+        intra_threads: 1,
+        warm_up_size: [251, 59],
+        policy: StopPolicy { max_iters: 2, ..Default::default() },
+        ..Default::default()
+    };
+    let mut engine = Engine::new(config).unwrap();
+    engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
+    engine.refine(Instant::now() + Duration::from_secs(10)).unwrap();
+    let n_load = allocations_during(|| {
+        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
+    });
+    assert_eq!(n_load, 0, "a warmed-up neural pre-fill allocated {n_load} times");
 }

@@ -143,11 +143,14 @@ struct InferArgs {
     /// Run exactly this many iterations (no deadline).
     #[arg(long)]
     iters: Option<u32>,
-    /// Guidance: none, naive or ipbasic.
+    /// Guidance: none, naive, ipbasic or neural.
     #[arg(long, default_value = "ipbasic")]
     guidance: String,
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Neural pre-fill directory, for `--guidance neural` (default: models/prefill).
+    #[arg(long)]
+    prefill_model: Option<PathBuf>,
     #[arg(long, default_value_t = 2)]
     threads: usize,
     /// Run the frame this many times and print each stage's median and 90th percentile
@@ -195,6 +198,9 @@ fn infer(args: InferArgs) -> Result<()> {
     };
     if let Some(model) = args.model {
         config.model_dir = model;
+    }
+    if let Some(dir) = args.prefill_model {
+        config.prefill_model = dir;
     }
     if let Some(iters) = args.iters {
         config.policy.max_iters = iters;
@@ -340,6 +346,9 @@ struct EvalArgs {
     /// Exported model directory (default: models/default).
     #[arg(long)]
     model: Option<PathBuf>,
+    /// Neural pre-fill directory, for `neural` guidance (default: models/prefill).
+    #[arg(long)]
+    prefill_model: Option<PathBuf>,
     /// First N frames only.
     #[arg(long)]
     frames: Option<usize>,
@@ -377,6 +386,9 @@ fn eval(args: EvalArgs) -> Result<()> {
     };
     if let Some(model) = args.model {
         config.model_dir = model;
+    }
+    if let Some(dir) = args.prefill_model {
+        config.prefill_model = dir;
     }
     let report = eval::run(&config).context("evaluation failed")?;
     let md = report.markdown();

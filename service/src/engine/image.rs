@@ -52,6 +52,17 @@ impl Padding {
         }
     }
 
+    /// Writes `src` padded into `dst` with zeros around it (sparse maps: no points outside).
+    pub fn pad_plane_with_zeros(&self, src: &[f32], dst: &mut [f32]) {
+        let pw = self.padded_width();
+        assert_eq!(src.len(), self.width * self.height);
+        assert_eq!(dst.len(), pw * self.padded_height());
+        dst.fill(0.0);
+        for (y, row) in src.chunks_exact(self.width).enumerate() {
+            dst[(y + self.top) * pw + self.left..][..self.width].copy_from_slice(row);
+        }
+    }
+
     /// Copies the unpadded window of `src` (padded size) into `dst` (`height × width`).
     pub fn unpad_plane(&self, src: &[f32], dst: &mut [f32]) {
         let pw = self.padded_width();

@@ -21,6 +21,7 @@ pub mod image;
 pub mod lookup;
 pub mod model;
 pub mod network;
+pub mod neural;
 
 use crate::prefill::{
     depth_to_disparity, PrefillConfig, PrefillError, PrefillMethod, PrefillStats, Prefiller,
@@ -32,9 +33,14 @@ use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
 use image::Padding;
 use model::ModelSpec;
 use network::{Network, NetworkError};
+use neural::NeuralPrefill;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+
+/// The nearest a neural pre-fill prediction may be, as a disparity (px): beyond RAFT-Stereo's
+/// 192 px range, with room.
+const NEURAL_MAX_DISPARITY: f32 = 256.0;
 
 /// Engine settings (the `[engine]` table of `graftd.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -44,8 +50,12 @@ pub struct EngineConfig {
     pub model_dir: PathBuf,
     /// ONNX Runtime intra-op threads per graph (inter-op is always 1).
     pub intra_threads: usize,
-    /// Initial disparity: `"none"`, `"naive"` (sparse points) or `"ipbasic"` (pre-filled).
+    /// Initial disparity: `"none"`, `"naive"` (sparse points), `"ipbasic"` (pre-filled) or
+    /// `"neural"` (the neural pre-fill in `prefill_model`).
     pub guidance: String,
+    /// Directory holding the neural pre-fill (`prefill.json`, `prefill.onnx`); loaded only
+    /// for `guidance = "neural"`.
+    pub prefill_model: PathBuf,
     /// Pre-fill pipeline: `fast`, `multiscale`, `nearest`, `fast_nearest`, `multiscale_nearest`.
     pub prefill: String,
     /// LiDAR points farther than this are ignored (metres).
@@ -67,6 +77,7 @@ impl Default for EngineConfig {
             model_dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../models/default")),
             intra_threads: 2,
             guidance: "ipbasic".into(),
+            prefill_model: neural::default_dir(),
             prefill: PrefillMethod::default().name().into(),
             max_depth_m: ProjectionConfig::default().max_depth_m,
             policy: StopPolicy::default(),
@@ -79,13 +90,14 @@ impl Default for EngineConfig {
 }
 
 impl EngineConfig {
-    /// The guidance as an enum (`neural` lands with the neural pre-fill).
+    /// The guidance as an enum.
     pub fn guidance(&self) -> Result<Guidance, String> {
         match self.guidance.as_str() {
             "none" => Ok(Guidance::None),
             "naive" => Ok(Guidance::Naive),
             "ipbasic" => Ok(Guidance::IpBasic),
-            other => Err(format!("engine.guidance `{other}` is not one of none, naive, ipbasic")),
+            "neural" => Ok(Guidance::Neural),
+            other => Err(format!("engine.guidance `{other}` is not one of none, naive, ipbasic, neural")),
         }
     }
 
@@ -174,6 +186,8 @@ pub struct Engine {
     guidance: Guidance,
     prefill_config: PrefillConfig,
     network: Network,
+    /// The neural pre-fill, loaded when the guidance first asks for it.
+    neural: Option<NeuralPrefill>,
     frame: Option<FrameBuffers>,
     calibration: Option<(StereoCalibration, Projector)>,
     encoder_cost: CostEstimate,
@@ -189,6 +203,8 @@ struct FrameBuffers {
     /// Sparse depth given directly ([`Engine::load_frame_sparse`]), the pre-fill's input.
     sparse_depth: Vec<f32>,
     dense_depth: Vec<f32>,
+    /// The neural pre-fill's confidence at frame resolution (0 for other guidance).
+    confidence: Vec<f32>,
     /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity.
     prefill_disparity: Vec<f32>,
     padded_scratch: Vec<f32>,
@@ -213,8 +229,14 @@ impl Engine {
         let spec = ModelSpec::load(&config.model_dir).map_err(NetworkError::from)?;
         let network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
         let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
+        let guidance = config.guidance().map_err(EngineError::Config)?;
+        let neural = match guidance {
+            Guidance::Neural => Some(Self::load_neural(&config)?),
+            _ => None,
+        };
         Ok(Self {
-            guidance: config.guidance().map_err(EngineError::Config)?,
+            guidance,
+            neural,
             prefill_config: PrefillConfig {
                 method: config.prefill_method().map_err(EngineError::Config)?,
                 ..Default::default()
@@ -370,7 +392,37 @@ impl Engine {
         let t = Instant::now();
         let frame = self.frame.as_mut().expect("sized by load_images");
         match guidance {
-            Guidance::None | Guidance::Neural => frame.prefill_disparity.fill(0.0),
+            Guidance::None => frame.prefill_disparity.fill(0.0),
+            Guidance::Neural => {
+                let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+                let neural = self.neural.as_mut().ok_or_else(|| {
+                    EngineError::Config("neural guidance without a loaded neural pre-fill".into())
+                })?;
+                let left = self.network.image_input("left").ok_or_else(|| {
+                    NetworkError::Spec(model::ModelSpecError::Inconsistent(
+                        "encoder has no `left` input".into(),
+                    ))
+                })?;
+                let (image, sparse) = neural.inputs_mut();
+                image.copy_from_slice(left);
+                frame.padding.pad_plane_with_zeros(depth, sparse);
+                let (dense, confidence) = neural.run()?;
+                frame.padding.unpad_plane(dense, &mut frame.dense_depth);
+                frame.padding.unpad_plane(confidence, &mut frame.confidence);
+                // The measured points are better than any prediction of them: keep them, fully
+                // confident (the graph leaves that to the caller, see prefill.json). Predictions
+                // stay within what the stereo network can start from: no nearer than a
+                // disparity of NEURAL_MAX_DISPARITY px, no farther than the LiDAR range.
+                let (near, far) = (focal_baseline / NEURAL_MAX_DISPARITY, self.config.max_depth_m as f32);
+                for ((d, c), &z) in frame.dense_depth.iter_mut().zip(frame.confidence.iter_mut()).zip(depth) {
+                    if z > crate::prefill::VALID_DEPTH {
+                        (*d, *c) = (z, 1.0);
+                    } else {
+                        *d = d.clamp(near, far.max(near));
+                    }
+                }
+                depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
+            }
             Guidance::Naive => {
                 if from_scan {
                     frame.prefill_disparity.copy_from_slice(frame.scan.disparity());
@@ -483,13 +535,35 @@ impl Engine {
     }
 
     /// Switches the guidance for the next loaded frame (evaluation sweeps one engine over
-    /// every guidance). `Neural` is refused: the neural pre-fill does not exist yet.
+    /// every guidance). `Neural` loads the neural pre-fill the first time.
     pub fn set_guidance(&mut self, guidance: Guidance) -> Result<(), EngineError> {
-        if guidance == Guidance::Neural {
-            return Err(EngineError::Config("neural guidance is not implemented yet".into()));
+        if guidance == Guidance::Neural && self.neural.is_none() {
+            let mut neural = Self::load_neural(&self.config)?;
+            if let Some(frame) = &self.frame {
+                neural.prepare(frame.padding.padded_height(), frame.padding.padded_width())?;
+            }
+            self.neural = Some(neural);
         }
         self.guidance = guidance;
         Ok(())
+    }
+
+    fn load_neural(config: &EngineConfig) -> Result<NeuralPrefill, EngineError> {
+        let dir = &config.prefill_model;
+        if !dir.join("prefill.json").exists() {
+            return Err(EngineError::Config(format!(
+                "neural guidance needs the neural pre-fill in {} (prefill.json, prefill.onnx; \
+                 models/export_prefill.py writes them)",
+                dir.display()
+            )));
+        }
+        Ok(NeuralPrefill::load(dir, SessionOptions { intra_threads: config.intra_threads })?)
+    }
+
+    /// The neural pre-fill's confidence for the loaded frame (frame resolution; zeros unless
+    /// the guidance is neural).
+    pub fn confidence(&self) -> &[f32] {
+        self.frame.as_ref().map(|f| f.confidence.as_slice()).unwrap_or(&[])
     }
 
     /// The latest answer, `width × height` of the frame, disparity in pixels (0 = invalid).
@@ -527,6 +601,9 @@ impl Engine {
         }
         let padding = Padding::new(width, height, self.network.spec().input.pad_multiple);
         self.network.prepare(padding.padded_height(), padding.padded_width())?;
+        if let Some(neural) = &mut self.neural {
+            neural.prepare(padding.padded_height(), padding.padded_width())?;
+        }
         let n = width * height;
         self.frame = Some(FrameBuffers {
             padding,
@@ -534,6 +611,7 @@ impl Engine {
             scan: SparseScan::new(width, height, 4096),
             sparse_depth: vec![0.0; n],
             dense_depth: vec![0.0; n],
+            confidence: vec![0.0; n],
             prefill_disparity: vec![0.0; n],
             padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],
             output: vec![0.0; n],
@@ -550,6 +628,9 @@ impl Engine {
         self.network.encode()?;
         self.network.step()?;
         self.network.upsample()?;
+        if let Some(neural) = &mut self.neural {
+            neural.run()?;
+        }
         for _ in 0..3 {
             let t = Instant::now();
             self.network.encode()?;

@@ -73,7 +73,11 @@ struct Buffers {
 }
 
 /// Runs a bound graph without ort's output bookkeeping, which allocates on every run.
-fn run_bound(session: &mut Session, binding: &IoBinding, graph: &'static str) -> Result<(), NetworkError> {
+pub(crate) fn run_bound(
+    session: &mut Session,
+    binding: &IoBinding,
+    graph: &'static str,
+) -> Result<(), NetworkError> {
     let api = ort::api();
     // SAFETY: both pointers come from live ort objects; every bound value outlives the call.
     let status = unsafe { (api.RunWithBinding)(session.ptr_mut(), std::ptr::null(), binding.ptr()) };

@@ -58,7 +58,7 @@ impl std::str::FromStr for GuidanceSpec {
             "none" if sparsity.is_none() => Guidance::None,
             "naive" => Guidance::Naive,
             "ipbasic" => Guidance::IpBasic,
-            "neural" => return Err(EvalError::NeuralUnavailable),
+            "neural" => Guidance::Neural,
             _ => return Err(bad()),
         };
         Ok(Self { guidance, sparsity })
@@ -72,6 +72,8 @@ pub struct EvalConfig {
     /// Detected from the folders when `None`.
     pub format: Option<Format>,
     pub model_dir: PathBuf,
+    /// The neural pre-fill (for `neural` guidance).
+    pub prefill_model: PathBuf,
     /// Uniform point counts of the sparsity sweep.
     pub points: Vec<usize>,
     /// Beam counts; `None`: 4, 8, 16 where the format has a scan, none elsewhere.
@@ -99,6 +101,7 @@ impl Default for EvalConfig {
             dataset: PathBuf::new(),
             format: None,
             model_dir: EngineConfig::default().model_dir,
+            prefill_model: EngineConfig::default().prefill_model,
             points: vec![300, 1000, 3000],
             beams: None,
             iters: vec![0, 1, 2, 4, 8, 16, 32],
@@ -120,8 +123,6 @@ pub enum EvalError {
         "`{0}` is not a guidance (none, naive, ipbasic, neural; optionally _N or _beamsN, e.g. naive_300)"
     )]
     BadGuidance(String),
-    #[error("neural guidance is not available yet: the neural pre-fill network does not exist")]
-    NeuralUnavailable,
     #[error("nothing to evaluate: {0}")]
     Empty(&'static str),
     #[error("dataset: {0}")]
@@ -161,7 +162,6 @@ fn expand(config: &EvalConfig, format: Format) -> Result<Vec<Run>, EvalError> {
     for spec in &config.guidance {
         let candidates: Vec<Run> = match (spec.guidance, spec.sparsity) {
             (Guidance::None, _) => vec![Run { guidance: Guidance::None, sparsity: None }],
-            (Guidance::Neural, _) => return Err(EvalError::NeuralUnavailable),
             (g, Some(s)) => vec![Run { guidance: g, sparsity: Some(s) }],
             (g, None) => all.iter().map(|&s| Run { guidance: g, sparsity: Some(s) }).collect(),
         };
@@ -245,6 +245,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
 
     let mut engine_config = EngineConfig {
         model_dir: config.model_dir.clone(),
+        prefill_model: config.prefill_model.clone(),
         intra_threads: config.threads,
         warm_up_size: [0, 0],
         ..Default::default()
@@ -256,8 +257,8 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
     let mut cells = Vec::new();
     for &run in &runs {
         for &t in &iters {
-            // The pre-fill alone is a result for IP-Basic only (evaluate.py's rows).
-            if t > 0 || run.guidance == Guidance::IpBasic {
+            // The pre-fill alone is a result for the dense pre-fills only (evaluate.py's rows).
+            if t > 0 || matches!(run.guidance, Guidance::IpBasic | Guidance::Neural) {
                 cells.push(Cell {
                     run,
                     iters: Some(t),
@@ -379,8 +380,10 @@ mod tests {
         assert_eq!(p("naive_300").unwrap().sparsity, Some(Sparsity::Points(300)));
         assert_eq!(p("ipbasic_beams8").unwrap().sparsity, Some(Sparsity::Beams(8)));
         assert_eq!(p("ipbasic").unwrap(), GuidanceSpec { guidance: Guidance::IpBasic, sparsity: None });
-        assert!(matches!(p("neural"), Err(EvalError::NeuralUnavailable)));
-        assert!(matches!(p("neural_300"), Err(EvalError::NeuralUnavailable)));
+        assert_eq!(
+            p("neural_300").unwrap(),
+            GuidanceSpec { guidance: Guidance::Neural, sparsity: Some(Sparsity::Points(300)) }
+        );
         for bad in ["fancy", "none_300", "naive_x", "ipbasic_beams"] {
             assert!(matches!(p(bad), Err(EvalError::BadGuidance(_))), "{bad}");
         }
