@@ -184,12 +184,46 @@ impl XyzChannels {
         self.left_inverse * (Vector3::new(u * depth, v * depth, depth) - self.left_offset)
     }
 
-    /// Selects the `k` pixels of `confidence` with the highest values among those with a valid
-    /// depth (> 0.1 m, finite confidence), back-projects them with their depth and writes them.
-    /// Returns how many were selected (fewer than `k` when fewer pixels qualify).
-    pub fn add_top_k(&mut self, depth: &[f32], confidence: &[f32], k: usize) -> Result<usize, FusionError> {
+    /// Writes every pixel of a sparse depth map (metres, > 0.1 m = a point) back-projected at
+    /// its pixel centre: the LiDAR points as the pre-fill saw them (graft's training does the
+    /// same). Returns how many landed.
+    pub fn add_sparse_depth(&mut self, sparse: &[f32]) -> Result<usize, FusionError> {
+        self.check("sparse depth", sparse.len())?;
+        let mut landed = 0;
+        for (pixel, &z) in sparse.iter().enumerate() {
+            if z > crate::prefill::VALID_DEPTH {
+                landed += usize::from(self.add_rect_point(self.back_project(pixel, z as f64)));
+            }
+        }
+        self.stats.lidar_points += landed;
+        self.refresh_counts();
+        Ok(landed)
+    }
+
+    fn check(&self, what: &'static str, len: usize) -> Result<(), FusionError> {
         let expected = self.width * self.height;
-        for (what, len) in [("depth", depth.len()), ("confidence", confidence.len())] {
+        if len == expected {
+            return Ok(());
+        }
+        Err(FusionError::BufferSize { what, found: len, expected, width: self.width, height: self.height })
+    }
+
+    /// Selects the `k` pixels of `confidence` with the highest values among those with a valid
+    /// depth (> 0.1 m, finite confidence) that hold no point in `exclude` (the LiDAR points,
+    /// written on their own), back-projects them with their depth and writes them. Ties go to
+    /// the lower pixel index. Returns how many were selected (fewer than `k` when fewer
+    /// pixels qualify).
+    pub fn add_top_k(
+        &mut self,
+        depth: &[f32],
+        confidence: &[f32],
+        exclude: &[f32],
+        k: usize,
+    ) -> Result<usize, FusionError> {
+        let expected = self.width * self.height;
+        for (what, len) in
+            [("depth", depth.len()), ("confidence", confidence.len()), ("exclude", exclude.len())]
+        {
             if len != expected {
                 return Err(FusionError::BufferSize {
                     what,
@@ -202,8 +236,10 @@ impl XyzChannels {
         }
         let mut order = std::mem::take(&mut self.order);
         order.clear();
+        let valid = crate::prefill::VALID_DEPTH;
         order.extend((0..expected as u32).filter(|&i| {
-            depth[i as usize] > crate::prefill::VALID_DEPTH && confidence[i as usize].is_finite()
+            let i = i as usize;
+            depth[i] > valid && confidence[i].is_finite() && exclude[i] <= valid
         }));
         let k = k.min(order.len());
         if k > 0 && k < order.len() {
@@ -291,6 +327,27 @@ mod tests {
     }
 
     #[test]
+    fn a_sparse_depth_map_is_back_projected_at_its_pixels() {
+        let (w, h) = (80, 40);
+        let mut xyz = channels(w, h);
+        let mut sparse = vec![0.0f32; w * h];
+        sparse[10 * w + 30] = 12.5;
+        sparse[3 * w + 70] = 40.0;
+        assert_eq!(xyz.add_sparse_depth(&sparse).unwrap(), 2);
+        let calib = StereoCalibration::kitti_default();
+        for pixel in [10 * w + 30, 3 * w + 70] {
+            let [x, y, z] = at(xyz.left(), pixel);
+            let p = calib.p_left * Vector4::new(x as f64, y as f64, z as f64, 1.0);
+            assert!((p.z - sparse[pixel] as f64).abs() < 1e-4);
+            assert!(
+                (p.x / p.z - (pixel % w) as f64).abs() < 1e-3
+                    && (p.y / p.z - (pixel / w) as f64).abs() < 1e-3
+            );
+        }
+        assert!(xyz.add_sparse_depth(&sparse[1..]).is_err());
+    }
+
+    #[test]
     fn lidar_points_carry_their_rectified_coordinates() {
         let calib = StereoCalibration::kitti_default();
         let mut xyz = channels(1242, 375);
@@ -316,9 +373,11 @@ mod tests {
             (0..w * h).map(|i| if i % 7 == 0 { 0.0 } else { 10.0 + (i % 13) as f32 }).collect();
         let confidence: Vec<f32> = (0..w * h).map(|i| ((i * 37) % 101) as f32).collect();
         let k = 25;
-        assert_eq!(xyz.add_top_k(&depth, &confidence, k).unwrap(), k);
-        // The chosen pixels are the k most confident among those with depth.
-        let mut valid: Vec<usize> = (0..w * h).filter(|&i| depth[i] > 0.1).collect();
+        // The LiDAR points (here every 11th pixel) are excluded: they are written on their own.
+        let lidar: Vec<f32> = (0..w * h).map(|i| if i % 11 == 0 { 5.0 } else { 0.0 }).collect();
+        assert_eq!(xyz.add_top_k(&depth, &confidence, &lidar, k).unwrap(), k);
+        // The chosen pixels are the k most confident among those with depth and no point.
+        let mut valid: Vec<usize> = (0..w * h).filter(|&i| depth[i] > 0.1 && lidar[i] == 0.0).collect();
         valid.sort_by(|&a, &b| confidence[b].total_cmp(&confidence[a]).then(a.cmp(&b)));
         let mut expected = valid[..k].to_vec();
         let mut written: Vec<usize> = xyz.left.written.iter().map(|&p| p as usize).collect();
@@ -335,9 +394,9 @@ mod tests {
         }
         // Asking for more than qualifies takes them all; wrong sizes are refused.
         xyz.clear();
-        assert_eq!(xyz.add_top_k(&depth, &confidence, 10 * w * h).unwrap(), valid.len());
+        assert_eq!(xyz.add_top_k(&depth, &confidence, &lidar, 10 * w * h).unwrap(), valid.len());
         assert!(matches!(
-            xyz.add_top_k(&depth[1..], &confidence, 5),
+            xyz.add_top_k(&depth[1..], &confidence, &lidar, 5),
             Err(FusionError::BufferSize { what: "depth", .. })
         ));
     }

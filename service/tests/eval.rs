@@ -144,6 +144,7 @@ fn sim_sweep_records_json_png_and_the_prefill_row() {
                     (&layout(CameraId::Right), frame.right.as_raw()),
                     SparseGuidance::Disparity(&sample.guide),
                     frame.focal_baseline,
+                    frame.calib.as_ref(),
                 )
                 .unwrap();
             mean.add(&metrics::score(engine.prefill_disparity(), &sample.truth, frame.focal_baseline));

@@ -59,14 +59,23 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     };
     let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
     let calib = StereoCalibration::kitti_default();
+    // 300 LiDAR points that land in this small image: pixels on a grid at 8-38 m, taken back
+    // through P2 and the LiDAR-to-camera transform.
+    let to_velo = calib.velo_to_rect().try_inverse().unwrap();
+    let m_inv = calib.p_left.fixed_view::<3, 3>(0, 0).into_owned().try_inverse().unwrap();
+    let t = calib.p_left.column(3).into_owned();
     let points: Vec<LidarPoint> = (0..300)
-        .map(|i| LidarPoint { x: 8.0 + (i % 30) as f32, y: (i % 7) as f32 - 3.0, z: -1.0, intensity: 0.5 })
+        .map(|i| {
+            let (u, v, z) = ((i * 37 % 251) as f64, (i * 13 % 59) as f64, 8.0 + (i % 30) as f64);
+            let rect = m_inv * (nalgebra::Vector3::new(u * z, v * z, z) - t);
+            let velo = to_velo * rect.push(1.0);
+            LidarPoint { x: velo.x as f32, y: velo.y as f32, z: velo.z as f32, intensity: 0.5 }
+        })
         .collect();
-    let mut frame = || {
-        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
-        engine.refine(Instant::now() + Duration::from_secs(10)).unwrap()
-    };
-    frame();
+    let load = engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
+    assert!(load.projection.is_some_and(|p| p.kept > 250), "{:?}", load.projection);
+    assert!(load.prefill.is_some(), "the IP-Basic pre-fill ran");
+    engine.refine(Instant::now() + Duration::from_secs(10)).unwrap();
     let n_load = allocations_during(|| {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     });
@@ -95,4 +104,25 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     });
     assert_eq!(n_load, 0, "a warmed-up neural pre-fill allocated {n_load} times");
+    drop(engine);
+
+    // Full fusion: neural pre-fill, top-K and the XYZ inputs of an early-fusion model.
+    let config = EngineConfig {
+        model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/golden-fusion"),
+        prefill_model: Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/golden-prefill"),
+        guidance: "neural".into(),
+        top_k: 100,
+        intra_threads: 1,
+        warm_up_size: [251, 59],
+        policy: StopPolicy { max_iters: 2, ..Default::default() },
+        ..Default::default()
+    };
+    let mut engine = Engine::new(config).unwrap();
+    let load = engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
+    assert!(load.fusion.is_some_and(|f| f.top_k_points == 100), "{:?} {:?}", load.projection, load.fusion);
+    engine.refine(Instant::now() + Duration::from_secs(10)).unwrap();
+    let n_load = allocations_during(|| {
+        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
+    });
+    assert_eq!(n_load, 0, "a warmed-up early-fusion frame allocated {n_load} times");
 }

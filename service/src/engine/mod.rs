@@ -23,6 +23,7 @@ pub mod model;
 pub mod network;
 pub mod neural;
 
+use crate::fusion::{FusionError, FusionStats, XyzChannels};
 use crate::prefill::{
     depth_to_disparity, PrefillConfig, PrefillError, PrefillMethod, PrefillStats, Prefiller,
 };
@@ -60,6 +61,9 @@ pub struct EngineConfig {
     pub prefill: String,
     /// LiDAR points farther than this are ignored (metres).
     pub max_depth_m: f64,
+    /// Early fusion (models with extra input channels): how many of the neural pre-fill's
+    /// most confident pixels join the LiDAR points in the XYZ inputs (the paper's 1000).
+    pub top_k: usize,
     /// When to stop iterating.
     pub policy: StopPolicy,
     /// Prior guesses for the first frame, before costs are measured (milliseconds).
@@ -80,6 +84,7 @@ impl Default for EngineConfig {
             prefill_model: neural::default_dir(),
             prefill: PrefillMethod::default().name().into(),
             max_depth_m: ProjectionConfig::default().max_depth_m,
+            top_k: 1000,
             policy: StopPolicy::default(),
             encoder_prior_ms: 40.0,
             step_prior_ms: 7.0,
@@ -132,6 +137,8 @@ pub enum EngineError {
     Projection(#[from] ProjectionError),
     #[error("pre-fill: {0}")]
     Prefill(#[from] PrefillError),
+    #[error("early fusion: {0}")]
+    Fusion(#[from] FusionError),
     #[error("left image is {left_width}x{left_height} but right is {right_width}x{right_height}")]
     SizeMismatch { left_width: u32, left_height: u32, right_width: u32, right_height: u32 },
     #[error("no frame loaded")]
@@ -164,6 +171,8 @@ pub struct FrameLoad {
     /// Projection counters (None without a scan or calibration).
     pub projection: Option<ProjectionStats>,
     pub prefill: Option<PrefillStats>,
+    /// What the early-fusion inputs hold (None for late-fusion models or without points).
+    pub fusion: Option<FusionStats>,
     pub preprocess: Duration,
     pub projection_time: Duration,
     pub prefill_time: Duration,
@@ -190,6 +199,8 @@ pub struct Engine {
     neural: Option<NeuralPrefill>,
     frame: Option<FrameBuffers>,
     calibration: Option<(StereoCalibration, Projector)>,
+    /// Early-fusion inputs (models with extra channels), made with the rig.
+    xyz: Option<XyzChannels>,
     encoder_cost: CostEstimate,
     step_cost: CostEstimate,
     finish_cost: CostEstimate,
@@ -247,6 +258,7 @@ impl Engine {
             network,
             frame: None,
             calibration: None,
+            xyz: None,
             config,
         })
     }
@@ -280,20 +292,13 @@ impl Engine {
     ) -> Result<FrameLoad, EngineError> {
         let (width, height, preprocess) = self.load_images(left, right)?;
         let mut load = FrameLoad { preprocess, ..Default::default() };
-        let frame = self.frame.as_mut().expect("sized by load_images");
 
         // Project the scan (when there is one and a rig to project it with).
         let t = Instant::now();
         if let Some(c) = calibration {
-            if self
-                .calibration
-                .as_ref()
-                .is_none_or(|(known, p)| known != c || p.width() != width || p.height() != height)
-            {
-                let config = ProjectionConfig { max_depth_m: self.config.max_depth_m, ..Default::default() };
-                self.calibration = Some((c.clone(), Projector::new(c, width, height, config)?));
-            }
+            self.set_rig(c, width, height)?;
         }
+        let frame = self.frame.as_mut().expect("sized by load_images");
         let projected = match (lidar, &self.calibration) {
             (Some(points), Some((_, projector))) if calibration.is_some() => {
                 Some(projector.project(points, &mut frame.scan)?)
@@ -306,22 +311,45 @@ impl Engine {
         // Without a single usable point the configured guidance has nothing to guide with.
         let guidance = if projected.is_some_and(|p| p.kept > 0) { self.guidance } else { Guidance::None };
         let fb = self.calibration.as_ref().map(|(_, p)| p.focal_baseline()).unwrap_or(0.0) as f32;
-        self.finish_load(guidance, true, fb, &mut load)?;
+        self.finish_load(guidance, true, fb, calibration.is_some(), &mut load)?;
         Ok(load)
+    }
+
+    /// Makes the projector (and the early-fusion channels) for this rig and frame size, unless
+    /// they exist already.
+    fn set_rig(&mut self, c: &StereoCalibration, width: usize, height: usize) -> Result<(), EngineError> {
+        if self
+            .calibration
+            .as_ref()
+            .is_none_or(|(known, p)| known != c || p.width() != width || p.height() != height)
+        {
+            let config = ProjectionConfig { max_depth_m: self.config.max_depth_m, ..Default::default() };
+            self.calibration = Some((c.clone(), Projector::new(c, width, height, config)?));
+            self.xyz = match self.network.spec().input.extra_channels {
+                0 => None,
+                _ => Some(XyzChannels::new(c, width, height)?),
+            };
+        }
+        Ok(())
     }
 
     /// Loads one frame whose guidance is a sparse map at frame resolution instead of a scan
     /// (evaluation sets: graft-sim's `sparse_*/`, KITTI depth completion's `velodyne_raw`),
     /// through the same pre-fill as [`Self::load_frame`]. `focal_baseline` is `f·b` (px·m);
-    /// values `<= 0` mean "no point".
+    /// values `<= 0` mean "no point". An early-fusion model also needs the `calibration` (its
+    /// XYZ inputs stay zero without it).
     pub fn load_frame_sparse(
         &mut self,
         left: (&FrameLayout, &[u8]),
         right: (&FrameLayout, &[u8]),
         sparse: SparseGuidance<'_>,
         focal_baseline: f32,
+        calibration: Option<&StereoCalibration>,
     ) -> Result<FrameLoad, EngineError> {
         let (width, height, preprocess) = self.load_images(left, right)?;
+        if let Some(c) = calibration {
+            self.set_rig(c, width, height)?;
+        }
         let mut load = FrameLoad { preprocess, ..Default::default() };
         let values = sparse.values();
         if values.len() != width * height {
@@ -345,7 +373,7 @@ impl Engine {
             };
         }
         let guidance = if points > 0 { self.guidance } else { Guidance::None };
-        self.finish_load(guidance, false, fb, &mut load)?;
+        self.finish_load(guidance, false, fb, calibration.is_some(), &mut load)?;
         Ok(load)
     }
 
@@ -387,6 +415,7 @@ impl Engine {
         guidance: Guidance,
         from_scan: bool,
         focal_baseline: f32,
+        rig_known: bool,
         load: &mut FrameLoad,
     ) -> Result<(), EngineError> {
         let t = Instant::now();
@@ -436,6 +465,10 @@ impl Engine {
             }
         }
         load.guidance = Some(guidance);
+        if self.network.spec().input.extra_channels > 0 {
+            load.fusion = self.write_xyz(guidance, from_scan, rig_known)?;
+        }
+        let frame = self.frame.as_mut().expect("sized by load_images");
         // ... and at feature resolution, as the loop's starting point.
         frame.padding.pad_plane(&frame.prefill_disparity, &mut frame.padded_scratch);
         let block = self.network.spec().network.feature_stride;
@@ -449,6 +482,52 @@ impl Engine {
         load.prefill_time = t.elapsed();
         frame.loaded = true;
         Ok(())
+    }
+
+    /// Early fusion: the XYZ inputs of both images from the frame's LiDAR points and, with the
+    /// neural pre-fill, its `top_k` most confident other pixels (zeros without a rig or points).
+    fn write_xyz(
+        &mut self,
+        guidance: Guidance,
+        from_scan: bool,
+        rig_known: bool,
+    ) -> Result<Option<FusionStats>, EngineError> {
+        let frame = self.frame.as_mut().expect("sized by load_images");
+        let xyz = self.xyz.as_mut().filter(|x| rig_known && x.width() == frame.padding.width);
+        let stats = match xyz {
+            Some(xyz) if guidance != Guidance::None => {
+                let sparse = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+                xyz.clear();
+                xyz.add_sparse_depth(sparse)?;
+                if guidance == Guidance::Neural {
+                    xyz.add_top_k(&frame.dense_depth, &frame.confidence, sparse, self.config.top_k)?;
+                }
+                Some(xyz.stats())
+            }
+            _ => None,
+        };
+        let plane = frame.padding.width * frame.padding.height;
+        let padded = frame.padding.padded_width() * frame.padding.padded_height();
+        for name in ["left_xyz", "right_xyz"] {
+            let input = self.network.image_input(name).ok_or_else(|| {
+                NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
+                    "the model has extra input channels but no `{name}` input"
+                )))
+            })?;
+            match (stats, self.xyz.as_ref()) {
+                (Some(_), Some(xyz)) => {
+                    let source = if name == "left_xyz" { xyz.left() } else { xyz.right() };
+                    for c in 0..3 {
+                        frame.padding.pad_plane_with_zeros(
+                            &source[c * plane..(c + 1) * plane],
+                            &mut input[c * padded..(c + 1) * padded],
+                        );
+                    }
+                }
+                _ => input.fill(0.0),
+            }
+        }
+        Ok(stats)
     }
 
     /// Refines the loaded frame until `deadline` allows no more, leaving the answer in

@@ -164,6 +164,8 @@ pub struct EvalFrame {
     pub right: RgbImage,
     /// `f·b`, px·m.
     pub focal_baseline: f32,
+    /// The rig, where the format has one (early-fusion models need it).
+    pub calib: Option<StereoCalibration>,
     /// Dense ground-truth disparity, when the format has it.
     truth: Option<Vec<f32>>,
     source: Source,
@@ -243,7 +245,7 @@ impl Dataset {
     pub fn load(&self, index: usize) -> Result<EvalFrame, DatasetError> {
         let name = self.names[index].clone();
         let path = |dir: &str, ext: &str| self.root.join(dir).join(format!("{name}.{ext}"));
-        let (left, right, calib_fb, truth, source) = match self.format {
+        let (left, right, calib_fb, truth, source, calib) = match self.format {
             Format::Sim | Format::KittiObject => {
                 let frame = KittiDataset::open(&self.root)?.load(&name)?;
                 let fb = frame.calib.focal_baseline() as f32;
@@ -256,7 +258,8 @@ impl Dataset {
                                 reason: "no disp_occ_0 ground truth".into(),
                             }
                         })?;
-                    (left, right, fb, Some(truth), Source::Sim(Box::new(frame)))
+                    let calib = Some(frame.calib.clone());
+                    (left, right, fb, Some(truth), Source::Sim(Box::new(frame)), calib)
                 } else {
                     let points = project_scan(&frame)?;
                     let band = graft_sim::sparsify::visible_rings(
@@ -266,7 +269,7 @@ impl Dataset {
                         frame.height(),
                     )
                     .map(|b| (*b.start(), *b.end()));
-                    (left, right, fb, None, Source::Scan(points, band))
+                    (left, right, fb, None, Source::Scan(points, band), Some(frame.calib.clone()))
                 }
             }
             Format::Kitti2015 => {
@@ -274,7 +277,7 @@ impl Dataset {
                 let right = read_rgb(&path("image_3", "png"))?;
                 let fb = self.kitti2015_focal_baseline(&name)?;
                 let gt = read_png16(&path("disp_occ_0", "png"))?;
-                (left, right, fb, Some(gt.into_vec()), Source::Truth)
+                (left, right, fb, Some(gt.into_vec()), Source::Truth, None)
             }
             Format::KittiDc => {
                 let left = read_rgb(&path("image_2", "png"))?;
@@ -286,7 +289,7 @@ impl Dataset {
                 let gt = read_png16(&path("groundtruth", "png"))?;
                 let truth = gt.as_slice().iter().map(|&z| if z > 0.0 { fb / z } else { 0.0 }).collect();
                 let raw = read_png16(&path("velodyne_raw", "png"))?;
-                (left, right, fb, Some(truth), Source::DepthMap(raw))
+                (left, right, fb, Some(truth), Source::DepthMap(raw), Some(calib))
             }
         };
         let (w, h) = left.dimensions();
@@ -301,6 +304,7 @@ impl Dataset {
             left,
             right,
             focal_baseline: calib_fb,
+            calib,
             truth,
             source,
             dataset_root: self.root.clone(),

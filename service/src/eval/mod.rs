@@ -315,7 +315,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
             if !iters.is_empty() {
                 let checkpoints: Vec<u32> =
                     cells.iter().filter(|c| mine(c)).filter_map(|c| c.iters).collect();
-                engine.load_frame_sparse(left, right, guide, fb)?;
+                engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref())?;
                 engine.refine_checkpoints(&checkpoints, |t, disparity| {
                     let scores = metrics::score(disparity, &sample.truth, fb);
                     if let Some(c) = cells.iter_mut().find(|c| mine(c) && c.iters == Some(t)) {
@@ -326,7 +326,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
             }
             for cell in cells.iter_mut().filter(|c| mine(c) && c.budget_ms.is_some()) {
                 let budget = Duration::from_secs_f64(cell.budget_ms.unwrap_or(0.0).max(0.0) / 1e3);
-                engine.load_frame_sparse(left, right, guide, fb)?;
+                engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref())?;
                 let refined = engine.refine(Instant::now() + budget)?;
                 cell.scores.add(&metrics::score(engine.disparity(), &sample.truth, fb));
                 cell.iterations += refined.iterations as u64;
