@@ -20,14 +20,19 @@ from graft_models import ipbasic  # noqa: E402
 MAX_DISP = 192.0  # valid ground truth: 0 < d < MAX_DISP (RAFT-Stereo's convention)
 
 
-def read_calib_focal_baseline(path: Path) -> float:
-    """f * b (px * m) from a KITTI object calib file: P2, P3 share f; b = (P2[0,3]-P3[0,3]) / f."""
+def read_calib_projections(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """P2, P3 (3x4, float64) from a KITTI object calib file."""
     rows = {}
     for line in Path(path).read_text().splitlines():
         if ":" in line:
             key, vals = line.split(":", 1)
             rows[key.strip()] = np.array([float(v) for v in vals.split()])
-    p2, p3 = rows["P2"].reshape(3, 4), rows["P3"].reshape(3, 4)
+    return rows["P2"].reshape(3, 4), rows["P3"].reshape(3, 4)
+
+
+def read_calib_focal_baseline(path: Path) -> float:
+    """f * b (px * m) from a KITTI object calib file: P2, P3 share f; b = (P2[0,3]-P3[0,3]) / f."""
+    p2, p3 = read_calib_projections(path)
     return float(p2[0, 3] - p3[0, 3])  # = f * b (the f cancels)
 
 
@@ -63,6 +68,10 @@ class SimDataset:
         if fid not in self._fb:
             self._fb[fid] = read_calib_focal_baseline(self.root / "calib" / f"{fid}.txt")
         return self._fb[fid]
+
+    def projections(self, fid: str) -> tuple[np.ndarray, np.ndarray]:
+        """P2, P3 (3x4) of the frame (early fusion's XYZ channels)."""
+        return read_calib_projections(self.root / "calib" / f"{fid}.txt")
 
     def left(self, fid: str) -> np.ndarray:
         return read_rgb(self.root / "image_2" / f"{fid}.png")

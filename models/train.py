@@ -108,7 +108,8 @@ class Sampler:
         self.ds, self.crop, self.rng, self.augment = ds, crop, rng, augment
         self.beams = [s for s in BEAM_SETTINGS if ds.has_setting(s)]
 
-    def sample(self) -> dict[str, np.ndarray]:
+    def draw_crop(self):
+        """A random frame and crop: (fid, left, right, gt, (y0, x0), slices)."""
         rng = self.rng
         fid = self.ds.ids[rng.integers(len(self.ds))]
         left, right, gt = self.ds.left(fid), self.ds.right(fid), self.ds.disparity(fid)
@@ -117,19 +118,27 @@ class Sampler:
         y0 = int(rng.integers(0, h - ch + 1))
         x0 = int(rng.integers(0, w - cw + 1))
         sl = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+        return fid, left, right, gt, (y0, x0), sl
+
+    def draw_sparse(self, fid: str, gt: np.ndarray, sl) -> np.ndarray:
+        """The crop's sparse disparity: 4/8/16 beams (p=BEAMS_P) or N uniform GT pixels."""
+        rng = self.rng
+        gt_c = gt[sl]
+        if self.beams and rng.uniform() < BEAMS_P:
+            return self.ds.sparse(fid, self.beams[rng.integers(len(self.beams))])[sl]
+        n_frame = math.exp(rng.uniform(math.log(N_POINTS_RANGE[0]), math.log(N_POINTS_RANGE[1])))
+        frac = (gt_c > 0).sum() / max(1, (gt > 0).sum())
+        n = int(rng.binomial(int(round(n_frame)), min(1.0, frac)))
+        return uniform_sparse(gt_c, n, rng)
+
+    def sample(self) -> dict[str, np.ndarray]:
+        rng = self.rng
+        fid, left, right, gt, _, sl = self.draw_crop()
         gt_c = gt[sl]
         u = rng.uniform()
         mode = "zero" if u < GUIDANCE_P["zero"] else (
             "naive" if u < GUIDANCE_P["zero"] + GUIDANCE_P["naive"] else "ipbasic")
-        sparse = None
-        if mode != "zero":
-            if self.beams and rng.uniform() < BEAMS_P:
-                sparse = self.ds.sparse(fid, self.beams[rng.integers(len(self.beams))])[sl]
-            else:
-                n_frame = math.exp(rng.uniform(math.log(N_POINTS_RANGE[0]), math.log(N_POINTS_RANGE[1])))
-                frac = (gt_c > 0).sum() / max(1, (gt > 0).sum())
-                n = int(rng.binomial(int(round(n_frame)), min(1.0, frac)))
-                sparse = uniform_sparse(gt_c, n, rng)
+        sparse = None if mode == "zero" else self.draw_sparse(fid, gt, sl)
         init = make_guidance(gt_c, mode, self.ds.focal_baseline(fid), sparse)
         l_c, r_c = left[sl], right[sl]
         if self.augment:
@@ -204,7 +213,9 @@ def train_step(model, optimizer, scheduler, batch, iters: int, amp: str, device,
     gt = batch["gt"]
     valid = (gt > 0) & (gt < MAX_DISP)
     with autocast_ctx(device, amp):
-        preds = model(batch["left"], batch["right"], batch["init"], iters=iters)
+        # left_xyz / right_xyz: early fusion only (train_fusion.py); absent = None
+        preds = model(batch["left"], batch["right"], batch["init"], iters=iters,
+                      left_xyz=batch.get("left_xyz"), right_xyz=batch.get("right_xyz"))
     loss, metrics = sequence_loss(preds, gt, valid)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()

@@ -441,9 +441,11 @@ def parity_check(
     init[:, :, : height // 4] = 0  # a region without guidance (0 = unknown)
     images = {"left": left, "right": right}
     if cfg.extra_channels:
+        # sparse points (metre-like values, distinct per point) at the same shift as the images
         xyz = torch.zeros(1, cfg.extra_channels, height, width)
-        xyz[:, :, ::7, ::5] = torch.randn(1, cfg.extra_channels, 1, 1) + 3
-        images.update(left_xyz=xyz, right_xyz=xyz)
+        xyz[:, :, ::7, ::5] = torch.randn(xyz[:, :, ::7, ::5].shape, generator=g) * 5 + 10
+        right_xyz = torch.roll(xyz, shifts=-(2 * cfg.feature_stride), dims=3)
+        images.update(left_xyz=xyz, right_xyz=right_xyz)
     with torch.no_grad():
         expected = model.eval()(
             left, right, init_disp=init, iters=iters,

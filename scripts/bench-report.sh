@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# Every latency figure of the README, in one run (about 10 minutes; run it on an otherwise
+# idle machine, and read the numbers as noisy):
+#   1. micro benches of each hot-path stage (divan);
+#   2. per-stage cost of one KITTI frame (real sample 000001, 300 points, 8 iterations,
+#      30 repeats) with the IP-Basic and the neural pre-fill;
+#   3. the end-to-end bench, 1,000 frames at 10 Hz, idle and with a competing busy process.
+# Writes out/report/*.txt and *.json.
+#   scripts/bench-report.sh [FRAMES (1000)]
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+cd "$root"
+frames=${1:-1000}
+out=out/report
+mkdir -p "$out"
+scripts/fetch-ort.sh
+cargo build --release --locked -q -p graft-service --bin graftd
+cargo bench --locked --no-run -q 2>/dev/null
+
+{ uname -m; grep -m1 "model name" /proc/cpuinfo; nproc; date -u; uptime; } >"$out/machine.txt"
+cargo bench --locked -q --bench micro 2>/dev/null | tee "$out/micro.txt"
+
+kitti=../shared/data/kitti-object-sample
+for guidance in ipbasic neural; do
+  target/release/graftd infer --left $kitti/image_2/000001.png --right $kitti/image_3/000001.png \
+    --velodyne $kitti/velodyne/000001.bin --calib $kitti/calib/000001.txt --points 300 \
+    --guidance $guidance --iters 8 --repeat 30 --out "$out/infer-$guidance.png" 2>/dev/null |
+    tee "$out/stages-$guidance.txt"
+done
+
+cargo bench --locked -q --bench end_to_end -- --frames "$frames" --json "$out/e2e-idle.json" | tee "$out/e2e-idle.txt"
+cargo bench --locked -q --bench end_to_end -- --frames "$frames" --load --json "$out/e2e-load.json" | tee "$out/e2e-load.txt"
