@@ -77,8 +77,40 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
     let refined = engine.refine(Instant::now() + Duration::from_secs(30)).unwrap();
     assert_eq!(refined.iterations, 3);
 
-    // IP-Basic guidance has no confidence to rank by: the LiDAR points alone.
+    // With IP-Basic initialisation the XYZ inputs are the same (the model was trained so)...
     engine.set_guidance(Guidance::IpBasic).unwrap();
+    let load = engine
+        .load_frame(
+            (&ll, frame.left.as_raw()),
+            (&rl, frame.right.as_raw()),
+            Some(&points),
+            Some(&frame.calib),
+        )
+        .unwrap();
+    assert!(load.prefill.is_some());
+    assert_eq!(load.fusion.map(|f| (f.lidar_points, f.top_k_points)), Some((kept, 50)));
+    // ... and without LiDAR guidance they stay empty.
+    engine.set_guidance(Guidance::None).unwrap();
+    let load = engine
+        .load_frame(
+            (&ll, frame.left.as_raw()),
+            (&rl, frame.right.as_raw()),
+            Some(&points),
+            Some(&frame.calib),
+        )
+        .unwrap();
+    assert_eq!(load.fusion, None);
+    assert_eq!(xyz_pixels(&mut engine, "left_xyz"), 0);
+
+    // Without a neural pre-fill an early-fusion model gets the LiDAR points alone.
+    let mut engine = Engine::new(EngineConfig {
+        model_dir: repo("models/golden-fusion"),
+        prefill_model: repo("models/no-such-prefill"),
+        intra_threads: 1,
+        warm_up_size: [0, 0],
+        ..Default::default()
+    })
+    .unwrap();
     let load = engine
         .load_frame(
             (&ll, frame.left.as_raw()),

@@ -214,7 +214,8 @@ struct FrameBuffers {
     /// Sparse depth given directly ([`Engine::load_frame_sparse`]), the pre-fill's input.
     sparse_depth: Vec<f32>,
     dense_depth: Vec<f32>,
-    /// The neural pre-fill's confidence at frame resolution (0 for other guidance).
+    /// The neural pre-fill's depth and confidence at frame resolution (when it ran).
+    neural_depth: Vec<f32>,
     confidence: Vec<f32>,
     /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity.
     prefill_disparity: Vec<f32>,
@@ -241,8 +242,15 @@ impl Engine {
         let network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
         let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
         let guidance = config.guidance().map_err(EngineError::Config)?;
+        // Neural guidance needs the pre-fill; an early-fusion model uses it for its top-K
+        // points when it is there (and the LiDAR points alone when not).
         let neural = match guidance {
             Guidance::Neural => Some(Self::load_neural(&config)?),
+            _ if network.spec().input.extra_channels > 0
+                && config.prefill_model.join("prefill.json").exists() =>
+            {
+                Some(Self::load_neural(&config)?)
+            }
             _ => None,
         };
         Ok(Self {
@@ -423,34 +431,12 @@ impl Engine {
         match guidance {
             Guidance::None => frame.prefill_disparity.fill(0.0),
             Guidance::Neural => {
-                let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
                 let neural = self.neural.as_mut().ok_or_else(|| {
                     EngineError::Config("neural guidance without a loaded neural pre-fill".into())
                 })?;
-                let left = self.network.image_input("left").ok_or_else(|| {
-                    NetworkError::Spec(model::ModelSpecError::Inconsistent(
-                        "encoder has no `left` input".into(),
-                    ))
-                })?;
-                let (image, sparse) = neural.inputs_mut();
-                image.copy_from_slice(left);
-                frame.padding.pad_plane_with_zeros(depth, sparse);
-                let (dense, confidence) = neural.run()?;
-                frame.padding.unpad_plane(dense, &mut frame.dense_depth);
-                frame.padding.unpad_plane(confidence, &mut frame.confidence);
-                // The measured points are better than any prediction of them: keep them, fully
-                // confident (the graph leaves that to the caller, see prefill.json). Predictions
-                // stay within what the stereo network can start from: no nearer than a
-                // disparity of NEURAL_MAX_DISPARITY px, no farther than the LiDAR range.
-                let (near, far) = (focal_baseline / NEURAL_MAX_DISPARITY, self.config.max_depth_m as f32);
-                for ((d, c), &z) in frame.dense_depth.iter_mut().zip(frame.confidence.iter_mut()).zip(depth) {
-                    if z > crate::prefill::VALID_DEPTH {
-                        (*d, *c) = (z, 1.0);
-                    } else {
-                        *d = d.clamp(near, far.max(near));
-                    }
-                }
-                depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
+                let max_depth = self.config.max_depth_m as f32;
+                run_neural(neural, &mut self.network, frame, from_scan, focal_baseline, max_depth)?;
+                depth_to_disparity(&frame.neural_depth, focal_baseline, &mut frame.prefill_disparity);
             }
             Guidance::Naive => {
                 if from_scan {
@@ -466,6 +452,15 @@ impl Engine {
         }
         load.guidance = Some(guidance);
         if self.network.spec().input.extra_channels > 0 {
+            // The XYZ inputs take the neural pre-fill's top-K whatever the initial disparity
+            // is (as the model was trained): run it if the guidance did not.
+            if let (Some(neural), false) =
+                (self.neural.as_mut(), matches!(guidance, Guidance::Neural | Guidance::None))
+            {
+                let frame = self.frame.as_mut().expect("sized by load_images");
+                let max_depth = self.config.max_depth_m as f32;
+                run_neural(neural, &mut self.network, frame, from_scan, focal_baseline, max_depth)?;
+            }
             load.fusion = self.write_xyz(guidance, from_scan, rig_known)?;
         }
         let frame = self.frame.as_mut().expect("sized by load_images");
@@ -484,8 +479,9 @@ impl Engine {
         Ok(())
     }
 
-    /// Early fusion: the XYZ inputs of both images from the frame's LiDAR points and, with the
-    /// neural pre-fill, its `top_k` most confident other pixels (zeros without a rig or points).
+    /// Early fusion: the XYZ inputs of both images from the frame's LiDAR points and, with a
+    /// neural pre-fill loaded, its `top_k` most confident other pixels (zeros without a rig,
+    /// without points, or with `none` guidance, as in training).
     fn write_xyz(
         &mut self,
         guidance: Guidance,
@@ -499,8 +495,8 @@ impl Engine {
                 let sparse = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
                 xyz.clear();
                 xyz.add_sparse_depth(sparse)?;
-                if guidance == Guidance::Neural {
-                    xyz.add_top_k(&frame.dense_depth, &frame.confidence, sparse, self.config.top_k)?;
+                if self.neural.is_some() {
+                    xyz.add_top_k(&frame.neural_depth, &frame.confidence, sparse, self.config.top_k)?;
                 }
                 Some(xyz.stats())
             }
@@ -690,6 +686,7 @@ impl Engine {
             scan: SparseScan::new(width, height, 4096),
             sparse_depth: vec![0.0; n],
             dense_depth: vec![0.0; n],
+            neural_depth: vec![0.0; n],
             confidence: vec![0.0; n],
             prefill_disparity: vec![0.0; n],
             padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],
@@ -734,4 +731,39 @@ impl Engine {
         );
         Ok(())
     }
+}
+
+/// Runs the neural pre-fill on the loaded frame: the left image (already in the encoder's
+/// input) and the sparse depth in, `neural_depth` and `confidence` out at frame resolution.
+/// The measured points are better than any prediction of them: they are kept, fully confident
+/// (the graph leaves that to the caller, see prefill.json). Predictions stay within what the
+/// stereo network can start from: no nearer than a disparity of NEURAL_MAX_DISPARITY px, no
+/// farther than the LiDAR range.
+fn run_neural(
+    neural: &mut NeuralPrefill,
+    network: &mut Network,
+    frame: &mut FrameBuffers,
+    from_scan: bool,
+    focal_baseline: f32,
+    max_depth: f32,
+) -> Result<(), EngineError> {
+    let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+    let left = network.image_input("left").ok_or_else(|| {
+        NetworkError::Spec(model::ModelSpecError::Inconsistent("encoder has no `left` input".into()))
+    })?;
+    let (image, sparse) = neural.inputs_mut();
+    image.copy_from_slice(left);
+    frame.padding.pad_plane_with_zeros(depth, sparse);
+    let (dense, confidence) = neural.run()?;
+    frame.padding.unpad_plane(dense, &mut frame.neural_depth);
+    frame.padding.unpad_plane(confidence, &mut frame.confidence);
+    let near = focal_baseline / NEURAL_MAX_DISPARITY;
+    for ((d, c), &z) in frame.neural_depth.iter_mut().zip(frame.confidence.iter_mut()).zip(depth) {
+        if z > crate::prefill::VALID_DEPTH {
+            (*d, *c) = (z, 1.0);
+        } else {
+            *d = d.clamp(near, max_depth.max(near));
+        }
+    }
+    Ok(())
 }
