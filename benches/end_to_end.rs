@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! cargo bench --bench end_to_end -- [--frames N] [--budget-ms B] [--load] [--check] [--json FILE]
-//!                                   [--model DIR] [--points N] [--rate-hz R]
+//!                                   [--model DIR] [--points N] [--rate-hz R] [--guidance G]
 //! ```
 //! Prints p50/p90/p99/p99.9/max latency, deadline-miss rate, iterations, per-stage medians,
 //! graftd's CPU time per frame, peak RSS and drops. `--load` runs a competing busy process on
@@ -44,6 +44,9 @@ struct Args {
     rate_hz: f64,
     #[arg(long, default_value_t = 8)]
     scenes: usize,
+    /// graftd's `engine.guidance` (none, naive, ipbasic, neural).
+    #[arg(long, default_value = "ipbasic")]
+    guidance: String,
 }
 
 /// graftd's user + system CPU seconds and peak RSS (KiB) from /proc.
@@ -77,6 +80,8 @@ fn main() -> Result<()> {
         &args.budget_ms.to_string(),
         "--model",
         &model.display().to_string(),
+        "--guidance",
+        &args.guidance,
     ]
     .iter()
     .map(|s| s.to_string())

@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# Every latency figure of the README, in one run (about 10 minutes; run it on an otherwise
+# Every latency figure of the README, in one run (about 12 minutes; run it on an otherwise
 # idle machine, and read the numbers as noisy):
 #   1. micro benches of each hot-path stage (divan);
 #   2. per-stage cost of one KITTI frame (real sample 000001, 300 points, 8 iterations,
 #      30 repeats) with the IP-Basic and the neural pre-fill;
-#   3. the end-to-end bench, 1,000 frames at 10 Hz, idle and with a competing busy process.
+#   3. the end-to-end bench, 1,000 frames at 10 Hz, idle and with a competing busy process,
+#      and the full model (early + late fusion) idle.
 # Writes out/report/*.txt and *.json.
 #   scripts/bench-report.sh [FRAMES (1000)]
 set -euo pipefail
@@ -21,12 +22,19 @@ cargo bench --locked --no-run -q 2>/dev/null
 cargo bench --locked -q --bench micro 2>/dev/null | tee "$out/micro.txt"
 
 kitti=../shared/data/kitti-object-sample
-for guidance in ipbasic neural; do
+stages() { # NAME MODEL GUIDANCE
   target/release/graftd infer --left $kitti/image_2/000001.png --right $kitti/image_3/000001.png \
     --velodyne $kitti/velodyne/000001.bin --calib $kitti/calib/000001.txt --points 300 \
-    --guidance $guidance --iters 8 --repeat 30 --out "$out/infer-$guidance.png" 2>/dev/null |
-    tee "$out/stages-$guidance.txt"
-done
+    --model "$2" --guidance "$3" --iters 8 --repeat 30 --out "$out/infer-$1.png" 2>/dev/null |
+    tee "$out/stages-$1.txt"
+}
+stages late-ipbasic models/default ipbasic
+[[ -f models/prefill/prefill.json ]] && stages late-neural models/default neural
+[[ -f models/full/model.json ]] && stages full models/full neural
 
 cargo bench --locked -q --bench end_to_end -- --frames "$frames" --json "$out/e2e-idle.json" | tee "$out/e2e-idle.txt"
 cargo bench --locked -q --bench end_to_end -- --frames "$frames" --load --json "$out/e2e-load.json" | tee "$out/e2e-load.txt"
+if [[ -f models/full/model.json ]]; then
+  cargo bench --locked -q --bench end_to_end -- --frames "$frames" --model models/full --guidance neural \
+    --json "$out/e2e-full-idle.json" | tee "$out/e2e-full-idle.txt"
+fi

@@ -34,6 +34,9 @@ enum Command {
         /// Override `deadline.budget_ms`.
         #[arg(long)]
         budget_ms: Option<f64>,
+        /// Override `engine.guidance` (none, naive, ipbasic, neural).
+        #[arg(long)]
+        guidance: Option<String>,
         /// Exit after publishing this many results.
         #[arg(long)]
         max_frames: Option<u64>,
@@ -69,7 +72,7 @@ fn main() -> Result<()> {
         .init();
     match Cli::parse().command {
         Command::CheckRuntime { model, threads } => check_runtime(model, threads),
-        Command::Run { config, prefix, shm_prefix, model, budget_ms, max_frames } => {
+        Command::Run { config, prefix, shm_prefix, model, budget_ms, guidance, max_frames } => {
             let mut config = load_config(config)?;
             if let Some(prefix) = prefix {
                 config.service.prefix = prefix;
@@ -82,6 +85,9 @@ fn main() -> Result<()> {
             }
             if let Some(budget) = budget_ms {
                 config.deadline.budget_ms = budget;
+            }
+            if let Some(guidance) = guidance {
+                config.engine.guidance = guidance;
             }
             let daemon = Daemon::new(config).context("graftd cannot start")?.with_max_frames(max_frames);
             let exit = daemon.run()?;
