@@ -25,12 +25,17 @@ pub struct StopPolicy {
     /// Time kept free after the last step for upsampling and publishing, on top of its
     /// running estimate, in milliseconds.
     pub reserve_ms: f32,
+    /// A skipped stage is not measured, so a cost estimate inflated by a load spike would
+    /// keep it skipped forever: each frame that skips a stage moves its estimate this
+    /// fraction of the way back to the idle cost measured at warm-up, until the stage fits
+    /// again and is re-measured (0 = never).
+    pub relax_rate: f32,
 }
 
 impl Default for StopPolicy {
     fn default() -> Self {
         // The shipped default model refines up to ~8 iterations and drifts beyond (model card).
-        Self { max_iters: 8, converge_threshold: 0.0, margin_sigmas: 3.0, reserve_ms: 1.0 }
+        Self { max_iters: 8, converge_threshold: 0.0, margin_sigmas: 3.0, reserve_ms: 1.0, relax_rate: 0.05 }
     }
 }
 
@@ -95,6 +100,14 @@ impl CostEstimate {
 
     pub fn samples(&self) -> u64 {
         self.samples
+    }
+
+    /// Moves mean and variance the fraction `rate` of the way to `baseline`'s (for a stage
+    /// that was skipped, see [`StopPolicy::relax_rate`]).
+    pub fn relax_towards(&mut self, baseline: &CostEstimate, rate: f32) {
+        let rate = f64::from(rate.clamp(0.0, 1.0));
+        self.mean_s += rate * (baseline.mean_s - self.mean_s);
+        self.var_s2 += rate * (baseline.var_s2 - self.var_s2);
     }
 }
 
@@ -187,6 +200,29 @@ mod tests {
 
     fn sleeper(ms: u64) -> Sleeper {
         Sleeper { cost: Duration::from_millis(ms), update: 1.0, calls: 0 }
+    }
+
+    #[test]
+    fn a_skipped_stage_relaxes_back_to_its_idle_cost() {
+        let mut idle = CostEstimate::with_prior(Duration::ZERO);
+        for _ in 0..5 {
+            idle.observe(Duration::from_millis(30));
+        }
+        let mut loaded = idle;
+        loaded.observe(Duration::from_millis(300)); // one spike
+        let spiked = loaded.upper(3.0);
+        assert!(spiked > Duration::from_millis(150));
+        let frames_to_fit = (1..200)
+            .find(|_| {
+                loaded.relax_towards(&idle, 0.05);
+                loaded.upper(3.0) < Duration::from_millis(60)
+            })
+            .expect("relaxes");
+        assert!((10..100).contains(&frames_to_fit), "{frames_to_fit} frames");
+        loaded.relax_towards(&idle, 0.0);
+        let before = loaded;
+        loaded.relax_towards(&idle, 0.0);
+        assert_eq!(loaded, before, "rate 0 never relaxes");
     }
 
     #[test]

@@ -204,6 +204,8 @@ pub struct Engine {
     encoder_cost: CostEstimate,
     step_cost: CostEstimate,
     finish_cost: CostEstimate,
+    /// The costs measured at warm-up (idle), which skipped stages relax back to.
+    idle_costs: Option<[CostEstimate; 3]>,
 }
 
 /// Buffers at one frame size.
@@ -263,6 +265,7 @@ impl Engine {
             encoder_cost: CostEstimate::with_prior(ms(config.encoder_prior_ms)),
             step_cost: CostEstimate::with_prior(ms(config.step_prior_ms)),
             finish_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
+            idle_costs: None,
             network,
             frame: None,
             calibration: None,
@@ -542,8 +545,13 @@ impl Engine {
         let start = Instant::now();
         let encoder_fits =
             start + self.encoder_cost.upper(margin) + self.finish_cost.upper(margin) <= deadline;
+        let relax = self.config.policy.relax_rate;
         if !encoder_fits {
             frame.output.copy_from_slice(&frame.prefill_disparity);
+            if let Some([encoder, _, finish]) = &self.idle_costs {
+                self.encoder_cost.relax_towards(encoder, relax);
+                self.finish_cost.relax_towards(finish, relax);
+            }
             return Ok(report);
         }
         self.network.encode()?;
@@ -561,6 +569,10 @@ impl Engine {
         report.iterations_time = run.steps_time;
         if run.iterations == 0 {
             frame.output.copy_from_slice(&frame.prefill_disparity);
+            if let Some([_, step, finish]) = &self.idle_costs {
+                self.step_cost.relax_towards(step, relax);
+                self.finish_cost.relax_towards(finish, relax);
+            }
             return Ok(report);
         }
         let t = Instant::now();
@@ -723,6 +735,7 @@ impl Engine {
             self.finish_cost.observe(t.elapsed());
         }
         self.network.disparity_mut().fill(0.0);
+        self.idle_costs = Some([self.encoder_cost, self.step_cost, self.finish_cost]);
         tracing::debug!(
             encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
             step_ms = self.step_cost.mean().as_secs_f64() * 1e3,
