@@ -42,3 +42,41 @@ fn infer_writes_a_kitti_disparity_png_for_a_real_frame() {
     std::fs::remove_file(&out).unwrap();
     std::fs::remove_file(color).unwrap();
 }
+
+#[test]
+fn infer_runs_on_a_sim_frame_with_the_neural_prefill() {
+    // A graft-sim frame written in the KITTI layout, read back by the CLI like a real one.
+    let dir = std::env::temp_dir().join(format!("graft-infer-sim-{}", std::process::id()));
+    let config = graft_sim::SceneConfig::default().with_size(320, 96).with_seed(4);
+    let frame = graft_sim::Simulator::new(config).unwrap().render(0);
+    graft_sim::KittiWriter::create(&dir).unwrap().write(&frame).unwrap();
+    let path = |sub: &str, ext: &str| dir.join(sub).join(format!("{}.{ext}", frame.name));
+    let out = dir.join("disp.png");
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
+    let output = Command::new(env!("CARGO_BIN_EXE_graftd"))
+        .arg("infer")
+        .arg("--left")
+        .arg(path("image_2", "png"))
+        .arg("--right")
+        .arg(path("image_3", "png"))
+        .arg("--velodyne")
+        .arg(path("velodyne", "bin"))
+        .arg("--calib")
+        .arg(path("calib", "txt"))
+        .args(["--points", "300", "--iters", "3", "--threads", "1", "--guidance", "neural"])
+        .arg("--model")
+        .arg(models.join("golden"))
+        .arg("--prefill-model")
+        .arg(models.join("golden-prefill"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    assert!(stdout.contains("300 used"), "{stdout}");
+    assert!(stdout.contains("320x96: guidance \"neural\", 3 iterations"), "{stdout}");
+    let png = image::open(&out).unwrap();
+    assert_eq!((png.width(), png.height()), (320, 96));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
