@@ -37,6 +37,7 @@ import torch.nn.functional as F
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse  # noqa: E402
+from graft_models import training  # noqa: E402
 from graft_models.config import PRESETS, GraftConfig, preset  # noqa: E402
 from graft_models.geometry import InputPadder  # noqa: E402
 from graft_models.model import CHECKPOINT_FORMAT, GraftStereo, save_checkpoint  # noqa: E402
@@ -303,7 +304,9 @@ def main() -> int:
                         np_rng=json.dumps(rng.bit_generator.state), args=json.dumps(vars(args), default=str))
         os.replace(tmp, path)
 
-    def checkpoint(final: bool = False) -> None:
+    def checkpoint(at_step: int, at_elapsed: float, final: bool = False) -> None:
+        nonlocal step, elapsed
+        step, elapsed = at_step, at_elapsed
         save(last)
         # weights only (small): what export.py reads
         save_checkpoint(model, str(args.out / "weights.pth"), step=step, elapsed_s=elapsed)
@@ -314,35 +317,13 @@ def main() -> int:
             print(f"[val] step {step}: " + " ".join(f"{k} {x:.3f}" for k, x in v.items()), flush=True)
 
     model.train()
-    t_start = time.time()
-    t_ckpt = time.time()
-    window: list[dict] = []
-    while step < args.steps:
-        t0 = time.time()
-        batch = sampler.batch(args.batch, device)
-        t_data = time.time() - t0
-        m = train_step(model, optimizer, scheduler, batch, args.iters, args.amp, device)
-        step += 1
-        dt = time.time() - t0
-        elapsed += dt
-        m.update(data_s=t_data, step_s=dt)
-        window.append(m)
-        if step % args.log_every == 0 or step == 1:
-            avg = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
-            rec = {"step": step, "elapsed_s": round(elapsed, 1), "lr": scheduler.get_last_lr()[0], **avg}
-            log.write(json.dumps(rec) + "\n"); log.flush()
-            print(f"step {step} loss {avg['loss']:.3f} epe {avg['epe']:.3f} bad1 {avg['bad1']:.1f} "
-                  f"lr {rec['lr']:.2e} {avg['step_s']:.2f}s/step (data {avg['data_s']:.2f}s) "
-                  f"{elapsed / 60:.1f} min", flush=True)
-            window = []
-        if time.time() - t_ckpt > args.ckpt_minutes * 60:
-            checkpoint()
-            t_ckpt = time.time()
-        if args.stop_after_minutes and time.time() - t_start > args.stop_after_minutes * 60:
-            print("stopping on --stop-after-minutes", flush=True)
-            break
-    checkpoint(final=step >= args.steps)
-    print(f"done: step {step}, {elapsed / 60:.1f} min of training", flush=True)
+    training.run(step=step, elapsed=elapsed, steps=args.steps,
+                 next_batch=lambda: sampler.batch(args.batch, device),
+                 train_step=lambda batch: train_step(model, optimizer, scheduler, batch, args.iters, args.amp, device),
+                 lr=lambda: scheduler.get_last_lr()[0],
+                 describe=lambda avg: f"loss {avg['loss']:.3f} epe {avg['epe']:.3f} bad1 {avg['bad1']:.1f}",
+                 checkpoint=checkpoint, log=log, log_every=args.log_every,
+                 ckpt_minutes=args.ckpt_minutes, stop_after_minutes=args.stop_after_minutes)
     return 0
 
 

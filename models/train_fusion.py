@@ -40,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import train  # noqa: E402
 from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse  # noqa: E402
+from graft_models import training  # noqa: E402
 from graft_models import ipbasic  # noqa: E402
 from graft_models import prefill_net  # noqa: E402
 from graft_models.fusion import fused_inputs, widen_input  # noqa: E402
@@ -233,7 +234,9 @@ def main() -> int:
             print(f"[val] step {step} ({time.time() - t0:.0f}s): "
                   + " ".join(f"{k} {x:.3f}" for k, x in v.items()), flush=True)
 
-    def checkpoint(final: bool = False) -> None:
+    def checkpoint(at_step: int, at_elapsed: float, final: bool = False) -> None:
+        nonlocal step, elapsed
+        step, elapsed = at_step, at_elapsed
         save(last)
         save_checkpoint(model, str(args.out / "weights.pth"), step=step, elapsed_s=elapsed)  # export.py reads it
         run_val(final)
@@ -241,34 +244,13 @@ def main() -> int:
     if step == 0 and not args.no_initial_val:
         run_val()  # = the late-fusion model (XYZ weights are zero)
     model.train()
-    t_start = t_ckpt = time.time()
-    window: list[dict] = []
-    while step < args.steps:
-        t0 = time.time()
-        batch = sampler.batch(args.batch, device)
-        t_data = time.time() - t0
-        m = train.train_step(model, optimizer, scheduler, batch, args.iters, args.amp, device)
-        step += 1
-        dt = time.time() - t0
-        elapsed += dt
-        m.update(data_s=t_data, step_s=dt)
-        window.append(m)
-        if step % args.log_every == 0 or step == 1:
-            avg = {k: float(np.mean([w[k] for w in window])) for k in window[0]}
-            rec = {"step": step, "elapsed_s": round(elapsed, 1), "lr": scheduler.get_last_lr()[0], **avg}
-            log.write(json.dumps(rec) + "\n"); log.flush()
-            print(f"step {step} loss {avg['loss']:.3f} epe {avg['epe']:.3f} bad1 {avg['bad1']:.1f} "
-                  f"lr {rec['lr']:.2e} {avg['step_s']:.2f}s/step (data {avg['data_s']:.2f}s) "
-                  f"{elapsed / 60:.1f} min", flush=True)
-            window = []
-        if time.time() - t_ckpt > args.ckpt_minutes * 60:
-            checkpoint()
-            t_ckpt = time.time()
-        if args.stop_after_minutes and time.time() - t_start > args.stop_after_minutes * 60:
-            print("stopping on --stop-after-minutes", flush=True)
-            break
-    checkpoint(final=step >= args.steps)
-    print(f"done: step {step}, {elapsed / 60:.1f} min of training", flush=True)
+    training.run(step=step, elapsed=elapsed, steps=args.steps,
+                 next_batch=lambda: sampler.batch(args.batch, device),
+                 train_step=lambda batch: train.train_step(model, optimizer, scheduler, batch, args.iters, args.amp, device),
+                 lr=lambda: scheduler.get_last_lr()[0],
+                 describe=lambda avg: f"loss {avg['loss']:.3f} epe {avg['epe']:.3f} bad1 {avg['bad1']:.1f}",
+                 checkpoint=checkpoint, log=log, log_every=args.log_every,
+                 ckpt_minutes=args.ckpt_minutes, stop_after_minutes=args.stop_after_minutes)
     return 0
 
 
