@@ -25,9 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse  # noqa: E402
 from graft_models import training  # noqa: E402
+from graft_models.training import build_optim  # noqa: E402
 from graft_models.config import PRESETS, GraftConfig, preset  # noqa: E402
 from graft_models.geometry import InputPadder  # noqa: E402
 from graft_models.model import CHECKPOINT_FORMAT, GraftStereo, save_checkpoint  # noqa: E402
@@ -228,14 +227,6 @@ def train_step(model, optimizer, scheduler, batch, iters: int, amp: str, device,
     return metrics
 
 
-def build_optim(model, lr: float, wd: float, steps: int, pct_start: float):
-    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=wd, eps=1e-8)
-    scheduler = torch.optim.lr_scheduler.OneCycleLR(
-        optimizer, lr, total_steps=steps + 100, pct_start=pct_start,
-        cycle_momentum=False, anneal_strategy="linear")
-    return optimizer, scheduler
-
-
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, required=True, help="graft-sim training folder")
@@ -283,12 +274,7 @@ def main() -> int:
     if args.resume and last.exists():
         data = torch.load(last, map_location=device, weights_only=True)
         model.load_state_dict(data["model"])
-        optimizer.load_state_dict(data["optimizer"])
-        scheduler.load_state_dict(data["scheduler"])
-        step, elapsed = int(data["step"]), float(data["elapsed_s"])
-        torch.set_rng_state(data["torch_rng"])
-        rng.bit_generator.state = json.loads(data["np_rng"])
-        print(f"resumed at step {step} ({elapsed / 60:.1f} min trained)", flush=True)
+        step, elapsed = training.restore_state(data, optimizer, scheduler, rng)
     n_params = sum(p.numel() for p in model.parameters())
     print(f"{args.config}: {n_params} parameters, device {device}, amp {args.amp}, "
           f"crop {args.crop}, batch {args.batch}, iters {args.iters}, steps {args.steps}", flush=True)
@@ -298,11 +284,7 @@ def main() -> int:
     log = open(args.out / "log.jsonl", "a")
 
     def save(path: Path) -> None:
-        tmp = path.with_suffix(".tmp")
-        save_checkpoint(model, str(tmp), optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
-                        step=step, elapsed_s=elapsed, torch_rng=torch.get_rng_state(),
-                        np_rng=json.dumps(rng.bit_generator.state), args=json.dumps(vars(args), default=str))
-        os.replace(tmp, path)
+        training.save_state(save_checkpoint, model, path, optimizer, scheduler, step, elapsed, rng, args)
 
     def checkpoint(at_step: int, at_elapsed: float, final: bool = False) -> None:
         nonlocal step, elapsed

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -201,16 +200,11 @@ def main() -> int:
             raise SystemExit(f"{args.init} already has extra channels")
         model = widen_input(late, EXTRA_CHANNELS).to(device)
         print(f"widened {args.init} to RGB+XYZ (new input channels zero)", flush=True)
-    optimizer, scheduler = train.build_optim(model, args.lr, args.wd, args.steps, args.pct_start)
+    optimizer, scheduler = training.build_optim(model, args.lr, args.wd, args.steps, args.pct_start)
     step, elapsed = 0, 0.0
     if resuming:
         data = torch.load(last, map_location=device, weights_only=True)
-        optimizer.load_state_dict(data["optimizer"])
-        scheduler.load_state_dict(data["scheduler"])
-        step, elapsed = int(data["step"]), float(data["elapsed_s"])
-        torch.set_rng_state(data["torch_rng"])
-        rng.bit_generator.state = json.loads(data["np_rng"])
-        print(f"resumed at step {step} ({elapsed / 60:.1f} min trained)", flush=True)
+        step, elapsed = training.restore_state(data, optimizer, scheduler, rng)
     print(f"full model: {sum(q.numel() for q in model.parameters())} parameters, device {device}, "
           f"crop {args.crop}, batch {args.batch}, iters {args.iters}, steps {args.steps}, lr {args.lr}", flush=True)
 
@@ -219,11 +213,7 @@ def main() -> int:
     log = open(args.out / "log.jsonl", "a")
 
     def save(path: Path) -> None:
-        tmp = path.with_suffix(".tmp")
-        save_checkpoint(model, str(tmp), optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
-                        step=step, elapsed_s=elapsed, torch_rng=torch.get_rng_state(),
-                        np_rng=json.dumps(rng.bit_generator.state), args=json.dumps(vars(args), default=str))
-        os.replace(tmp, path)
+        training.save_state(save_checkpoint, model, path, optimizer, scheduler, step, elapsed, rng, args)
 
     def run_val(final: bool = False) -> None:
         if val_items:

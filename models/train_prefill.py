@@ -28,9 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from graft_data import SimDataset, read_disp_png, uniform_sparse  # noqa: E402
 from graft_models import training  # noqa: E402
+from graft_models.training import build_optim  # noqa: E402
 from graft_models import ipbasic  # noqa: E402
 from graft_models.prefill_net import (  # noqa: E402
     PAD_MULTIPLE, VALID_THRESHOLD, PrefillConfig, PrefillNet, keep_points, param_count, prefill_loss,
@@ -168,13 +167,6 @@ def validate(model: PrefillNet, items: list[dict], device) -> dict:
 
 
 # ---------------------------------------------------------------------------------------
-def build_optim(model, lr: float, wd: float, steps: int, pct_start: float):
-    optimizer = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=wd)
-    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimizer, lr, total_steps=steps + 100, pct_start=pct_start,
-                                                    cycle_momentum=False, anneal_strategy="linear")
-    return optimizer, scheduler
-
-
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, required=True, help="graft-sim training folder (needs depth/)")
@@ -217,12 +209,7 @@ def main() -> int:
     if args.resume and last.exists():
         data = torch.load(last, map_location=device, weights_only=True)
         model.load_state_dict(data["model"])
-        optimizer.load_state_dict(data["optimizer"])
-        scheduler.load_state_dict(data["scheduler"])
-        step, elapsed = int(data["step"]), float(data["elapsed_s"])
-        torch.set_rng_state(data["torch_rng"])
-        rng.bit_generator.state = json.loads(data["np_rng"])
-        print(f"resumed at step {step} ({elapsed / 60:.1f} min trained)", flush=True)
+        step, elapsed = training.restore_state(data, optimizer, scheduler, rng)
     print(f"PrefillNet {cfg.to_dict()}: {param_count(model)} parameters, device {device}, crop {args.crop}, "
           f"batch {args.batch}, steps {args.steps}", flush=True)
 
@@ -233,11 +220,7 @@ def main() -> int:
     def checkpoint(at_step: int, at_elapsed: float, final: bool = False) -> None:
         nonlocal step, elapsed
         step, elapsed = at_step, at_elapsed
-        tmp = last.with_suffix(".tmp")
-        save_checkpoint(model, str(tmp), optimizer=optimizer.state_dict(), scheduler=scheduler.state_dict(),
-                        step=step, elapsed_s=elapsed, torch_rng=torch.get_rng_state(),
-                        np_rng=json.dumps(rng.bit_generator.state), args=json.dumps(vars(args), default=str))
-        os.replace(tmp, last)
+        training.save_state(save_checkpoint, model, last, optimizer, scheduler, step, elapsed, rng, args)
         save_checkpoint(model, str(args.out / "weights.pth"), step=step, elapsed_s=elapsed)  # export_prefill reads it
         if val_items:
             v = validate(model, val_items, device)
