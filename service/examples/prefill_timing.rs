@@ -1,12 +1,12 @@
 //! Times projection and every pre-fill variant at KITTI size on one thread.
 //!
 //! ```text
-//! cargo run --release -p graft-service --example prefill_timing [-- RUNS [POINTS]]
+//! cargo run --release -p graft-service --example prefill_timing [-- RUNS [POINTS [METHOD]]]
 //! ```
 //!
 //! Uses KITTI object frame 000001 (1242x375) when the sample is present (see `common`),
 //! else a synthetic scene of the same size. Each variant runs RUNS times (default 200) after
-//! a warm-up; reported: median and 10th/90th percentiles. Pin it to one core with
+//! a warm-up (METHOD: only that variant); reported: median and 10th/90th percentiles. Pin it to one core with
 //! `taskset -c 1` for steadier numbers on a shared machine.
 
 mod common;
@@ -37,6 +37,7 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let runs: usize = args.next().map_or(200, |a| a.parse().expect("RUNS"));
     let points: usize = args.next().map_or(300, |a| a.parse().expect("POINTS"));
+    let only: Option<String> = args.next();
     let mut rng = Rng::new(1);
 
     let (sparse, width, height, source) = match common::load_kitti("000001") {
@@ -76,7 +77,7 @@ fn main() {
     let mut depth = vec![0.0f32; width * height];
     let mut disparity = vec![0.0f32; width * height];
     let fb = StereoCalibration::kitti_default().focal_baseline() as f32;
-    for method in PrefillMethod::ALL {
+    for method in PrefillMethod::ALL.into_iter().filter(|m| only.as_deref().is_none_or(|o| o == m.name())) {
         let config = PrefillConfig { method, ..Default::default() };
         let (med, p10, p90) = time_ms(runs, || {
             prefiller.prefill(&config, &sparse, &mut depth).expect("prefill");

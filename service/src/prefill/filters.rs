@@ -12,10 +12,13 @@
 //! and take shortcuts that give the same result:
 //!
 //! - a group whose whole 5 x 12 neighbourhood is one value keeps that value;
-//! - median: a value filling 13 of a window's 25 places is its median (tried: the centre's
-//!   value and 0), so only windows of three or more values go through the sorting network;
+//! - median: a value filling 13 of a window's 25 places is its median. A neighbourhood of
+//!   zeros and one value `c` (the edge of an isolated blob) only needs its zeros counted,
+//!   from per-column counts; in others the centre's value and 0 are tried, so only windows
+//!   of three or more values go through the sorting network;
 //! - bilateral: a pixel whose taps all either equal it or are so far from it that their
-//!   weight underflows to 0 keeps its value.
+//!   weight underflows to 0 keeps its value; a neighbourhood of zeros and one value `c` is
+//!   decided at once from `c`.
 //!
 //! The bilateral shortcuts return the value itself where OpenCV's weighted mean of equal
 //! values may differ from it in the last bit.
@@ -135,14 +138,28 @@ pub(crate) fn reflect101(i: isize, n: usize) -> usize {
 }
 
 /// The image with a border of 2 on every side, its rows long enough for whole groups of
-/// [`LANES`] pixels, and per padded row and group the value of the group's 12-wide
-/// neighbourhood when that is constant (NaN when not, which equals nothing).
+/// [`LANES`] pixels, and per padded row and group a summary of the group's 12-wide
+/// neighbourhood: its value when that is constant (NaN when not, which equals nothing), and
+/// the smallest and largest of its non-zero values (+∞ / −∞ when it has none).
 #[derive(Debug, Default)]
 struct Padded {
     data: Vec<f32>,
     stride: usize,
     groups: usize,
     flat: Vec<f32>,
+    nonzero_lo: Vec<f32>,
+    nonzero_hi: Vec<f32>,
+}
+
+/// How a group's 5 x 12 neighbourhood looks, from [`Padded::summary`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Neighbourhood {
+    /// One value everywhere.
+    Constant(f32),
+    /// Zeros and one other value, `c`.
+    ZeroAnd(f32),
+    /// Anything else.
+    Mixed,
 }
 
 impl Padded {
@@ -151,14 +168,15 @@ impl Padded {
         self.groups = width.div_ceil(LANES);
         self.stride = self.groups * LANES + 4;
         self.data.resize(self.stride * (height + 4), 0.0);
-        self.flat.resize(self.groups * (height + 4), f32::NAN);
+        for summary in [&mut self.flat, &mut self.nonzero_lo, &mut self.nonzero_hi] {
+            summary.resize(self.groups * (height + 4), f32::NAN);
+        }
         let index = |i: isize, n: usize| match border {
             Border::Replicate => i.clamp(0, n as isize - 1) as usize,
             Border::Reflect101 => reflect101(i, n),
         };
-        for (py, (p, flat)) in
-            self.data.chunks_exact_mut(self.stride).zip(self.flat.chunks_exact_mut(self.groups)).enumerate()
-        {
+        let groups = self.groups;
+        for (py, p) in self.data.chunks_exact_mut(self.stride).enumerate() {
             let sy = index(py as isize - 2, height);
             let s = &src[sy * width..(sy + 1) * width];
             p[2..2 + width].copy_from_slice(s);
@@ -169,29 +187,89 @@ impl Padded {
             for (i, v) in p[2 + width..].iter_mut().enumerate() {
                 *v = s[index((width + i.min(1)) as isize, width)];
             }
-            for (g, f) in flat.iter_mut().enumerate() {
-                let seg = &p[g * LANES..g * LANES + LANES + 4];
-                let value = seg[0];
-                let mut equal = true;
-                for &v in seg {
-                    equal &= v == value;
+            let summaries = py * groups..(py + 1) * groups;
+            for (g, ((f, lo), hi)) in self.flat[summaries.clone()]
+                .iter_mut()
+                .zip(&mut self.nonzero_lo[summaries.clone()])
+                .zip(&mut self.nonzero_hi[summaries])
+                .enumerate()
+            {
+                let seg: &[f32; LANES + 4] = p[g * LANES..g * LANES + LANES + 4].try_into().unwrap();
+                if seg.iter().fold(0, |bits, v| bits | v.to_bits()) == 0 {
+                    // All +0.0, the common case: empty space.
+                    (*f, *lo, *hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
+                    continue;
                 }
-                *f = if equal { value } else { f32::NAN };
+                let (min, max) = (tree_reduce(seg, min_select), tree_reduce(seg, max_select));
+                let nonzero_or = |fill: f32| -> [f32; LANES + 4] {
+                    std::array::from_fn(|i| if seg[i] == 0.0 { fill } else { seg[i] })
+                };
+                let nz_lo = tree_reduce(&nonzero_or(f32::INFINITY), min_select);
+                let nz_hi = tree_reduce(&nonzero_or(f32::NEG_INFINITY), max_select);
+                *f = if min == max { min } else { f32::NAN };
+                *lo = nz_lo;
+                *hi = nz_hi;
             }
         }
     }
 
     /// The five padded rows around image row `y`.
+    #[inline(always)]
     fn rows(&self, y: usize) -> [&[f32]; 5] {
         std::array::from_fn(|dy| &self.data[(y + dy) * self.stride..(y + dy + 1) * self.stride])
     }
 
-    /// The value of group `g`'s 5 x 12 neighbourhood around image row `y` if constant.
-    fn constant(&self, y: usize, g: usize) -> Option<f32> {
-        let f = |dy: usize| self.flat[(y + dy) * self.groups + g];
-        let v = f(0);
-        (v == f(1) && v == f(2) && v == f(3) && v == f(4)).then_some(v)
+    /// What each group's 5 x 12 neighbourhood around image row `y` holds, into `kinds`
+    /// (one per group): elementwise over the groups, so that it vectorises.
+    fn classify(&self, y: usize, kinds: &mut [Neighbourhood]) {
+        let n = self.groups;
+        fn rows(plane: &[f32], y: usize, n: usize) -> [&[f32]; 5] {
+            std::array::from_fn(|dy| &plane[(y + dy) * n..(y + dy + 1) * n])
+        }
+        let (flat, lo, hi) =
+            (rows(&self.flat, y, n), rows(&self.nonzero_lo, y, n), rows(&self.nonzero_hi, y, n));
+        for (g, kind) in kinds[..n].iter_mut().enumerate() {
+            let v = flat[0][g];
+            let constant = (flat[1][g] == v) & (flat[2][g] == v) & (flat[3][g] == v) & (flat[4][g] == v);
+            let lo = lo.iter().fold(f32::INFINITY, |m, r| min_select(m, r[g]));
+            let hi = hi.iter().fold(f32::NEG_INFINITY, |m, r| max_select(m, r[g]));
+            // Not constant, so a single non-zero value means zeros beside it.
+            *kind = if constant {
+                Neighbourhood::Constant(v)
+            } else if lo == hi {
+                Neighbourhood::ZeroAnd(lo)
+            } else {
+                Neighbourhood::Mixed
+            };
+        }
     }
+}
+
+#[inline(always)]
+fn min_select(a: f32, b: f32) -> f32 {
+    if a < b {
+        a
+    } else {
+        b
+    }
+}
+
+#[inline(always)]
+fn max_select(a: f32, b: f32) -> f32 {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// `pick` over 12 values as a tree of elementwise picks (8, 4, 2, 1 wide), which vectorises
+/// where a sequential fold would not; exact, for the min and max of NaN-free values.
+#[inline(always)]
+fn tree_reduce(v: &[f32; LANES + 4], pick: impl Fn(f32, f32) -> f32) -> f32 {
+    let m8: [f32; 8] = std::array::from_fn(|i| pick(v[i], v[i + 4]));
+    let m4: [f32; 4] = std::array::from_fn(|i| pick(m8[i], m8[i + 4]));
+    pick(pick(m4[0], m4[2]), pick(m4[1], m4[3]))
 }
 
 /// `out[x..x + n] = lanes[..n]`, with a fixed-size copy for whole groups (a runtime length
@@ -209,43 +287,78 @@ fn store(out: &mut [f32], x: usize, n: usize, lanes: &Wire) {
 #[derive(Debug, Default)]
 pub(crate) struct Median5 {
     padded: Padded,
+    zeros: Vec<f32>,
+    kinds: Vec<Neighbourhood>,
 }
 
 impl Median5 {
     /// `dst = medianBlur(src, 5)`, border replicated.
     pub(crate) fn apply(&mut self, src: &[f32], dst: &mut [f32], width: usize) {
         self.padded.fill(src, width, Border::Replicate);
-        let padded = &self.padded;
+        let Self { padded, zeros, kinds } = self;
+        zeros.resize(padded.stride, 0.0);
+        kinds.resize(padded.groups, Neighbourhood::Mixed);
         for (y, out) in dst.chunks_exact_mut(width).enumerate() {
             let rows = padded.rows(y);
-            for g in 0..padded.groups {
+            padded.classify(y, kinds);
+            // Per padded column, how many of the window's five rows hold 0 there; computed
+            // for the row once a group needs it.
+            let mut counted = false;
+            for (g, &kind) in kinds.iter().enumerate() {
                 let x = g * LANES;
                 let n = LANES.min(width - x);
-                if let Some(value) = padded.constant(y, g) {
-                    store(out, x, n, &[value; LANES]);
-                    continue;
-                }
-                let mut w: [Wire; 25] =
-                    std::array::from_fn(|k| rows[k / 5][x + k % 5..x + k % 5 + LANES].try_into().unwrap());
-                // A value that fills 13 of the 25 places is the median whatever the others
-                // are. IP-Basic's windows mostly hold a plateau and empty space, so try the
-                // centre's value and 0 before sorting.
-                let centre = w[12];
-                let (mut same, mut empty) = ([0f32; LANES], [0f32; LANES]);
-                for wire in &w {
-                    same = std::array::from_fn(|l| same[l] + if wire[l] == centre[l] { 1.0 } else { 0.0 });
-                    empty = std::array::from_fn(|l| empty[l] + if wire[l] == 0.0 { 1.0 } else { 0.0 });
-                }
-                if (0..LANES).fold(true, |all, l| all & (same[l] >= 13.0 || empty[l] >= 13.0)) {
-                    let median = std::array::from_fn(|l| if same[l] >= 13.0 { centre[l] } else { 0.0 });
-                    store(out, x, n, &median);
-                    continue;
-                }
-                median25(&mut w);
-                store(out, x, n, &w[12]);
+                let median = match kind {
+                    Neighbourhood::Constant(value) => [value; LANES],
+                    // The median of zeros and copies of `c` is whichever fills 13 places.
+                    Neighbourhood::ZeroAnd(c) => {
+                        if !counted {
+                            column_zeros(&rows, zeros);
+                            counted = true;
+                        }
+                        let z: [&[f32]; 5] = std::array::from_fn(|dx| &zeros[x + dx..x + dx + LANES]);
+                        std::array::from_fn(|l| {
+                            let window = z[0][l] + z[1][l] + z[2][l] + z[3][l] + z[4][l];
+                            if window >= 13.0 {
+                                0.0
+                            } else {
+                                c
+                            }
+                        })
+                    }
+                    Neighbourhood::Mixed => median_of_group(&rows, x),
+                };
+                store(out, x, n, &median);
             }
         }
     }
+}
+
+/// `zeros[x] = ` how many of `rows[..][x]` are 0.
+fn column_zeros(rows: &[&[f32]; 5], zeros: &mut [f32]) {
+    for (x, z) in zeros.iter_mut().enumerate() {
+        *z = rows.iter().map(|r| if r[x] == 0.0 { 1.0 } else { 0.0 }).sum();
+    }
+}
+
+/// The 5 x 5 medians of the [`LANES`] pixels from padded column `x` on.
+#[inline(always)]
+fn median_of_group(rows: &[&[f32]; 5], x: usize) -> Wire {
+    let mut w: [Wire; 25] =
+        std::array::from_fn(|k| rows[k / 5][x + k % 5..x + k % 5 + LANES].try_into().unwrap());
+    // A value that fills 13 of the 25 places is the median whatever the others are.
+    // IP-Basic's windows mostly hold a plateau and empty space, so try the centre's value
+    // and 0 before sorting.
+    let centre = w[12];
+    let (mut same, mut empty) = ([0f32; LANES], [0f32; LANES]);
+    for wire in &w {
+        same = std::array::from_fn(|l| same[l] + if wire[l] == centre[l] { 1.0 } else { 0.0 });
+        empty = std::array::from_fn(|l| empty[l] + if wire[l] == 0.0 { 1.0 } else { 0.0 });
+    }
+    if (0..LANES).fold(true, |all, l| all & (same[l] >= 13.0 || empty[l] >= 13.0)) {
+        return std::array::from_fn(|l| if same[l] >= 13.0 { centre[l] } else { 0.0 });
+    }
+    median25(&mut w);
+    w[12]
 }
 
 /// `dst = GaussianBlur(src, (5, 5), 0)`: rows then columns with `[1, 4, 6, 4, 1] / 16`,
@@ -319,6 +432,7 @@ pub(crate) struct Bilateral {
     near: Vec<bool>,
     need: Vec<bool>,
     spans: Vec<(usize, usize)>,
+    kinds: Vec<Neighbourhood>,
 }
 
 impl Bilateral {
@@ -348,7 +462,8 @@ impl Bilateral {
         });
 
         self.padded.fill(src, width, Border::Reflect101);
-        let Self { padded, sum, wsum, near, need, spans } = self;
+        let Self { padded, sum, wsum, near, need, spans, kinds } = self;
+        kinds.resize(padded.groups, Neighbourhood::Mixed);
         let groups = padded.groups;
         sum.resize(groups * LANES, 0.0);
         wsum.resize(groups * LANES, 0.0);
@@ -363,8 +478,14 @@ impl Bilateral {
             // either equals its pixel or is so far from it that its weight is 0: then the
             // pixel keeps its value (OpenCV's mean of the equal taps may differ in the last
             // bit). IP-Basic's maps are mostly such plateaus and empty space.
-            for (g, need) in need.iter_mut().enumerate() {
-                *need = padded.constant(y, g).is_none();
+            padded.classify(y, kinds);
+            for (need, &kind) in need.iter_mut().zip(kinds.iter()) {
+                *need = match kind {
+                    Neighbourhood::Constant(_) => false,
+                    // Every tap equals its pixel or differs from it by ±c.
+                    Neighbourhood::ZeroAnd(c) => c * c * colour_coeff >= FAR_EXPONENT,
+                    Neighbourhood::Mixed => true,
+                };
             }
             spans.clear();
             spans.extend(runs(need));
@@ -485,6 +606,37 @@ mod tests {
             median.apply(&src, &mut out, width);
             assert_eq!(out, brute_median(&src, width), "{width}x{height}");
         }
+    }
+
+    #[test]
+    fn median_of_blobs_on_empty_space_matches_sorting() {
+        // IP-Basic's maps: blobs of one value each on zeros, some touching (three values in
+        // a window), some on the border; exercises every shortcut.
+        let (width, height) = (61, 23);
+        let mut src = vec![0.0f32; width * height];
+        for (i, &(cy, cx, r, v)) in [
+            (3usize, 4usize, 2usize, 7.5f32),
+            (10, 20, 3, 40.0),
+            (12, 25, 3, 41.0),
+            (20, 58, 4, 3.0),
+            (0, 40, 1, 9.0),
+        ]
+        .iter()
+        .enumerate()
+        {
+            for y in cy.saturating_sub(r)..(cy + r + 1).min(height) {
+                for x in cx.saturating_sub(r)..(cx + r + 1).min(width) {
+                    // A ragged edge, so that counts near 13 occur.
+                    if (x + y + i) % 5 != 0 {
+                        src[y * width + x] = v;
+                    }
+                }
+            }
+        }
+        let mut out = vec![0.0; src.len()];
+        Median5::default().apply(&src, &mut out, width);
+        assert_eq!(out, brute_median(&src, width));
+        assert!(out.contains(&40.0) && out.contains(&41.0));
     }
 
     #[test]

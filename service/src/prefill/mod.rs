@@ -57,9 +57,25 @@
 //!
 //! Work is limited to the rows within reach of the input's non-zero rows (with the LiDAR in
 //! the lower part of a frame, a third of it is skipped; the result is unchanged, see
-//! `Prefiller::band`), and the median and bilateral filters skip flat neighbourhoods, which
-//! is most of an IP-Basic map. `cargo run --release -p graft-service --example
-//! prefill_timing` times every variant at KITTI size on one thread.
+//! `Prefiller::band`); the median and bilateral filters settle flat neighbourhoods and
+//! neighbourhoods of zeros and one value (an isolated blob's edge) without sorting or
+//! weighing, which is most of an IP-Basic map; the 5x5 diamond dilation runs as two 3x3
+//! crosses. `cargo run --release -p graft-service --example prefill_timing` times every
+//! variant at KITTI size on one thread (KITTI 000001, 300 points, `taskset -c 1`, this
+//! 2-vCPU VM, noisy; medians of 200 runs, each including the conversion to disparity):
+//!
+//! | variant | before this work | now |
+//! |---|---|---|
+//! | `fast` (`fill_in_fast`) | 5.78 ms | 4.66-4.83 ms |
+//! | `nearest` | 3.33 ms | 2.72 ms |
+//! | `fast_nearest` (default) | 10.25 ms | 8.91-9.07 ms |
+//! | `multiscale` | 16.38 ms | 16.0 ms |
+//!
+//! Of `fast_nearest`, the nearest-neighbour completion of what `fill_in_fast` leaves empty
+//! costs ~4.3 ms: its column envelopes hold every LiDAR row, and their updates are
+//! branch-bound. A column-first variant (rows contiguous, one envelope per row) was tried
+//! and was slower (466k envelope updates instead of 310k), as was dropping parabolas that
+//! their neighbours dominate.
 
 mod filters;
 mod ip_basic;
@@ -240,7 +256,7 @@ impl Prefiller {
         self.check("output", out.len())?;
         let (reach, radius) = if options.extrapolate { (28, 15) } else { (13, 3) };
         let rows = self.band(sparse, reach, radius, options.extrapolate);
-        out.fill(0.0);
+        self.clear_outside(out, &rows);
         if !rows.is_empty() {
             let span = rows.start * self.width..rows.end * self.width;
             ip_basic::fill_in_fast(
@@ -264,7 +280,7 @@ impl Prefiller {
         self.check("sparse depth", sparse.len())?;
         self.check("output", out.len())?;
         let rows = self.band(sparse, 29, 4, options.extrapolate);
-        out.fill(0.0);
+        self.clear_outside(out, &rows);
         if !rows.is_empty() {
             let span = rows.start * self.width..rows.end * self.width;
             ip_basic::fill_in_multiscale(
@@ -286,7 +302,8 @@ impl Prefiller {
     /// the LiDAR in the lower part of a frame this skips a third of it. Extrapolation fills
     /// upwards to row 0, so it keeps every row above.
     fn band(&self, sparse: &[f32], reach: usize, radius: usize, extrapolate: bool) -> std::ops::Range<usize> {
-        let nonzero = |row: &[f32]| row.iter().fold(false, |any, &v| any | (v != 0.0));
+        // Bits without the sign: 0 only for ±0.0 (`v != 0.0`), and a fold that vectorises.
+        let nonzero = |row: &[f32]| row.iter().fold(0, |bits, &v| bits | (v.to_bits() & 0x7fff_ffff)) != 0;
         let mut rows = sparse.chunks_exact(self.width).enumerate().filter(|(_, row)| nonzero(row));
         let Some((first, _)) = rows.next() else {
             return 0..0; // all zero in, all zero out
@@ -297,12 +314,22 @@ impl Prefiller {
         start..(last + margin + 1).min(self.height)
     }
 
+    /// Zeroes the rows of `out` outside `rows` (the pipelines write every pixel inside).
+    fn clear_outside(&self, out: &mut [f32], rows: &std::ops::Range<usize>) {
+        if rows.is_empty() {
+            out.fill(0.0);
+        } else {
+            out[..rows.start * self.width].fill(0.0);
+            out[rows.end * self.width..].fill(0.0);
+        }
+    }
+
     /// In place: every pixel without depth takes the depth of the nearest pixel with one
     /// (exact Euclidean distance; ties to the upper, then the left pixel). Returns how many
     /// pixels were filled; a map without any depth is left unchanged.
     pub fn fill_nearest(&mut self, depth: &mut [f32]) -> Result<usize, PrefillError> {
         self.check("depth", depth.len())?;
-        Ok(self.nearest.fill(depth, self.width))
+        Ok(self.nearest.fill(depth, self.width).1)
     }
 
     /// Runs `config` on `sparse` depth, writing the completed depth to `out`.
@@ -314,7 +341,6 @@ impl Prefiller {
     ) -> Result<PrefillStats, PrefillError> {
         self.check("sparse depth", sparse.len())?;
         self.check("output", out.len())?;
-        let count_valid = |map: &[f32]| map.iter().map(|&v| usize::from(v > VALID_DEPTH)).sum::<usize>();
         let input_points = count_valid(sparse);
         let start = Instant::now();
         match config.method {
@@ -327,9 +353,14 @@ impl Prefiller {
             PrefillMethod::Nearest => out.copy_from_slice(sparse),
         }
         let ip_basic_time = start.elapsed();
-        let empty_after_ip_basic = out.len() - count_valid(out);
         let start = Instant::now();
-        let filled_by_nearest = if config.method.is_dense() { self.fill_nearest(out)? } else { 0 };
+        // The nearest-neighbour fill counts the valid pixels it starts from.
+        let (empty_after_ip_basic, filled_by_nearest) = if config.method.is_dense() {
+            let (valid, filled) = self.nearest.fill(out, self.width);
+            (out.len() - valid, filled)
+        } else {
+            (out.len() - count_valid(out), 0)
+        };
         Ok(PrefillStats {
             input_points,
             empty_after_ip_basic,
@@ -339,6 +370,12 @@ impl Prefiller {
             nearest_time: start.elapsed(),
         })
     }
+}
+
+/// How many pixels of `map` hold a depth (> [`VALID_DEPTH`]).
+fn count_valid(map: &[f32]) -> usize {
+    // u32 lanes per chunk (a usize sum does not vectorise as well); chunks keep it exact.
+    map.chunks(1 << 20).map(|c| c.iter().map(|&v| u32::from(v > VALID_DEPTH)).sum::<u32>() as usize).sum()
 }
 
 /// `out = f·b / Z` where the depth `Z` is valid (> [`VALID_DEPTH`]), 0 elsewhere.

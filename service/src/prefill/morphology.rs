@@ -176,12 +176,25 @@ pub(crate) fn filter_rows<E: Extremum>(src: &[f32], dst: &mut [f32], width: usiz
 #[derive(Debug, Default)]
 pub(crate) struct Morphology {
     planes: Vec<Vec<f32>>,
+    /// The intermediate map of a kernel applied as two smaller ones.
+    half: Vec<f32>,
 }
 
 impl Morphology {
     /// `dst = dilate(src, kernel)` (with [`Max`]) or `erode` (with [`Min`]), OpenCV border.
     pub(crate) fn apply<E: Extremum>(&mut self, kernel: Kernel, src: &[f32], dst: &mut [f32], width: usize) {
         debug_assert!(kernel.is_valid() && src.len() == dst.len() && src.len().is_multiple_of(width));
+        if kernel == Kernel::Diamond(5) {
+            // The 5x5 diamond is the Minkowski sum of two 3x3 crosses, which are cheaper one
+            // after the other. Same result with the border left out: a path to any pixel of
+            // the diamond inside the image can step through the image.
+            let mut half = std::mem::take(&mut self.half);
+            half.resize(src.len(), 0.0);
+            self.apply::<E>(Kernel::Cross(3), src, &mut half, width);
+            self.apply::<E>(Kernel::Cross(3), &half, dst, width);
+            self.half = half;
+            return;
+        }
         let height = src.len() / width;
         let r = kernel.radius();
         // Horizontal extrema for each span half-width > 0 the kernel uses (plane hw - 1).

@@ -40,7 +40,7 @@ impl Parabola {
 /// Scratch for [`NearestFill::fill`], sized on first use and reused afterwards.
 #[derive(Debug, Default)]
 pub(crate) struct NearestFill {
-    /// Per pixel: nearest valid column in its row (ties: the left one), −1 in empty rows.
+    /// Per pixel of a site row: nearest valid column in its row (ties: the left one).
     row_col: Vec<i32>,
     /// Rows holding at least one valid pixel, ascending.
     sites: Vec<u32>,
@@ -54,13 +54,13 @@ pub(crate) struct NearestFill {
 
 impl NearestFill {
     /// In place: every pixel of `depth` that is not valid (`> VALID_DEPTH`) takes the value
-    /// of its nearest valid pixel. Returns how many pixels were filled (0 when the map holds
-    /// no valid pixel, which is then left unchanged).
-    pub(crate) fn fill(&mut self, depth: &mut [f32], width: usize) -> usize {
+    /// of its nearest valid pixel. Returns how many pixels were valid, and how many were
+    /// filled (0 when the map holds no valid pixel, which is then left unchanged).
+    pub(crate) fn fill(&mut self, depth: &mut [f32], width: usize) -> (usize, usize) {
         let height = depth.len() / width;
         let valid = self.nearest_in_rows(depth, width);
         if self.sites.is_empty() {
-            return 0;
+            return (0, 0);
         }
         self.env.resize(self.sites.len() * STRIP, Parabola::default());
         self.top.resize(STRIP, 0);
@@ -92,7 +92,7 @@ impl NearestFill {
                 }
             }
         }
-        depth.len() - valid
+        (valid, depth.len() - valid)
     }
 
     /// Pass 1 (and the list of site rows). Returns the number of valid pixels.
@@ -103,13 +103,14 @@ impl NearestFill {
         for (y, (values, cols)) in
             depth.chunks_exact(width).zip(self.row_col.chunks_exact_mut(width)).enumerate()
         {
+            // Only site rows' columns are read later: skip the others after one vectorised look.
+            if !values.iter().fold(false, |any, &v| any | (v > VALID_DEPTH)) {
+                continue;
+            }
             let mut left = -1i32;
             for (x, (&v, c)) in values.iter().zip(cols.iter_mut()).enumerate() {
                 left = if v > VALID_DEPTH { x as i32 } else { left };
                 *c = left;
-            }
-            if left < 0 {
-                continue;
             }
             self.sites.push(y as u32);
             let mut right = FAR;
@@ -263,15 +264,15 @@ mod tests {
         assert_eq!(sources[6], 2);
         // (3, 3) is at √2 from (2, 4) and (4, 2): (2, 4) is the upper one.
         assert_eq!(sources[18], 14);
-        let filled = nearest.fill(&mut depth, width);
-        assert_eq!(filled, 21);
+        let (valid, filled) = nearest.fill(&mut depth, width);
+        assert_eq!((valid, filled), (4, 21));
         assert_eq!(depth[12], 1.0);
     }
 
     #[test]
     fn a_map_without_valid_pixels_is_left_alone() {
         let mut depth = vec![0.0, 0.05, 0.1, -3.0];
-        assert_eq!(NearestFill::default().fill(&mut depth, 2), 0);
+        assert_eq!(NearestFill::default().fill(&mut depth, 2), (0, 0));
         assert_eq!(depth, [0.0, 0.05, 0.1, -3.0]);
     }
 }
