@@ -5,9 +5,9 @@
 //! ```
 //!
 //! Uses KITTI object frame 000001 (1242x375) when the sample is present (see `common`),
-//! else a synthetic scene of the same size. Each variant runs RUNS times (default 200) after
-//! a warm-up (METHOD: only that variant); reported: median and 10th/90th percentiles. Pin it to one core with
-//! `taskset -c 1` for steadier numbers on a shared machine.
+//! else a synthetic scene of the same size. Each variant (or only METHOD, e.g. `fast`) runs
+//! RUNS times (default 200) after a warm-up; reported: median and 10th/90th percentiles. Pin
+//! it to one core with `taskset -c 1` for steadier numbers on a shared machine.
 
 mod common;
 

@@ -23,6 +23,8 @@
 //! The bilateral shortcuts return the value itself where OpenCV's weighted mean of equal
 //! values may differ from it in the last bit.
 
+use super::morphology::{Extremum, Max, Min};
+
 /// Pixels processed together by the median network; the compiler maps each wire to vector
 /// registers.
 const LANES: usize = 8;
@@ -200,12 +202,12 @@ impl Padded {
                     (*f, *lo, *hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
                     continue;
                 }
-                let (min, max) = (tree_reduce(seg, min_select), tree_reduce(seg, max_select));
+                let (min, max) = (tree_reduce::<Min>(seg), tree_reduce::<Max>(seg));
                 let nonzero_or = |fill: f32| -> [f32; LANES + 4] {
                     std::array::from_fn(|i| if seg[i] == 0.0 { fill } else { seg[i] })
                 };
-                let nz_lo = tree_reduce(&nonzero_or(f32::INFINITY), min_select);
-                let nz_hi = tree_reduce(&nonzero_or(f32::NEG_INFINITY), max_select);
+                let nz_lo = tree_reduce::<Min>(&nonzero_or(f32::INFINITY));
+                let nz_hi = tree_reduce::<Max>(&nonzero_or(f32::NEG_INFINITY));
                 *f = if min == max { min } else { f32::NAN };
                 *lo = nz_lo;
                 *hi = nz_hi;
@@ -231,8 +233,8 @@ impl Padded {
         for (g, kind) in kinds[..n].iter_mut().enumerate() {
             let v = flat[0][g];
             let constant = (flat[1][g] == v) & (flat[2][g] == v) & (flat[3][g] == v) & (flat[4][g] == v);
-            let lo = lo.iter().fold(f32::INFINITY, |m, r| min_select(m, r[g]));
-            let hi = hi.iter().fold(f32::NEG_INFINITY, |m, r| max_select(m, r[g]));
+            let lo = lo.iter().fold(f32::INFINITY, |m, r| Min::pick(m, r[g]));
+            let hi = hi.iter().fold(f32::NEG_INFINITY, |m, r| Max::pick(m, r[g]));
             // Not constant, so a single non-zero value means zeros beside it.
             *kind = if constant {
                 Neighbourhood::Constant(v)
@@ -245,31 +247,13 @@ impl Padded {
     }
 }
 
+/// The extremum of 12 values as a tree of elementwise picks (8, 4, 2, 1 wide), which
+/// vectorises where a sequential fold would not; exact for NaN-free values.
 #[inline(always)]
-fn min_select(a: f32, b: f32) -> f32 {
-    if a < b {
-        a
-    } else {
-        b
-    }
-}
-
-#[inline(always)]
-fn max_select(a: f32, b: f32) -> f32 {
-    if a > b {
-        a
-    } else {
-        b
-    }
-}
-
-/// `pick` over 12 values as a tree of elementwise picks (8, 4, 2, 1 wide), which vectorises
-/// where a sequential fold would not; exact, for the min and max of NaN-free values.
-#[inline(always)]
-fn tree_reduce(v: &[f32; LANES + 4], pick: impl Fn(f32, f32) -> f32) -> f32 {
-    let m8: [f32; 8] = std::array::from_fn(|i| pick(v[i], v[i + 4]));
-    let m4: [f32; 4] = std::array::from_fn(|i| pick(m8[i], m8[i + 4]));
-    pick(pick(m4[0], m4[2]), pick(m4[1], m4[3]))
+fn tree_reduce<E: Extremum>(v: &[f32; LANES + 4]) -> f32 {
+    let m8: [f32; 8] = std::array::from_fn(|i| E::pick(v[i], v[i + 4]));
+    let m4: [f32; 4] = std::array::from_fn(|i| E::pick(m8[i], m8[i + 4]));
+    E::pick(E::pick(m4[0], m4[2]), E::pick(m4[1], m4[3]))
 }
 
 /// `out[x..x + n] = lanes[..n]`, with a fixed-size copy for whole groups (a runtime length

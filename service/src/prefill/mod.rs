@@ -62,9 +62,10 @@
 //! weighing, which is most of an IP-Basic map; the 5x5 diamond dilation runs as two 3x3
 //! crosses. `cargo run --release -p graft-service --example prefill_timing` times every
 //! variant at KITTI size on one thread (KITTI 000001, 300 points, `taskset -c 1`, this
-//! 2-vCPU VM, noisy; medians of 200 runs, each including the conversion to disparity):
+//! 2-vCPU VM, 2026-12-13, noisy; medians of 200 runs, each including the conversion to
+//! disparity; "before": commit 3080543, without these shortcuts):
 //!
-//! | variant | before this work | now |
+//! | variant | before | after |
 //! |---|---|---|
 //! | `fast` (`fill_in_fast`) | 5.78 ms | 4.66-4.83 ms |
 //! | `nearest` | 3.33 ms | 2.72 ms |
@@ -374,8 +375,8 @@ impl Prefiller {
 
 /// How many pixels of `map` hold a depth (> [`VALID_DEPTH`]).
 fn count_valid(map: &[f32]) -> usize {
-    // u32 lanes per chunk (a usize sum does not vectorise as well); chunks keep it exact.
-    map.chunks(1 << 20).map(|c| c.iter().map(|&v| u32::from(v > VALID_DEPTH)).sum::<u32>() as usize).sum()
+    // A u32 sum vectorises better than a usize one, and MAX_SIDE² fits it.
+    map.iter().map(|&v| u32::from(v > VALID_DEPTH)).sum::<u32>() as usize
 }
 
 /// `out = f·b / Z` where the depth `Z` is valid (> [`VALID_DEPTH`]), 0 elsewhere.
