@@ -94,6 +94,12 @@ pub struct FrameLayout {
 }
 
 impl FrameLayout {
+    /// A tightly packed image (stride = width × bytes per pixel), the layout of
+    /// [`CameraFrameHeader::packed`].
+    pub fn packed(camera: CameraId, encoding: PixelEncoding, width: u32, height: u32) -> Self {
+        Self { camera, encoding, width, height, row_stride: width * encoding.bytes_per_pixel() }
+    }
+
     /// Payload bytes a frame of this layout needs.
     pub fn payload_len(&self) -> usize {
         self.row_stride as usize * self.height as usize
@@ -196,6 +202,7 @@ mod tests {
         assert_eq!(layout.camera, CameraId::Right);
         assert_eq!(layout.encoding, PixelEncoding::Rgb8);
         assert_eq!(layout.payload_len(), 1242 * 375 * 3);
+        assert_eq!(layout, FrameLayout::packed(CameraId::Right, PixelEncoding::Rgb8, 1242, 375));
         let copy = h;
         assert_eq!(copy, h);
     }

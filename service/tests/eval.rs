@@ -131,13 +131,7 @@ fn sim_sweep_records_json_png_and_the_prefill_row() {
             let sample = frame.sample(sparsity, config.seed).unwrap();
             assert!(sample.guide.iter().filter(|&&d| d > 0.0).count() > 50, "{label}: guidance drawn");
             let (w, h) = (frame.width(), frame.height());
-            let layout = |camera| FrameLayout {
-                camera,
-                encoding: PixelEncoding::Rgb8,
-                width: w,
-                height: h,
-                row_stride: w * 3,
-            };
+            let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
             engine
                 .load_frame_sparse(
                     (&layout(CameraId::Left), frame.left.as_raw()),

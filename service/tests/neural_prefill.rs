@@ -26,13 +26,7 @@ fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();
-    let layout = |camera| FrameLayout {
-        camera,
-        encoding: PixelEncoding::Rgb8,
-        width: w,
-        height: h,
-        row_stride: w * 3,
-    };
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let load = engine
         .load_frame(

@@ -50,13 +50,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     engine.warm_up_for(251, 59).unwrap();
     let (w, h) = (251u32, 59u32);
     let pixels: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
-    let layout = |camera| FrameLayout {
-        camera,
-        encoding: PixelEncoding::Rgb8,
-        width: w,
-        height: h,
-        row_stride: w * 3,
-    };
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
     let calib = StereoCalibration::kitti_default();
     // 300 LiDAR points that land in this small image: pixels on a grid at 8-38 m, taken back

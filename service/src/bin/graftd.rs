@@ -218,13 +218,7 @@ fn infer(args: InferArgs) -> Result<()> {
     };
     let mut engine = Engine::new(config)?;
     engine.warm_up_for(w, h)?;
-    let layout = |camera| FrameLayout {
-        camera,
-        encoding: PixelEncoding::Rgb8,
-        width: w,
-        height: h,
-        row_stride: w * 3,
-    };
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     let mut runs: Vec<[f64; 7]> = Vec::with_capacity(args.repeat.max(1));

@@ -290,13 +290,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
     for index in 0..frames {
         let frame = dataset.load(index)?;
         let (w, h) = (frame.width(), frame.height());
-        let layout = |camera| FrameLayout {
-            camera,
-            encoding: PixelEncoding::Rgb8,
-            width: w,
-            height: h,
-            row_stride: w * 3,
-        };
+        let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
         let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
         let (left, right) = ((&ll, frame.left.as_raw().as_slice()), (&rl, frame.right.as_raw().as_slice()));
         for &run in &runs {
