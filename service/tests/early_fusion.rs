@@ -2,8 +2,8 @@
 //! random weights) gets the frame's LiDAR points and the neural pre-fill's top-K pixels in
 //! both images, through real ONNX Runtime sessions.
 
-use graft_schemas::{CameraId, FrameLayout, Guidance, PixelEncoding};
-use graft_service::engine::{Engine, EngineConfig, SparseGuidance};
+use graft_schemas::{CameraId, FrameLayout, Guidance, LidarPoint, PixelEncoding};
+use graft_service::engine::{Engine, EngineConfig, FrameLoad, SparseGuidance};
 use graft_service::projection::{sample_visible_points, ProjectionConfig, Projector};
 use graft_sim::{Frame, SceneConfig, Simulator};
 use std::path::{Path, PathBuf};
@@ -28,17 +28,19 @@ fn engine(guidance: &str, top_k: usize, size: (u32, u32)) -> Engine {
 }
 
 fn layouts(w: u32, h: u32) -> (FrameLayout, FrameLayout) {
-    let layout = |camera| FrameLayout {
-        camera,
-        encoding: PixelEncoding::Rgb8,
-        width: w,
-        height: h,
-        row_stride: w * 3,
-    };
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     (layout(CameraId::Left), layout(CameraId::Right))
 }
 
-fn sim_frame() -> (Frame, Vec<graft_schemas::LidarPoint>) {
+/// Loads `frame` with its LiDAR `points` and its rig.
+fn load_with_lidar(engine: &mut Engine, frame: &Frame, points: &[LidarPoint]) -> FrameLoad {
+    let (ll, rl) = layouts(frame.width(), frame.height());
+    engine
+        .load_frame((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), Some(points), Some(&frame.calib))
+        .unwrap()
+}
+
+fn sim_frame() -> (Frame, Vec<LidarPoint>) {
     let frame = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(8)).unwrap().render(0);
     let (w, h) = (frame.width() as usize, frame.height() as usize);
     let points = sample_visible_points(&frame.scan.points, &frame.calib, w, h, 300, 2);
@@ -56,16 +58,8 @@ fn xyz_pixels(engine: &mut Engine, name: &str) -> usize {
 fn lidar_points_and_top_k_reach_both_xyz_inputs() {
     let (frame, points) = sim_frame();
     let (w, h) = (frame.width(), frame.height());
-    let (ll, rl) = layouts(w, h);
     let mut engine = engine("neural", 50, (w, h));
-    let load = engine
-        .load_frame(
-            (&ll, frame.left.as_raw()),
-            (&rl, frame.right.as_raw()),
-            Some(&points),
-            Some(&frame.calib),
-        )
-        .unwrap();
+    let load = load_with_lidar(&mut engine, &frame, &points);
     let kept = load.projection.unwrap().kept;
     let fusion = load.fusion.expect("an early-fusion model fills its XYZ inputs");
     assert_eq!((fusion.lidar_points, fusion.top_k_points), (kept, 50));
@@ -79,26 +73,12 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
 
     // With IP-Basic initialisation the XYZ inputs are the same (the model was trained so)...
     engine.set_guidance(Guidance::IpBasic).unwrap();
-    let load = engine
-        .load_frame(
-            (&ll, frame.left.as_raw()),
-            (&rl, frame.right.as_raw()),
-            Some(&points),
-            Some(&frame.calib),
-        )
-        .unwrap();
+    let load = load_with_lidar(&mut engine, &frame, &points);
     assert!(load.prefill.is_some());
     assert_eq!(load.fusion.map(|f| (f.lidar_points, f.top_k_points)), Some((kept, 50)));
     // ... and without LiDAR guidance they stay empty.
     engine.set_guidance(Guidance::None).unwrap();
-    let load = engine
-        .load_frame(
-            (&ll, frame.left.as_raw()),
-            (&rl, frame.right.as_raw()),
-            Some(&points),
-            Some(&frame.calib),
-        )
-        .unwrap();
+    let load = load_with_lidar(&mut engine, &frame, &points);
     assert_eq!(load.fusion, None);
     assert_eq!(xyz_pixels(&mut engine, "left_xyz"), 0);
 
@@ -111,14 +91,7 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
         ..Default::default()
     })
     .unwrap();
-    let load = engine
-        .load_frame(
-            (&ll, frame.left.as_raw()),
-            (&rl, frame.right.as_raw()),
-            Some(&points),
-            Some(&frame.calib),
-        )
-        .unwrap();
+    let load = load_with_lidar(&mut engine, &frame, &points);
     let fusion = load.fusion.unwrap();
     assert_eq!((fusion.lidar_points, fusion.top_k_points, fusion.left_pixels), (kept, 0, kept));
     assert_eq!(xyz_pixels(&mut engine, "left_xyz"), kept);

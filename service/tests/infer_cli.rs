@@ -13,11 +13,20 @@ fn shared() -> PathBuf {
     sample
 }
 
+/// Runs `command`, which must succeed; its standard output.
+fn run(command: &mut Command) -> String {
+    let output = command.output().unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+    stdout
+}
+
 #[test]
 fn infer_writes_a_kitti_disparity_png_for_a_real_frame() {
     let s = shared();
     let out = std::env::temp_dir().join(format!("graft-infer-{}.png", std::process::id()));
-    let output = Command::new(env!("CARGO_BIN_EXE_graftd"))
+    let mut infer = Command::new(env!("CARGO_BIN_EXE_graftd"));
+    infer
         .arg("infer")
         .args(["--left", s.join("image_2/000001.png").to_str().unwrap()])
         .args(["--right", s.join("image_3/000001.png").to_str().unwrap()])
@@ -27,11 +36,8 @@ fn infer_writes_a_kitti_disparity_png_for_a_real_frame() {
         .arg("--model")
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/golden"))
         .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+        .arg(&out);
+    let stdout = run(&mut infer);
     assert!(stdout.contains("300 used"), "{stdout}");
     assert!(stdout.contains("1242x375: guidance \"ipbasic\", 2 iterations"), "{stdout}");
     let png = image::open(&out).unwrap();
@@ -53,7 +59,8 @@ fn infer_runs_on_a_sim_frame_with_the_neural_prefill() {
     let path = |sub: &str, ext: &str| dir.join(sub).join(format!("{}.{ext}", frame.name));
     let out = dir.join("disp.png");
     let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models");
-    let output = Command::new(env!("CARGO_BIN_EXE_graftd"))
+    let mut infer = Command::new(env!("CARGO_BIN_EXE_graftd"));
+    infer
         .arg("infer")
         .arg("--left")
         .arg(path("image_2", "png"))
@@ -69,11 +76,8 @@ fn infer_runs_on_a_sim_frame_with_the_neural_prefill() {
         .arg("--prefill-model")
         .arg(models.join("golden-prefill"))
         .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&output.stdout);
-    assert!(output.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&output.stderr));
+        .arg(&out);
+    let stdout = run(&mut infer);
     assert!(stdout.contains("300 used"), "{stdout}");
     assert!(stdout.contains("320x96: guidance \"neural\", 3 iterations"), "{stdout}");
     let png = image::open(&out).unwrap();
