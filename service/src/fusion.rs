@@ -220,20 +220,12 @@ impl XyzChannels {
         exclude: &[f32],
         k: usize,
     ) -> Result<usize, FusionError> {
-        let expected = self.width * self.height;
         for (what, len) in
             [("depth", depth.len()), ("confidence", confidence.len()), ("exclude", exclude.len())]
         {
-            if len != expected {
-                return Err(FusionError::BufferSize {
-                    what,
-                    found: len,
-                    expected,
-                    width: self.width,
-                    height: self.height,
-                });
-            }
+            self.check(what, len)?;
         }
+        let expected = self.width * self.height;
         let mut order = std::mem::take(&mut self.order);
         order.clear();
         let valid = crate::prefill::VALID_DEPTH;
