@@ -16,6 +16,7 @@ from graft_models.fusion import (
 from graft_models.model import load_checkpoint
 from graft_models.prefill_net import PrefillNet
 from graft_models.random_init import random_model
+from tolerance import GRAPH_ULPS, assert_close_in_ulps
 
 F, CX, CY, FB = 700.0, 600.0, 170.0, 400.0
 # A rig whose P2 and P3 differ only in the x translation: u_left - u_right = FB / Z exactly.
@@ -151,8 +152,9 @@ def test_widened_model_starts_at_the_late_fusion_model(source):
         got = fused(left, right, init, iters=3, left_xyz=xyz, right_xyz=torch.roll(xyz, -8, 3))
         zero = fused(left, right, init, iters=3, left_xyz=xyz * 0, right_xyz=xyz * 0)
     for a, b, c in zip(ref, got, zero):
-        torch.testing.assert_close(b, a, atol=1e-5, rtol=0)
-        torch.testing.assert_close(c, a, atol=1e-5, rtol=0)
+        # the widened convolution may take another kernel path: equal up to rounding
+        assert_close_in_ulps(b, a, GRAPH_ULPS, "xyz")
+        assert_close_in_ulps(c, a, GRAPH_ULPS, "zero xyz")
 
 
 def _tiny_dataset(root, h=80, w=240):

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import make_golden
+from tolerance import GRAPH_ULPS, assert_close_in_ulps
 
 GOLDEN = Path(__file__).resolve().parents[1] / "golden"
 
@@ -38,8 +39,11 @@ def test_regeneration_reproduces_committed_golden(regenerated):
     for a, b in zip(ours["tensors"], committed["tensors"]):
         assert a["shape"] == b["shape"], a["name"]
         x, y = load(regenerated, a), load(GOLDEN, b)
-        # inputs are bit-exact; graph outputs may differ in the last bits on another CPU
-        np.testing.assert_allclose(x, y, rtol=0, atol=1e-5, err_msg=a["name"])
+        if a["name"].startswith("frame."):
+            assert np.array_equal(x, y), a["name"]  # inputs are generated bit-exactly
+        else:
+            # graph outputs differ in the last bits between CPUs (AVX2 vs AVX-512 kernels)
+            assert_close_in_ulps(x, y, GRAPH_ULPS, a["name"])
     for graph in ("encoder", "update", "upsample"):
         assert (regenerated / f"{graph}.onnx").read_bytes() == (GOLDEN / f"{graph}.onnx").read_bytes()
 

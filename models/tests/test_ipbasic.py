@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from graft_models import ipbasic
+from tolerance import GRAPH_ULPS, assert_close_in_ulps
 
 REPO = Path(__file__).resolve().parents[2]
 GOLDEN = REPO / "service" / "tests" / "data" / "ipbasic"
@@ -96,7 +97,7 @@ def test_generator_reproduces_the_committed_golden_cases(tmp_path):
             a = np.fromfile(GOLDEN / name, "<f4")
             b = np.fromfile(tmp_path / name, "<f4")
             # OpenCV picks SIMD/IPP code paths by CPU, so blurred values may move by ulps.
-            np.testing.assert_allclose(a, b, rtol=0, atol=1e-4, err_msg=name)
+            assert_close_in_ulps(b, a, GRAPH_ULPS, name)
 
 
 @pytest.mark.skipif(not (KITTI / "velodyne" / "000001.bin").is_file(), reason="no KITTI sample")

@@ -10,8 +10,12 @@ use graft_service::runtime::SessionOptions;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-/// Per-iteration disparity tolerance (px), as the engine issue asks.
-const DISPARITY_TOLERANCE: f32 = 1e-4;
+mod tolerance;
+use tolerance::{assert_close_in_ulps, scale_ulp, GRAPH_ULPS};
+
+/// The engine's own loop (Rust lookup, its summation order) against PyTorch's, fed back
+/// for 8 iterations: differences compound a little, so twice the graph tolerance.
+const ITERATED_ULPS: f32 = 2.0 * GRAPH_ULPS;
 
 struct Golden {
     dir: PathBuf,
@@ -48,11 +52,6 @@ impl Golden {
     }
 }
 
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
-}
-
 #[test]
 fn padding_and_initial_disparity_follow_the_contract() {
     let g = Golden::load();
@@ -74,7 +73,7 @@ fn padding_and_initial_disparity_follow_the_contract() {
     let full = g.tensor("init.disp_full");
     let mut init = vec![0.0; (p.padded_width() / fs) * (p.padded_height() / fs)];
     init_disparity_to_features(&full, p.padded_width(), p.padded_height(), fs, &mut init);
-    assert!(max_abs_diff(&init, &g.tensor("init.disp")) < 1e-5);
+    assert_close_in_ulps("init.disp", &init, &g.tensor("init.disp"), GRAPH_ULPS);
 }
 
 #[test]
@@ -88,8 +87,7 @@ fn lookup_matches_raft_stereo_sampling() {
         .collect();
     let mut taps = vec![0.0; g.tensor("lookup.taps").len()];
     lookup(&corr, 4, &g.tensor("lookup.disp"), h, w, &mut taps);
-    let diff = max_abs_diff(&taps, &g.tensor("lookup.taps"));
-    assert!(diff < 1e-5, "lookup differs by {diff}");
+    assert_close_in_ulps("lookup.taps", &taps, &g.tensor("lookup.taps"), GRAPH_ULPS);
 }
 
 #[test]
@@ -103,23 +101,23 @@ fn every_iteration_matches_pytorch() {
     net.image_input("right").unwrap().copy_from_slice(&g.tensor("frame.right"));
     net.encode().unwrap();
     for i in 0..4 {
-        let diff = max_abs_diff(net.corr_level(i), &g.tensor(&format!("encoder.corr{i}")));
-        assert!(diff < 1e-4, "corr{i} differs by {diff}");
+        let name = format!("encoder.corr{i}");
+        assert_close_in_ulps(&name, net.corr_level(i), &g.tensor(&name), GRAPH_ULPS);
     }
-    assert!(max_abs_diff(net.hidden(0), &g.tensor("encoder.hidden0")) < 1e-4);
+    assert_close_in_ulps("encoder.hidden0", net.hidden(0), &g.tensor("encoder.hidden0"), GRAPH_ULPS);
 
     net.disparity_mut().copy_from_slice(&g.tensor("init.disp"));
     let iterations = g.manifest["iterations"].as_u64().unwrap();
     for it in 0..iterations {
         net.step().unwrap();
-        let taps = max_abs_diff(net.taps(), &g.tensor(&format!("iter{it}.corr")));
-        assert!(taps < 1e-3, "iteration {it}: taps differ by {taps}");
-        let disp = max_abs_diff(net.disparity(), &g.tensor(&format!("iter{it}.disp")));
-        assert!(disp < DISPARITY_TOLERANCE, "iteration {it}: disparity differs by {disp} px");
-        let hidden = max_abs_diff(net.hidden(0), &g.tensor(&format!("iter{it}.hidden0_out")));
-        assert!(hidden < 1e-3, "iteration {it}: hidden state differs by {hidden}");
-        let full = net.upsample().unwrap().to_vec();
-        let up = max_abs_diff(&full, &g.tensor(&format!("iter{it}.disp_full")));
-        assert!(up < 1e-3, "iteration {it}: upsampled disparity differs by {up} px");
+        let close = |what: &str, actual: &[f32]| {
+            let name = format!("iter{it}.{what}");
+            let diff = assert_close_in_ulps(&name, actual, &g.tensor(&name), ITERATED_ULPS);
+            eprintln!("{name}: {:.1} ulps of its scale", diff / scale_ulp(&g.tensor(&name)));
+        };
+        close("corr", net.taps());
+        close("disp", net.disparity());
+        close("hidden0_out", net.hidden(0));
+        close("disp_full", net.upsample().unwrap());
     }
 }

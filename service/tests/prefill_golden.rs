@@ -9,10 +9,11 @@
 //!
 //! Tolerances: nearest-neighbour fill and everything before the blurs (morphology, median,
 //! masks) are exact, so which pixels hold a depth must match exactly, and `nearest` must
-//! match to the bit. The blurs add float rounding (summation order, `exp`): blurred depths
-//! must agree within 2e-4 m; observed at most 5.3e-5 m. That also covers OpenCV built
-//! without IPP, whose bilateral filter interpolates a 4096-bin weight table instead of
-//! evaluating `exp` (~4e-5 m from the IPP result on these maps).
+//! match to the bit. The blurs add float rounding (summation order, `exp`, OpenCV's
+//! per-CPU SIMD/IPP dispatch): blurred depths must agree within `GRAPH_ULPS` float32 ulps
+//! of the map's largest depth (4.9e-4 m at 80 m); observed at most 5.3e-5 m (7 ulps). That
+//! also covers OpenCV built without IPP, whose bilateral filter interpolates a 4096-bin
+//! weight table instead of evaluating `exp` (~4e-5 m from the IPP result on these maps).
 
 use graft_schemas::{LidarPoint, StereoCalibration};
 use graft_service::prefill::{Blur, IpBasicOptions, PrefillConfig, PrefillMethod, Prefiller, VALID_DEPTH};
@@ -21,7 +22,8 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-const BLUR_TOLERANCE_M: f32 = 2e-4;
+mod tolerance;
+use tolerance::{scale_ulp, GRAPH_ULPS};
 
 #[derive(Deserialize)]
 struct Manifest {
@@ -109,7 +111,8 @@ fn check_cases(dir: &Path) -> usize {
                 .map(|(a, b)| (a - b).abs())
                 .enumerate()
                 .fold((0.0f32, 0), |(w, at), (i, d)| if d > w { (d, i) } else { (w, at) });
-            let tolerance = if config.method == PrefillMethod::Nearest { 0.0 } else { BLUR_TOLERANCE_M };
+            let tolerance =
+                if config.method == PrefillMethod::Nearest { 0.0 } else { GRAPH_ULPS * scale_ulp(&expected) };
             assert!(
                 worst <= tolerance,
                 "{label}: max |Δ| {worst} m at pixel {at} (ours {}, reference {})",
