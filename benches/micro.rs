@@ -15,12 +15,12 @@
 use graft_client::schemas::{CameraId, PixelEncoding};
 use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
-use graft_service::engine::lookup::{lookup, CorrLevel};
-use graft_service::engine::model::ModelSpec;
-use graft_service::engine::network::Network;
-use graft_service::prefill::{PrefillConfig, PrefillMethod, Prefiller};
-use graft_service::projection::{sample_visible_points, ProjectionConfig, Projector};
-use graft_service::runtime::SessionOptions;
+use graft_engine::engine::lookup::{lookup, CorrLevel};
+use graft_engine::engine::model::ModelSpec;
+use graft_engine::engine::network::Network;
+use graft_engine::prefill::{PrefillConfig, PrefillMethod, Prefiller};
+use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector};
+use graft_engine::runtime::SessionOptions;
 use graft_sim::{Frame, SceneConfig, Simulator};
 use std::hint::black_box;
 use std::path::PathBuf;

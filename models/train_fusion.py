@@ -15,7 +15,7 @@ N log-uniform 100..3000 per frame scaled to the crop, or 4/8/16 beams), one init
   ipbasic (p=0.4)  IP-Basic pre-filled disparity (graftd's default late fusion),
   neural (p=0.4)   the frozen neural pre-fill's depth (points kept) -> f*b/Z.
 Every guided sample gets the XYZ channels (graft_models.fusion.xyz_maps, = the engine's
-service/src/fusion.rs): the input points plus the top-K confident pre-filled pixels
+service/engine/src/fusion.rs): the input points plus the top-K confident pre-filled pixels
 (paper §4.3: 1000 per frame; K scaled to the crop area).
 
 Validation (--val, first 8 frames, 300 points, seed 7), EPE / Bad1 at --iters iterations:

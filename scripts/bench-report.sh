@@ -15,7 +15,7 @@ frames=${1:-1000}
 out=out/report
 mkdir -p "$out"
 scripts/fetch-ort.sh
-cargo build --release --locked -q -p graft-service --bin graftd
+cargo build --release --locked -q -p graftd --bin graftd
 cargo bench --locked --no-run -q 2>/dev/null
 
 { uname -m; grep -m1 "model name" /proc/cpuinfo; nproc; date -u; uptime; } >"$out/machine.txt"

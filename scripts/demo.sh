@@ -8,7 +8,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 scripts/fetch-ort.sh
-cargo build --release --locked -p graft-service --bin graftd
+cargo build --release --locked -p graftd --bin graftd
 cargo build --release --locked --bin graft-demo
 
 model=models/default

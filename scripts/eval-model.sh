@@ -16,7 +16,7 @@ shift $(($# < 2 ? $# : 2))
 data=out/heldout-seed90210
 
 scripts/fetch-ort.sh
-cargo build --release --locked -q -p graft-sim -p graft-service
+cargo build --release --locked -q -p graft-sim -p graftd
 if [[ ! -f "$data/.complete" ]]; then
   target/release/graft-sim --out "$data" --frames 30 --seed 90210 \
     --guidance uniform:300,uniform:1000,uniform:3000,beams:4,beams:8,beams:16

@@ -23,5 +23,5 @@ models/.venv/bin/python -m pytest -q models
 step "micro benches, smoke run (2 samples each; timings are reported, not judged)"
 cargo bench --locked --bench micro -- --sample-count 2 --sample-size 1
 step "end-to-end bench, smoke run (release graftd, 20 frames; timings are reported, not judged)"
-cargo build --release --locked -p graft-service --bin graftd
+cargo build --release --locked -p graftd --bin graftd
 cargo bench --locked --bench end_to_end -- --frames 20 --model models/golden

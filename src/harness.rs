@@ -14,7 +14,7 @@ use std::time::{Duration, Instant};
 /// Why the harness could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum HarnessError {
-    #[error("{0} not found: build it with `cargo build --release -p graft-service`")]
+    #[error("{0} not found: build it with `cargo build --release -p graft-engine`")]
     MissingGraftd(String),
     #[error("cannot start graftd: {0}")]
     Spawn(std::io::Error),

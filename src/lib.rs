@@ -4,8 +4,10 @@
 //! latency benchmarks. See `ARCHITECTURE.md` for what each crate does.
 
 pub use graft_client as client;
+pub use graft_dataset as dataset;
+pub use graft_engine as engine;
 pub use graft_schemas as schemas;
-pub use graft_service as service;
+pub use graft_transport as transport;
 
 pub mod harness;
 pub mod rig;

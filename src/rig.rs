@@ -33,7 +33,7 @@ pub fn render_frames(config: &SceneConfig, count: usize, points: usize) -> Resul
 /// `n` points of the frame's scan that land in its left image, uniformly at random.
 pub fn sparse_visible_points(frame: &Frame, n: usize, seed: u64) -> Vec<LidarPoint> {
     let (w, h) = (frame.width() as usize, frame.height() as usize);
-    graft_service::projection::sample_visible_points(&frame.scan.points, &frame.calib, w, h, n, seed)
+    graft_engine::projection::sample_visible_points(&frame.scan.points, &frame.calib, w, h, n, seed)
 }
 
 /// Why the rig could not publish.

@@ -2,8 +2,8 @@
 
 use crate::error::{ConnectError, PublishError};
 use crate::node::GraftNode;
-use crate::transport::{self, EVENT_SAMPLE};
 use graft_schemas::{time::monotonic_ns, CalibrationWire, StereoCalibration};
+use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 

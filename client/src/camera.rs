@@ -2,8 +2,8 @@
 
 use crate::error::{ConnectError, PublishError};
 use crate::node::GraftNode;
-use crate::transport::{self, EVENT_SAMPLE};
 use graft_schemas::{time::monotonic_ns, CameraFrameHeader, CameraId, PixelEncoding};
+use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut::SampleMut;
 

@@ -2,11 +2,13 @@
 
 use crate::error::{ConnectError, ReceiveError, SaveError};
 use crate::node::GraftNode;
-use crate::transport;
 use graft_schemas::DisparityHeader;
+use graft_transport as transport;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use std::path::Path;
+
+pub use graft_dataset::viz::colorize_disparity;
 use std::time::{Duration, Instant};
 
 /// Receives `graftd`'s disparity results.
@@ -147,57 +149,19 @@ impl DisparityResult {
     pub fn save_colorized_png(&self, path: impl AsRef<Path>) -> Result<(), SaveError> {
         let max = self.header().max_disparity.max(1.0);
         let image = colorize_disparity(self.disparity(), self.width(), self.height(), max);
-        let path = path.as_ref();
-        image.save(path).map_err(|source| SaveError::Image { path: path.display().to_string(), source })
+        graft_dataset::viz::save_png(path.as_ref(), &image).map_err(SaveError::from)
     }
 }
 
-/// Writes `disparity` (row-major) as a KITTI uint16 PNG.
+/// Writes `disparity` (row-major) as a KITTI uint16 PNG (value = disparity × 256, 0 =
+/// invalid).
 pub fn save_kitti_disparity_png(
     path: &Path,
     disparity: &[f32],
     width: u32,
     height: u32,
 ) -> Result<(), SaveError> {
-    let encoded: Vec<u16> = disparity
-        .iter()
-        .map(|&d| if d > 0.0 { (d * 256.0).round().min(65535.0) as u16 } else { 0 })
-        .collect();
-    let image = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(width, height, encoded)
-        .expect("a width x height buffer");
-    image.save(path).map_err(|source| SaveError::Image { path: path.display().to_string(), source })
-}
-
-/// A colourised preview of a disparity map: a perceptual ramp from dark blue (far, small
-/// disparity) through green and yellow to red (near); invalid pixels black.
-pub fn colorize_disparity(disparity: &[f32], width: u32, height: u32, max_disparity: f32) -> image::RgbImage {
-    let mut image = image::RgbImage::new(width, height);
-    for (pixel, &d) in image.pixels_mut().zip(disparity) {
-        *pixel = if d > 0.0 && d.is_finite() {
-            image::Rgb(ramp((d / max_disparity).clamp(0.0, 1.0)))
-        } else {
-            image::Rgb([0, 0, 0])
-        };
-    }
-    image
-}
-
-/// Piecewise-linear colour ramp over [0, 1].
-fn ramp(t: f32) -> [u8; 3] {
-    const STOPS: [(f32, [f32; 3]); 6] = [
-        (0.0, [0.18, 0.0, 0.35]),
-        (0.2, [0.1, 0.2, 0.9]),
-        (0.4, [0.0, 0.75, 0.85]),
-        (0.6, [0.3, 0.9, 0.2]),
-        (0.8, [1.0, 0.85, 0.0]),
-        (1.0, [0.9, 0.05, 0.05]),
-    ];
-    let i = STOPS.iter().rposition(|(s, _)| *s <= t).unwrap_or(0).min(STOPS.len() - 2);
-    let (t0, c0) = STOPS[i];
-    let (t1, c1) = STOPS[i + 1];
-    let w = ((t - t0) / (t1 - t0)).clamp(0.0, 1.0);
-    let mix = |k: usize| ((c0[k] + (c1[k] - c0[k]) * w) * 255.0).round() as u8;
-    [mix(0), mix(1), mix(2)]
+    graft_dataset::write_png16_values(path, disparity, width, height).map_err(SaveError::from)
 }
 
 #[cfg(test)]
@@ -205,15 +169,13 @@ mod tests {
     use super::*;
 
     #[test]
-    fn ramp_goes_from_cool_to_warm() {
-        let far = ramp(0.0);
-        let near = ramp(1.0);
+    fn colours_go_from_cool_to_warm() {
+        let img = colorize_disparity(&[0.0, 1.0, f32::NAN, 200.0], 2, 2, 100.0);
+        let (far, near) = (img.get_pixel(1, 0).0, img.get_pixel(1, 1).0);
         assert!(far[2] > far[0], "{far:?}");
         assert!(near[0] > near[2], "{near:?}");
-        let img = colorize_disparity(&[0.0, 10.0, f32::NAN, 200.0], 2, 2, 100.0);
         assert_eq!(img.get_pixel(0, 0).0, [0, 0, 0]);
         assert_eq!(img.get_pixel(0, 1).0, [0, 0, 0]);
-        assert_eq!(img.get_pixel(1, 1).0, ramp(1.0));
     }
 
     #[test]

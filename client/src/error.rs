@@ -1,22 +1,6 @@
 //! One error enum per operation: connecting a port, publishing, receiving, saving.
 
-/// A port could not be connected to its service.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum ConnectError {
-    #[error("invalid name `{name}`: {reason}")]
-    InvalidName { name: String, reason: String },
-    #[error("cannot create the iceoryx2 node: {0}")]
-    Node(String),
-    #[error(
-        "service `{service}` exists with other wire types than this build's `{type_name}`: \
-         the peer was built against another graft schema version"
-    )]
-    SchemaMismatch { service: String, type_name: String },
-    #[error("cannot open service `{service}`: {reason}")]
-    Service { service: String, reason: String },
-    #[error("cannot create a {port} on `{service}`: {reason}")]
-    Port { service: String, port: &'static str, reason: String },
-}
+pub use graft_transport::ConnectError;
 
 /// A sample could not be loaned, validated or sent.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -53,6 +37,6 @@ pub enum ReceiveError {
 /// A result could not be written to disk.
 #[derive(Debug, thiserror::Error)]
 pub enum SaveError {
-    #[error("cannot write {path}: {source}")]
-    Image { path: String, source: image::ImageError },
+    #[error(transparent)]
+    Write(#[from] graft_dataset::DatasetError),
 }

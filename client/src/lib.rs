@@ -25,7 +25,6 @@ mod error;
 mod lidar;
 mod node;
 pub mod testing;
-pub mod transport;
 
 pub use calibration::CalibrationPublisher;
 pub use camera::{CameraFrameLoan, CameraPublisher, CameraPublisherBuilder};
@@ -38,3 +37,4 @@ pub use lidar::{LidarPublisher, LidarPublisherBuilder};
 pub use node::{GraftNode, GraftNodeBuilder};
 
 pub use graft_schemas as schemas;
+pub use graft_transport as transport;

@@ -2,8 +2,8 @@
 
 use crate::error::{ConnectError, PublishError};
 use crate::node::GraftNode;
-use crate::transport::{self, EVENT_SAMPLE};
 use graft_schemas::{LidarPoint, LidarScanHeader};
+use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::prelude::*;
 
 /// Publishes LiDAR scans (points in the LiDAR frame) to `graftd`.

@@ -1,5 +1,5 @@
 """Early fusion (GRAFT-Stereo paper §4.3, "Early fusion for enhanced cost volume"): the XYZ
-input channels of the full model, built exactly as the engine's `service/src/fusion.rs`
+input channels of the full model, built exactly as the engine's `service/engine/src/fusion.rs`
 (`XyzChannels`: `add_sparse_depth` + `add_top_k`) builds them, for a crop of a frame.
 
 Two sources of 3-D points, as in the paper: the input (LiDAR) points, and the top-K most
@@ -28,7 +28,7 @@ from .model import GraftStereo
 from .prefill_net import PAD_MULTIPLE, VALID_THRESHOLD, PrefillNet, keep_points
 
 TOP_K_PER_FRAME = 1000  # paper §4.3: the top-1000 confident pre-filled points
-NEURAL_MAX_DISPARITY = 256.0  # service/src/engine/mod.rs: predictions no nearer than f*b/256
+NEURAL_MAX_DISPARITY = 256.0  # service/engine/src/engine/mod.rs: predictions no nearer than f*b/256
 MAX_DEPTH_M = 80.0  # ProjectionConfig::default().max_depth_m: and no farther than the LiDAR range
 
 

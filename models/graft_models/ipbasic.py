@@ -1,5 +1,5 @@
 """IP-Basic depth completion (Ku et al., "In Defense of Classical Image Processing", 2018):
-the training-side port of graftd's pre-fill (`service/src/prefill/`).
+the training-side port of graftd's pre-fill (`service/engine/src/prefill/`).
 
 `fill_in_fast` and `fill_in_multiscale` follow kujason/ip_basic
 `ip_basic/depth_map_utils.py` step by step with the same OpenCV calls (so the same border
@@ -328,7 +328,7 @@ METHODS = {
     "multiscale_nearest": lambda d: nearest_fill(fill_in_multiscale(d)),
 }
 
-#: The variant graftd uses by default (chosen by measurement, see service/src/prefill/mod.rs).
+#: The variant graftd uses by default (chosen by measurement, see service/engine/src/prefill/mod.rs).
 DEFAULT_METHOD = "fast_nearest"
 
 

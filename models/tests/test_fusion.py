@@ -1,4 +1,4 @@
-"""Early fusion (issue 9): XYZ channels as service/src/fusion.rs builds them, the widened
+"""Early fusion (issue 9): XYZ channels as service/engine/src/fusion.rs builds them, the widened
 model's start, and the fine-tune's sampler / validation (tiny sizes)."""
 
 from pathlib import Path

@@ -1,6 +1,6 @@
 """The training-side IP-Basic port (graft_models.ipbasic): the reference's kernels, the exact
 nearest-neighbour fill, and agreement with the golden cases the Rust pre-fill is checked
-against (service/tests/data/ipbasic, written by models/tools/make_ipbasic_golden.py)."""
+against (service/engine/tests/data/ipbasic, written by models/tools/make_ipbasic_golden.py)."""
 
 from __future__ import annotations
 

@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Write IP-Basic reference cases for the Rust pre-fill (service/tests/prefill_golden.rs).
+"""Write IP-Basic reference cases for the Rust pre-fill (service/engine/tests/prefill_golden.rs).
 
 Each case is a sparse depth map plus the outputs of `graft_models.ipbasic` (the OpenCV-based
 port of kujason/ip_basic) for several variants, as raw little-endian float32 (row-major,
 height x width) with a `manifest.json` describing them.
 
-    # the committed synthetic cases (service/tests/data/ipbasic/)
+    # the committed synthetic cases (service/engine/tests/data/ipbasic/)
     models/.venv/bin/python models/tools/make_ipbasic_golden.py
 
     # a real case from a KITTI object frame (never committed: KITTI is CC BY-NC-SA), written

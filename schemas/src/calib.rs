@@ -7,6 +7,7 @@
 //! coordinates into camera 0. A LiDAR point X projects to the left image as
 //! `P2 · R0_rect · Tr_velo_to_cam · [X; 1]`.
 
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3};
 use serde::{Deserialize, Serialize};
@@ -261,8 +262,8 @@ impl StereoCalibration {
 
 /// Zero-copy calibration, published with history 1 so a daemon that starts late still gets it.
 /// All matrices are row-major, as in KITTI's files.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("graft.CalibrationWire.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.CalibrationWire.v1"))]
 #[repr(C)]
 pub struct CalibrationWire {
     /// Monotonic ns at which this calibration was published.

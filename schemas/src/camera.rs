@@ -1,6 +1,7 @@
 //! Camera frames: a `[u8]` payload of pixels with a [`CameraFrameHeader`] as user header.
 
 use crate::limits::Limits;
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Which camera of the stereo rig a frame comes from.
@@ -59,8 +60,8 @@ impl PixelEncoding {
 /// User header of a camera frame sample.
 ///
 /// Stamps are `CLOCK_MONOTONIC` nanoseconds ([`crate::time::monotonic_ns`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("graft.CameraFrameHeader.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.CameraFrameHeader.v1"))]
 #[repr(C)]
 pub struct CameraFrameHeader {
     /// Frame counter shared by the left image, right image and LiDAR scan of one capture.

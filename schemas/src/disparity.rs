@@ -5,6 +5,7 @@
 //! `min_disparity`, `max_disparity`, `delta_d`) so a ROS 2 bridge maps them 1:1, and add what
 //! an anytime result needs: iterations done, guidance, status and per-stage timings.
 
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Which LiDAR guidance produced the initial disparity the iterations started from.
@@ -45,8 +46,8 @@ impl Guidance {
 }
 
 /// Status bits of a result. Several may be set at once.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("graft.ResultStatus.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ResultStatus.v1"))]
 #[repr(C)]
 pub struct ResultStatus {
     pub bits: u32,
@@ -99,8 +100,8 @@ impl ResultStatus {
 }
 
 /// Wall time of each stage of one frame, in microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("graft.StageTimings.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.StageTimings.v1"))]
 #[repr(C)]
 pub struct StageTimings {
     /// Converting and padding the images.
@@ -122,8 +123,8 @@ pub struct StageTimings {
 }
 
 /// A region of interest, as in ROS `sensor_msgs/RegionOfInterest`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("graft.ValidWindow.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ValidWindow.v1"))]
 #[repr(C)]
 pub struct ValidWindow {
     pub x_offset: u32,
@@ -133,8 +134,8 @@ pub struct ValidWindow {
 }
 
 /// User header of a disparity result sample.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("graft.DisparityHeader.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.DisparityHeader.v1"))]
 #[repr(C)]
 pub struct DisparityHeader {
     /// Frame id of the input set.

@@ -1,7 +1,7 @@
 //! Wire types shared by `graftd` and its clients.
 //!
-//! Everything that crosses shared memory is `#[repr(C)]` and [`ZeroCopySend`], with an
-//! iceoryx2 type name that carries [`SCHEMA_VERSION`]: a client and a daemon built against
+//! Everything that crosses shared memory is `#[repr(C)]` and, with the `shm` feature (what
+//! `graft-transport` turns on), iceoryx2's `ZeroCopySend`, with an iceoryx2 type name that carries [`SCHEMA_VERSION`]: a client and a daemon built against
 //! different schema versions fail to connect with iceoryx2's `IncompatibleTypes` instead of
 //! misreading each other's memory. Enumerations travel as raw integers and are decoded with
 //! a checked conversion, so a corrupt header is an error, never undefined behaviour.
@@ -29,13 +29,14 @@ pub use limits::Limits;
 pub use services::ServiceNames;
 
 /// Re-exported so that users of the wire types need not depend on iceoryx2 for the trait.
+#[cfg(feature = "shm")]
 pub use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire layout. Every type name below ends in `.v{SCHEMA_VERSION}`; bump both
 /// together whenever a field is added, removed, reordered or changes meaning.
 pub const SCHEMA_VERSION: u32 = 1;
 
-#[cfg(test)]
+#[cfg(all(test, feature = "shm"))]
 mod tests {
     use super::*;
 

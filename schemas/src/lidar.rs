@@ -1,11 +1,12 @@
 //! LiDAR scans: a `[LidarPoint]` payload with a [`LidarScanHeader`] as user header.
 
 use crate::limits::Limits;
+#[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// One LiDAR return in the LiDAR frame (KITTI `velodyne/*.bin` layout: x, y, z, reflectance).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("graft.LidarPoint.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.LidarPoint.v1"))]
 #[repr(C)]
 pub struct LidarPoint {
     /// Forward, metres.
@@ -26,8 +27,8 @@ impl LidarPoint {
 }
 
 /// User header of a LiDAR scan sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("graft.LidarScanHeader.v1")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.LidarScanHeader.v1"))]
 #[repr(C)]
 pub struct LidarScanHeader {
     /// Frame counter matching the camera frames of the same capture.

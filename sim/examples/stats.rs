@@ -3,7 +3,8 @@
 //!
 //! `cargo run --release -p graft-sim --example stats -- [FRAMES] [SEED]`
 
-use graft_sim::{project_scan, SceneConfig, Simulator, Sparsity};
+use graft_dataset::{project_scan, Sparsity};
+use graft_sim::{SceneConfig, Simulator};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);

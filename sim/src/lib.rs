@@ -8,7 +8,8 @@
 //! `velo_to_left_image()`, 0 for the sky.
 //!
 //! ```no_run
-//! use graft_sim::{KittiWriter, SceneConfig, Simulator, Sparsity};
+//! use graft_dataset::{KittiWriter, Sparsity};
+//! use graft_sim::{SceneConfig, Simulator};
 //! let sim = Simulator::new(SceneConfig::default().with_seed(1))?;
 //! let frame = sim.render(0);
 //! let guide = Sparsity::Uniform(300).sample(&frame, 0); // 300 (u, v, disparity) samples
@@ -17,35 +18,25 @@
 //! ```
 //!
 //! Modules: [`config`] (what to render), `scene` (procedural layout), `geometry`, `view`
-//! and `render` (ray casting, shading, image formation), [`lidar`] (the scan),
-//! [`sparsify`] (the paper's sparsity settings), [`dataset`] (KITTI-layout reader/writer,
-//! for real and synthetic data alike), [`viz`] (pictures).
+//! and `render` (ray casting, shading, image formation), [`lidar`] (the scan). A rendered
+//! frame is a `graft_dataset::Frame`: the KITTI formats, the sparsifiers and the pictures
+//! live in `graft-dataset`, which graftd and the eval tool read data with, without the
+//! renderer.
 
 pub mod config;
-pub mod dataset;
 pub mod error;
-pub mod frame;
 mod geometry;
 pub mod lidar;
 mod material;
-pub mod raster;
 mod render;
-mod rng;
 mod scene;
 mod sim;
-pub mod sparsify;
 mod texture;
 mod view;
-pub mod viz;
 
 pub use config::{CameraConfig, SceneConfig};
-pub use dataset::{KittiDataset, KittiWriter};
-pub use error::{DatasetError, SimError};
-pub use frame::{Frame, GroundTruth};
-pub use lidar::{estimate_rings, LidarConfig, LidarScan};
-pub use raster::Raster;
+pub use error::SimError;
+pub use lidar::LidarConfig;
 pub use sim::{render_frame, Simulator};
-pub use sparsify::{
-    beam_rings, beam_subset, project_scan, rng_seed, uniform_points, visible_rings, SparseDisparity,
-    SparsePoint, Sparsity,
-};
+// What the renderer produces: frames of graft-dataset's types.
+pub use graft_dataset::{Frame, GroundTruth, LidarScan, Raster};

@@ -2,7 +2,8 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use graft_sim::{rng_seed, viz, CameraConfig, Frame, KittiWriter, SceneConfig, Simulator, Sparsity};
+use graft_dataset::{rng_seed, viz, DatasetError, Frame, KittiWriter, Sparsity};
+use graft_sim::{CameraConfig, SceneConfig, Simulator};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -136,7 +137,7 @@ fn main() -> Result<()> {
 
 /// Writes a frame and the requested guidance (uniform samples seeded by dataset seed and
 /// frame name, so they are reproducible).
-fn write_frame(writer: &KittiWriter, frame: &Frame, args: &Args) -> Result<(), graft_sim::DatasetError> {
+fn write_frame(writer: &KittiWriter, frame: &Frame, args: &Args) -> Result<(), DatasetError> {
     writer.write(frame)?;
     for setting in &args.guidance {
         let sparse = setting.sample(frame, rng_seed(args.seed, &frame.name));

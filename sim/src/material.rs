@@ -1,8 +1,8 @@
 //! Surface appearance: a textured albedo (two colours blended by a bank texture, modulated by
 //! a detail layer), LiDAR reflectance, and the road surface with its markings.
 
-use crate::rng::Rng;
 use crate::texture::{bank, fast_log2, Tex, TEX_SIZE};
+use graft_dataset::rng::Rng;
 
 pub(crate) type Rgb = [f32; 3];
 

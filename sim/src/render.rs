@@ -4,11 +4,11 @@
 use crate::config::CameraConfig;
 use crate::geometry::V3;
 use crate::material::Rgb;
-use crate::raster::Raster;
-use crate::rng::{NormalTable, Rng};
 use crate::scene::Scene;
 use crate::texture::{bank, fast_floor, fast_log2, fast_round, Tex};
 use crate::view::{Bins, View};
+use graft_dataset::rng::{NormalTable, Rng};
+use graft_dataset::Raster;
 use image::RgbImage;
 use rayon::prelude::*;
 

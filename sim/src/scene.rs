@@ -5,8 +5,8 @@
 
 use crate::geometry::{Cylinder, Obb, Shape, Sphere, V3};
 use crate::material::{Material, Rgb, Road};
-use crate::rng::Rng;
 use crate::texture::Tex;
+use graft_dataset::rng::Rng;
 use std::f32::consts::{FRAC_PI_2, PI, TAU};
 
 /// One solid in the scene.

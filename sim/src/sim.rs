@@ -2,13 +2,13 @@
 
 use crate::config::SceneConfig;
 use crate::error::SimError;
-use crate::frame::{Frame, GroundTruth};
 use crate::lidar::{lidar_faces, scan};
 use crate::render::{render_camera, Exposure, Film, OtherCamera, Tracer};
-use crate::rng::{hash3, Rng};
 use crate::scene::generate;
 use crate::texture::bank;
 use crate::view::{Bins, View};
+use graft_dataset::frame::{Frame, GroundTruth};
+use graft_dataset::rng::{hash3, Rng};
 use graft_schemas::KittiCalibError;
 
 /// A configured synthetic rig. It is `Sync`: frames can be rendered from several threads,

@@ -2,7 +2,7 @@
 //! (fixed seed, ~80 ms in release) and shared; scenes vary them per object through scale,
 //! offset, rotation, colour pairs and a second detail layer.
 
-use crate::rng::{hash3, unit};
+use graft_dataset::rng::{hash3, unit};
 use rayon::prelude::*;
 use std::sync::OnceLock;
 

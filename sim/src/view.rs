@@ -231,4 +231,20 @@ mod tests {
                 || bins.at(5.0, 180.0).iter().any(|&(i, _)| i == 2)
         );
     }
+
+    #[test]
+    fn projection_keeps_the_nearest_point_per_pixel() {
+        let calib = graft_schemas::StereoCalibration::kitti_default();
+        // Two points on one ray of the left camera.
+        let c = View::from_projection(&calib.velo_to_left_image(), 1242, 375).unwrap().origin;
+        let at = |k: f32| {
+            let p = c + (crate::geometry::V3::new(10.0, 0.0, 0.0) - c) * k;
+            graft_schemas::LidarPoint { x: p.x, y: p.y, z: p.z, intensity: 0.5 }
+        };
+        let (near, far) = (at(1.0), at(2.0));
+        let s = graft_dataset::project_scan(&[far, near], &calib, 1242, 375);
+        assert_eq!(s.len(), 1);
+        let (_, _, z) = calib.project_velo_to_left(nalgebra::Vector3::new(10.0, 0.0, 0.0)).unwrap();
+        assert!((s.points[0].disparity as f64 - calib.focal_baseline() / z).abs() < 1e-3);
+    }
 }

@@ -2,7 +2,8 @@
 
 mod common;
 
-use graft_sim::{KittiWriter, Simulator};
+use graft_dataset::KittiWriter;
+use graft_sim::Simulator;
 use std::collections::BTreeMap;
 use std::path::Path;
 

@@ -3,9 +3,10 @@
 
 mod common;
 
+use graft_dataset::kitti::{read_velodyne, CALIB, VELODYNE};
+use graft_dataset::{KittiDataset, KittiWriter, Sparsity};
 use graft_schemas::StereoCalibration;
-use graft_sim::dataset::{read_velodyne, CALIB, VELODYNE};
-use graft_sim::{KittiDataset, KittiWriter, Simulator, Sparsity};
+use graft_sim::Simulator;
 
 #[test]
 fn written_frames_read_back_as_rendered() {

@@ -2,7 +2,8 @@
 
 mod common;
 
-use graft_sim::{Simulator, Sparsity};
+use graft_dataset::Sparsity;
+use graft_sim::Simulator;
 
 #[test]
 fn scenes_span_kittis_depth_range_with_sky_and_near_objects() {

@@ -19,10 +19,3 @@ pub fn temp_dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&dir).unwrap();
     dir
 }
-
-/// `$GRAFT_SHARED_DIR` or `<workspace>/../shared`.
-pub fn shared_dir() -> PathBuf {
-    std::env::var_os("GRAFT_SHARED_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared"))
-}

@@ -1,0 +1,782 @@
+//! The inference engine: from a stereo pair, a LiDAR scan and the calibration to the best
+//! disparity that fits before a deadline.
+//!
+//! One frame is two calls. [`Engine::load_frame`] copies the images out of shared memory into
+//! the padded network inputs, projects the scan and pre-fills the initial disparity — after it
+//! the caller may release its input samples. [`Engine::refine`] runs the encoder, then update
+//! steps while [`anytime::StopPolicy`] says another one fits, then convex upsampling; when not
+//! even the encoder fits, the pre-fill itself is the answer. [`Engine::disparity`] is the result
+//! at the frame's own resolution.
+//!
+//! | module | job |
+//! |---|---|
+//! | [`image`] | camera bytes → padded planar RGB; initial disparity → feature resolution |
+//! | [`model`] | `model.json`: tensor names, shapes, strides of an exported model |
+//! | [`network`] | the three ONNX graphs, bound once per frame size, zero allocation per step |
+//! | [`lookup`] | RAFT-Stereo's correlation lookup, in Rust |
+//! | [`anytime`] | one bounded step vs. when to stop: the deadline policy and cost estimates |
+
+pub mod anytime;
+pub mod image;
+pub mod lookup;
+pub mod model;
+pub mod network;
+pub mod neural;
+
+use crate::fusion::{FusionError, FusionStats, XyzChannels};
+use crate::prefill::{
+    depth_to_disparity, PrefillConfig, PrefillError, PrefillMethod, PrefillStats, Prefiller,
+};
+use crate::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
+use crate::runtime::SessionOptions;
+use anytime::{CostEstimate, RefinementStep, StopPolicy, StopReason};
+use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
+use image::Padding;
+use model::ModelSpec;
+use network::{Network, NetworkError};
+use neural::NeuralPrefill;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// The nearest a neural pre-fill prediction may be, as a disparity (px): beyond RAFT-Stereo's
+/// 192 px range, with room.
+const NEURAL_MAX_DISPARITY: f32 = 256.0;
+
+/// Engine settings (the `[engine]` table of `graftd.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EngineConfig {
+    /// Directory holding `model.json` and the three graphs.
+    pub model_dir: PathBuf,
+    /// ONNX Runtime intra-op threads per graph (inter-op is always 1).
+    pub intra_threads: usize,
+    /// Initial disparity: `"none"`, `"naive"` (sparse points), `"ipbasic"` (pre-filled) or
+    /// `"neural"` (the neural pre-fill in `prefill_model`).
+    pub guidance: String,
+    /// Directory holding the neural pre-fill (`prefill.json`, `prefill.onnx`); loaded only
+    /// for `guidance = "neural"`.
+    pub prefill_model: PathBuf,
+    /// Pre-fill pipeline: `fast`, `multiscale`, `nearest`, `fast_nearest`, `multiscale_nearest`.
+    pub prefill: String,
+    /// LiDAR points farther than this are ignored (metres).
+    pub max_depth_m: f64,
+    /// Early fusion (models with extra input channels): how many of the neural pre-fill's
+    /// most confident pixels join the LiDAR points in the XYZ inputs (the paper's 1000).
+    pub top_k: usize,
+    /// When to stop iterating.
+    pub policy: StopPolicy,
+    /// Prior guesses for the first frame, before costs are measured (milliseconds).
+    pub encoder_prior_ms: f64,
+    pub step_prior_ms: f64,
+    pub finish_prior_ms: f64,
+    /// Frame size to allocate and measure at start-up, so the first frame is not late;
+    /// `[0, 0]` skips it (the first frame of each size warms up instead).
+    pub warm_up_size: [u32; 2],
+}
+
+impl Default for EngineConfig {
+    fn default() -> Self {
+        Self {
+            model_dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/default")),
+            intra_threads: 2,
+            guidance: "ipbasic".into(),
+            prefill_model: neural::default_dir(),
+            prefill: PrefillMethod::default().name().into(),
+            max_depth_m: ProjectionConfig::default().max_depth_m,
+            top_k: 1000,
+            policy: StopPolicy::default(),
+            encoder_prior_ms: 40.0,
+            step_prior_ms: 7.0,
+            finish_prior_ms: 8.0,
+            warm_up_size: [1242, 375],
+        }
+    }
+}
+
+impl EngineConfig {
+    /// The guidance as an enum.
+    pub fn guidance(&self) -> Result<Guidance, String> {
+        match self.guidance.as_str() {
+            "none" => Ok(Guidance::None),
+            "naive" => Ok(Guidance::Naive),
+            "ipbasic" => Ok(Guidance::IpBasic),
+            "neural" => Ok(Guidance::Neural),
+            other => Err(format!("engine.guidance `{other}` is not one of none, naive, ipbasic, neural")),
+        }
+    }
+
+    pub fn prefill_method(&self) -> Result<PrefillMethod, String> {
+        PrefillMethod::ALL.into_iter().find(|m| m.name() == self.prefill).ok_or_else(|| {
+            let names: Vec<&str> = PrefillMethod::ALL.iter().map(|m| m.name()).collect();
+            format!("engine.prefill `{}` is not one of {}", self.prefill, names.join(", "))
+        })
+    }
+
+    pub fn check(&self) -> Result<(), String> {
+        self.guidance()?;
+        self.prefill_method()?;
+        if self.intra_threads == 0 {
+            return Err("engine.intra_threads must be at least 1".into());
+        }
+        if !self.max_depth_m.is_finite() || self.max_depth_m <= 0.0 {
+            return Err("engine.max_depth_m must be positive".into());
+        }
+        Ok(())
+    }
+}
+
+/// Why a frame could not be processed.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error("invalid engine config: {0}")]
+    Config(String),
+    #[error(transparent)]
+    Network(#[from] NetworkError),
+    #[error("projection: {0}")]
+    Projection(#[from] ProjectionError),
+    #[error("pre-fill: {0}")]
+    Prefill(#[from] PrefillError),
+    #[error("early fusion: {0}")]
+    Fusion(#[from] FusionError),
+    #[error("left image is {left_width}x{left_height} but right is {right_width}x{right_height}")]
+    SizeMismatch { left_width: u32, left_height: u32, right_width: u32, right_height: u32 },
+    #[error("no frame loaded")]
+    NoFrame,
+    #[error("sparse guidance holds {found} values, the frame is {width}x{height}")]
+    SparseSize { found: usize, width: usize, height: usize },
+}
+
+/// A sparse guidance map at frame resolution, row-major, `<= 0` = no point.
+#[derive(Debug, Clone, Copy)]
+pub enum SparseGuidance<'a> {
+    /// Disparity in pixels (graft-sim's `sparse_*/`, KITTI 2015 samples).
+    Disparity(&'a [f32]),
+    /// Depth in metres (KITTI depth completion's `velodyne_raw`).
+    Depth(&'a [f32]),
+}
+
+impl<'a> SparseGuidance<'a> {
+    fn values(self) -> &'a [f32] {
+        match self {
+            SparseGuidance::Disparity(v) | SparseGuidance::Depth(v) => v,
+        }
+    }
+}
+
+/// What [`Engine::load_frame`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameLoad {
+    pub guidance: Option<Guidance>,
+    /// Projection counters (None without a scan or calibration).
+    pub projection: Option<ProjectionStats>,
+    pub prefill: Option<PrefillStats>,
+    /// What the early-fusion inputs hold (None for late-fusion models or without points).
+    pub fusion: Option<FusionStats>,
+    pub preprocess: Duration,
+    pub projection_time: Duration,
+    pub prefill_time: Duration,
+}
+
+/// What [`Engine::refine`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refinement {
+    pub iterations: u32,
+    /// Why the loop stopped; `None` when not even the encoder fitted (pre-fill published).
+    pub stop: Option<StopReason>,
+    pub encoder: Duration,
+    pub iterations_time: Duration,
+    pub upsample: Duration,
+}
+
+/// The engine, owning every buffer for the current frame size.
+pub struct Engine {
+    config: EngineConfig,
+    guidance: Guidance,
+    prefill_config: PrefillConfig,
+    network: Network,
+    /// The neural pre-fill, loaded when the guidance first asks for it.
+    neural: Option<NeuralPrefill>,
+    frame: Option<FrameBuffers>,
+    calibration: Option<(StereoCalibration, Projector)>,
+    /// Early-fusion inputs (models with extra channels), made with the rig.
+    xyz: Option<XyzChannels>,
+    encoder_cost: CostEstimate,
+    step_cost: CostEstimate,
+    finish_cost: CostEstimate,
+    /// The costs measured at warm-up (idle), which skipped stages relax back to.
+    idle_costs: Option<[CostEstimate; 3]>,
+}
+
+/// Buffers at one frame size.
+struct FrameBuffers {
+    padding: Padding,
+    prefiller: Prefiller,
+    scan: SparseScan,
+    /// Sparse depth given directly ([`Engine::load_frame_sparse`]), the pre-fill's input.
+    sparse_depth: Vec<f32>,
+    dense_depth: Vec<f32>,
+    /// The neural pre-fill's depth and confidence at frame resolution (when it ran).
+    neural_depth: Vec<f32>,
+    confidence: Vec<f32>,
+    /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity.
+    prefill_disparity: Vec<f32>,
+    padded_scratch: Vec<f32>,
+    /// The published answer at frame resolution.
+    output: Vec<f32>,
+    loaded: bool,
+}
+
+struct Step<'a>(&'a mut Network);
+
+impl RefinementStep for Step<'_> {
+    type Error = NetworkError;
+    fn step(&mut self) -> Result<f32, NetworkError> {
+        self.0.step()
+    }
+}
+
+impl Engine {
+    /// Loads the model and checks the config.
+    pub fn new(config: EngineConfig) -> Result<Self, EngineError> {
+        config.check().map_err(EngineError::Config)?;
+        let spec = ModelSpec::load(&config.model_dir).map_err(NetworkError::from)?;
+        let network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
+        let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
+        let guidance = config.guidance().map_err(EngineError::Config)?;
+        // Neural guidance needs the pre-fill; an early-fusion model uses it for its top-K
+        // points when it is there (and the LiDAR points alone when not).
+        let neural = match guidance {
+            Guidance::Neural => Some(Self::load_neural(&config)?),
+            _ if network.spec().input.extra_channels > 0
+                && config.prefill_model.join("prefill.json").exists() =>
+            {
+                Some(Self::load_neural(&config)?)
+            }
+            _ => None,
+        };
+        Ok(Self {
+            guidance,
+            neural,
+            prefill_config: PrefillConfig {
+                method: config.prefill_method().map_err(EngineError::Config)?,
+                ..Default::default()
+            },
+            encoder_cost: CostEstimate::with_prior(ms(config.encoder_prior_ms)),
+            step_cost: CostEstimate::with_prior(ms(config.step_prior_ms)),
+            finish_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
+            idle_costs: None,
+            network,
+            frame: None,
+            calibration: None,
+            xyz: None,
+            config,
+        })
+    }
+
+    pub fn spec(&self) -> &ModelSpec {
+        self.network.spec()
+    }
+
+    pub fn config(&self) -> &EngineConfig {
+        &self.config
+    }
+
+    /// The guidance this engine is configured for.
+    pub fn guidance(&self) -> Guidance {
+        self.guidance
+    }
+
+    /// Running estimates of encoder, step and finishing costs.
+    pub fn costs(&self) -> (CostEstimate, CostEstimate, CostEstimate) {
+        (self.encoder_cost, self.step_cost, self.finish_cost)
+    }
+
+    /// Loads one frame: images into the network inputs, scan projected and pre-filled into the
+    /// initial disparity. After this returns, the inputs are no longer referenced.
+    pub fn load_frame(
+        &mut self,
+        left: (&FrameLayout, &[u8]),
+        right: (&FrameLayout, &[u8]),
+        lidar: Option<&[LidarPoint]>,
+        calibration: Option<&StereoCalibration>,
+    ) -> Result<FrameLoad, EngineError> {
+        let (width, height, preprocess) = self.load_images(left, right)?;
+        let mut load = FrameLoad { preprocess, ..Default::default() };
+
+        // Project the scan (when there is one and a rig to project it with).
+        let t = Instant::now();
+        if let Some(c) = calibration {
+            self.set_rig(c, width, height)?;
+        }
+        let frame = self.frame.as_mut().expect("sized by load_images");
+        let projected = match (lidar, &self.calibration) {
+            (Some(points), Some((_, projector))) if calibration.is_some() => {
+                Some(projector.project(points, &mut frame.scan)?)
+            }
+            _ => None,
+        };
+        load.projection = projected;
+        load.projection_time = t.elapsed();
+
+        // Without a single usable point the configured guidance has nothing to guide with.
+        let guidance = if projected.is_some_and(|p| p.kept > 0) { self.guidance } else { Guidance::None };
+        let fb = self.calibration.as_ref().map(|(_, p)| p.focal_baseline()).unwrap_or(0.0) as f32;
+        self.finish_load(guidance, true, fb, calibration.is_some(), &mut load)?;
+        Ok(load)
+    }
+
+    /// Makes the projector (and the early-fusion channels) for this rig and frame size, unless
+    /// they exist already.
+    fn set_rig(&mut self, c: &StereoCalibration, width: usize, height: usize) -> Result<(), EngineError> {
+        if self
+            .calibration
+            .as_ref()
+            .is_none_or(|(known, p)| known != c || p.width() != width || p.height() != height)
+        {
+            let config = ProjectionConfig { max_depth_m: self.config.max_depth_m, ..Default::default() };
+            self.calibration = Some((c.clone(), Projector::new(c, width, height, config)?));
+            self.xyz = match self.network.spec().input.extra_channels {
+                0 => None,
+                _ => Some(XyzChannels::new(c, width, height)?),
+            };
+        }
+        Ok(())
+    }
+
+    /// Loads one frame whose guidance is a sparse map at frame resolution instead of a scan
+    /// (evaluation sets: graft-sim's `sparse_*/`, KITTI depth completion's `velodyne_raw`),
+    /// through the same pre-fill as [`Self::load_frame`]. `focal_baseline` is `f·b` (px·m);
+    /// values `<= 0` mean "no point". An early-fusion model also needs the `calibration` (its
+    /// XYZ inputs stay zero without it).
+    pub fn load_frame_sparse(
+        &mut self,
+        left: (&FrameLayout, &[u8]),
+        right: (&FrameLayout, &[u8]),
+        sparse: SparseGuidance<'_>,
+        focal_baseline: f32,
+        calibration: Option<&StereoCalibration>,
+    ) -> Result<FrameLoad, EngineError> {
+        let (width, height, preprocess) = self.load_images(left, right)?;
+        if let Some(c) = calibration {
+            self.set_rig(c, width, height)?;
+        }
+        let mut load = FrameLoad { preprocess, ..Default::default() };
+        let values = sparse.values();
+        if values.len() != width * height {
+            return Err(EngineError::SparseSize { found: values.len(), width, height });
+        }
+        let frame = self.frame.as_mut().expect("sized by load_images");
+        // Both forms, as the projection gives them: depth for IP-Basic, and disparity for
+        // naive, written straight into the t = 0 answer (finish_load replaces it otherwise).
+        let fb = focal_baseline;
+        let (depth, disparity) = (&mut frame.sparse_depth, &mut frame.prefill_disparity);
+        let mut points = 0;
+        for ((z, d), &v) in depth.iter_mut().zip(disparity.iter_mut()).zip(values) {
+            (*z, *d) = if v > 0.0 {
+                points += 1;
+                match sparse {
+                    SparseGuidance::Disparity(_) => (fb / v, v),
+                    SparseGuidance::Depth(_) => (v, fb / v),
+                }
+            } else {
+                (0.0, 0.0)
+            };
+        }
+        let guidance = if points > 0 { self.guidance } else { Guidance::None };
+        self.finish_load(guidance, false, fb, calibration.is_some(), &mut load)?;
+        Ok(load)
+    }
+
+    /// Checks sizes, allocates for them and copies both images into the padded network inputs.
+    fn load_images(
+        &mut self,
+        left: (&FrameLayout, &[u8]),
+        right: (&FrameLayout, &[u8]),
+    ) -> Result<(usize, usize, Duration), EngineError> {
+        let (ll, rl) = (left.0, right.0);
+        if (ll.width, ll.height) != (rl.width, rl.height) {
+            return Err(EngineError::SizeMismatch {
+                left_width: ll.width,
+                left_height: ll.height,
+                right_width: rl.width,
+                right_height: rl.height,
+            });
+        }
+        let (width, height) = (ll.width as usize, ll.height as usize);
+        let start = Instant::now();
+        self.ensure_size(width, height)?;
+        let padding = self.frame.as_ref().expect("sized above").padding;
+        for (name, (layout, pixels)) in [("left", left), ("right", right)] {
+            let input = self.network.image_input(name).ok_or_else(|| {
+                NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
+                    "encoder has no `{name}` input"
+                )))
+            })?;
+            image::camera_to_planar_rgb(layout, pixels, &padding, input);
+        }
+        Ok((width, height, start.elapsed()))
+    }
+
+    /// The initial disparity at frame resolution (the t = 0 answer) and at feature resolution
+    /// (the loop's start), from the projected scan, or (`from_scan` false) from the sparse
+    /// maps already in `sparse_depth` and `prefill_disparity` (naive).
+    fn finish_load(
+        &mut self,
+        guidance: Guidance,
+        from_scan: bool,
+        focal_baseline: f32,
+        rig_known: bool,
+        load: &mut FrameLoad,
+    ) -> Result<(), EngineError> {
+        let t = Instant::now();
+        let frame = self.frame.as_mut().expect("sized by load_images");
+        match guidance {
+            Guidance::None => frame.prefill_disparity.fill(0.0),
+            Guidance::Neural => {
+                let neural = self.neural.as_mut().ok_or_else(|| {
+                    EngineError::Config("neural guidance without a loaded neural pre-fill".into())
+                })?;
+                let max_depth = self.config.max_depth_m as f32;
+                run_neural(neural, &mut self.network, frame, from_scan, focal_baseline, max_depth)?;
+                depth_to_disparity(&frame.neural_depth, focal_baseline, &mut frame.prefill_disparity);
+            }
+            Guidance::Naive => {
+                if from_scan {
+                    frame.prefill_disparity.copy_from_slice(frame.scan.disparity());
+                }
+            }
+            Guidance::IpBasic => {
+                let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+                load.prefill =
+                    Some(frame.prefiller.prefill(&self.prefill_config, depth, &mut frame.dense_depth)?);
+                depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
+            }
+        }
+        load.guidance = Some(guidance);
+        if self.network.spec().input.extra_channels > 0 {
+            // The XYZ inputs take the neural pre-fill's top-K whatever the initial disparity
+            // is (as the model was trained): run it if the guidance did not.
+            if let (Some(neural), false) =
+                (self.neural.as_mut(), matches!(guidance, Guidance::Neural | Guidance::None))
+            {
+                let frame = self.frame.as_mut().expect("sized by load_images");
+                let max_depth = self.config.max_depth_m as f32;
+                run_neural(neural, &mut self.network, frame, from_scan, focal_baseline, max_depth)?;
+            }
+            load.fusion = self.write_xyz(guidance, from_scan, rig_known)?;
+        }
+        let frame = self.frame.as_mut().expect("sized by load_images");
+        // ... and at feature resolution, as the loop's starting point.
+        frame.padding.pad_plane(&frame.prefill_disparity, &mut frame.padded_scratch);
+        let block = self.network.spec().network.feature_stride;
+        image::init_disparity_to_features(
+            &frame.padded_scratch,
+            frame.padding.padded_width(),
+            frame.padding.padded_height(),
+            block,
+            self.network.disparity_mut(),
+        );
+        load.prefill_time = t.elapsed();
+        frame.loaded = true;
+        Ok(())
+    }
+
+    /// Early fusion: the XYZ inputs of both images from the frame's LiDAR points and, with a
+    /// neural pre-fill loaded, its `top_k` most confident other pixels (zeros without a rig,
+    /// without points, or with `none` guidance, as in training).
+    fn write_xyz(
+        &mut self,
+        guidance: Guidance,
+        from_scan: bool,
+        rig_known: bool,
+    ) -> Result<Option<FusionStats>, EngineError> {
+        let frame = self.frame.as_mut().expect("sized by load_images");
+        let xyz = self.xyz.as_mut().filter(|x| rig_known && x.width() == frame.padding.width);
+        let stats = match xyz {
+            Some(xyz) if guidance != Guidance::None => {
+                let sparse = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+                xyz.clear();
+                xyz.add_sparse_depth(sparse)?;
+                if self.neural.is_some() {
+                    xyz.add_top_k(&frame.neural_depth, &frame.confidence, sparse, self.config.top_k)?;
+                }
+                Some(xyz.stats())
+            }
+            _ => None,
+        };
+        let plane = frame.padding.width * frame.padding.height;
+        let padded = frame.padding.padded_width() * frame.padding.padded_height();
+        for name in ["left_xyz", "right_xyz"] {
+            let input = self.network.image_input(name).ok_or_else(|| {
+                NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
+                    "the model has extra input channels but no `{name}` input"
+                )))
+            })?;
+            match (stats, self.xyz.as_ref()) {
+                (Some(_), Some(xyz)) => {
+                    let source = if name == "left_xyz" { xyz.left() } else { xyz.right() };
+                    for c in 0..3 {
+                        frame.padding.pad_plane_with_zeros(
+                            &source[c * plane..(c + 1) * plane],
+                            &mut input[c * padded..(c + 1) * padded],
+                        );
+                    }
+                }
+                _ => input.fill(0.0),
+            }
+        }
+        Ok(stats)
+    }
+
+    /// Refines the loaded frame until `deadline` allows no more, leaving the answer in
+    /// [`Self::disparity`].
+    pub fn refine(&mut self, deadline: Instant) -> Result<Refinement, EngineError> {
+        let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
+        frame.loaded = false;
+        let mut report = Refinement {
+            iterations: 0,
+            stop: None,
+            encoder: Duration::ZERO,
+            iterations_time: Duration::ZERO,
+            upsample: Duration::ZERO,
+        };
+        let margin = self.config.policy.margin_sigmas;
+        let start = Instant::now();
+        let encoder_fits =
+            start + self.encoder_cost.upper(margin) + self.finish_cost.upper(margin) <= deadline;
+        let relax = self.config.policy.relax_rate;
+        if !encoder_fits {
+            frame.output.copy_from_slice(&frame.prefill_disparity);
+            if let Some([encoder, _, finish]) = &self.idle_costs {
+                self.encoder_cost.relax_towards(encoder, relax);
+                self.finish_cost.relax_towards(finish, relax);
+            }
+            return Ok(report);
+        }
+        self.network.encode()?;
+        report.encoder = start.elapsed();
+        self.encoder_cost.observe(report.encoder);
+
+        let run = self.config.policy.run(
+            &mut Step(&mut self.network),
+            deadline,
+            &mut self.step_cost,
+            &self.finish_cost,
+        )?;
+        report.iterations = run.iterations;
+        report.stop = Some(run.stop);
+        report.iterations_time = run.steps_time;
+        if run.iterations == 0 {
+            frame.output.copy_from_slice(&frame.prefill_disparity);
+            if let Some([_, step, finish]) = &self.idle_costs {
+                self.step_cost.relax_towards(step, relax);
+                self.finish_cost.relax_towards(finish, relax);
+            }
+            return Ok(report);
+        }
+        let t = Instant::now();
+        let full = self.network.upsample()?;
+        frame.padding.unpad_plane(full, &mut frame.output);
+        report.upsample = t.elapsed();
+        self.finish_cost.observe(report.upsample);
+        Ok(report)
+    }
+
+    /// Refines the loaded frame for exactly `max(checkpoints)` iterations, ignoring the
+    /// deadline policy, and hands the answer at frame resolution to `report(t, disparity)`
+    /// after each step count `t` in `checkpoints` (`t = 0`: the pre-fill, without running the
+    /// network). One encoder run serves a whole iteration sweep (evaluation); the buffers
+    /// are the ones [`Self::refine`] uses, and [`Self::disparity`] holds the last answer.
+    pub fn refine_checkpoints(
+        &mut self,
+        checkpoints: &[u32],
+        mut report: impl FnMut(u32, &[f32]),
+    ) -> Result<(), EngineError> {
+        let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
+        frame.loaded = false;
+        frame.output.copy_from_slice(&frame.prefill_disparity);
+        if checkpoints.contains(&0) {
+            report(0, &frame.output);
+        }
+        let last = checkpoints.iter().copied().max().unwrap_or(0);
+        if last == 0 {
+            return Ok(());
+        }
+        let t = Instant::now();
+        self.network.encode()?;
+        self.encoder_cost.observe(t.elapsed());
+        for i in 1..=last {
+            let t = Instant::now();
+            self.network.step()?;
+            self.step_cost.observe(t.elapsed());
+            if checkpoints.contains(&i) {
+                let t = Instant::now();
+                let full = self.network.upsample()?;
+                frame.padding.unpad_plane(full, &mut frame.output);
+                self.finish_cost.observe(t.elapsed());
+                report(i, &frame.output);
+            }
+        }
+        Ok(())
+    }
+
+    /// Switches the guidance for the next loaded frame (evaluation sweeps one engine over
+    /// every guidance). `Neural` loads the neural pre-fill the first time.
+    pub fn set_guidance(&mut self, guidance: Guidance) -> Result<(), EngineError> {
+        if guidance == Guidance::Neural && self.neural.is_none() {
+            let mut neural = Self::load_neural(&self.config)?;
+            if let Some(frame) = &self.frame {
+                neural.prepare(frame.padding.padded_height(), frame.padding.padded_width())?;
+            }
+            self.neural = Some(neural);
+        }
+        self.guidance = guidance;
+        Ok(())
+    }
+
+    fn load_neural(config: &EngineConfig) -> Result<NeuralPrefill, EngineError> {
+        let dir = &config.prefill_model;
+        if !dir.join("prefill.json").exists() {
+            return Err(EngineError::Config(format!(
+                "neural guidance needs the neural pre-fill in {} (prefill.json, prefill.onnx; \
+                 models/export_prefill.py writes them)",
+                dir.display()
+            )));
+        }
+        Ok(NeuralPrefill::load(dir, SessionOptions { intra_threads: config.intra_threads })?)
+    }
+
+    /// The neural pre-fill's confidence for the loaded frame (frame resolution; zeros unless
+    /// the guidance is neural).
+    pub fn confidence(&self) -> &[f32] {
+        self.frame.as_ref().map(|f| f.confidence.as_slice()).unwrap_or(&[])
+    }
+
+    /// The latest answer, `width × height` of the frame, disparity in pixels (0 = invalid).
+    pub fn disparity(&self) -> &[f32] {
+        self.frame.as_ref().map(|f| f.output.as_slice()).unwrap_or(&[])
+    }
+
+    /// The pre-filled initial disparity of the loaded frame at frame resolution (t = 0).
+    pub fn prefill_disparity(&self) -> &[f32] {
+        self.frame.as_ref().map(|f| f.prefill_disparity.as_slice()).unwrap_or(&[])
+    }
+
+    /// The projected sparse scan of the loaded frame.
+    pub fn sparse_scan(&self) -> Option<&SparseScan> {
+        self.frame.as_ref().map(|f| &f.scan)
+    }
+
+    /// Direct access to the network (tests, benches).
+    pub fn network_mut(&mut self) -> &mut Network {
+        &mut self.network
+    }
+
+    /// Allocates and measures everything for `width × height` frames now (see
+    /// [`EngineConfig::warm_up_size`]).
+    pub fn warm_up_for(&mut self, width: u32, height: u32) -> Result<(), EngineError> {
+        if width == 0 || height == 0 {
+            return Ok(());
+        }
+        self.ensure_size(width as usize, height as usize)
+    }
+
+    fn ensure_size(&mut self, width: usize, height: usize) -> Result<(), EngineError> {
+        if self.frame.as_ref().is_some_and(|f| f.padding.width == width && f.padding.height == height) {
+            return Ok(());
+        }
+        let padding = Padding::new(width, height, self.network.spec().input.pad_multiple);
+        self.network.prepare(padding.padded_height(), padding.padded_width())?;
+        if let Some(neural) = &mut self.neural {
+            neural.prepare(padding.padded_height(), padding.padded_width())?;
+        }
+        let n = width * height;
+        self.frame = Some(FrameBuffers {
+            padding,
+            prefiller: Prefiller::new(width, height)?,
+            scan: SparseScan::new(width, height, 4096),
+            sparse_depth: vec![0.0; n],
+            dense_depth: vec![0.0; n],
+            neural_depth: vec![0.0; n],
+            confidence: vec![0.0; n],
+            prefill_disparity: vec![0.0; n],
+            padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],
+            output: vec![0.0; n],
+            loaded: false,
+        });
+        self.warm_up()
+    }
+
+    /// Runs the graphs once at the new size on blank inputs, so the first real frame plans
+    /// with measured costs (and ONNX Runtime has done its one-time allocations).
+    fn warm_up(&mut self) -> Result<(), EngineError> {
+        // One unmeasured run of each graph pays the one-time costs; the next few give the
+        // mean and spread the policy plans the first real frame with.
+        self.network.encode()?;
+        self.network.step()?;
+        self.network.upsample()?;
+        if let Some(neural) = &mut self.neural {
+            neural.run()?;
+        }
+        for _ in 0..3 {
+            let t = Instant::now();
+            self.network.encode()?;
+            self.encoder_cost.observe(t.elapsed());
+        }
+        for _ in 0..5 {
+            let t = Instant::now();
+            self.network.step()?;
+            self.step_cost.observe(t.elapsed());
+        }
+        for _ in 0..3 {
+            let t = Instant::now();
+            self.network.upsample()?;
+            self.finish_cost.observe(t.elapsed());
+        }
+        self.network.disparity_mut().fill(0.0);
+        self.idle_costs = Some([self.encoder_cost, self.step_cost, self.finish_cost]);
+        tracing::debug!(
+            encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
+            step_ms = self.step_cost.mean().as_secs_f64() * 1e3,
+            upsample_ms = self.finish_cost.mean().as_secs_f64() * 1e3,
+            "engine warmed up"
+        );
+        Ok(())
+    }
+}
+
+/// Runs the neural pre-fill on the loaded frame: the left image (already in the encoder's
+/// input) and the sparse depth in, `neural_depth` and `confidence` out at frame resolution.
+/// The measured points are better than any prediction of them: they are kept, fully confident
+/// (the graph leaves that to the caller, see prefill.json). Predictions stay within what the
+/// stereo network can start from: no nearer than a disparity of NEURAL_MAX_DISPARITY px, no
+/// farther than the LiDAR range.
+fn run_neural(
+    neural: &mut NeuralPrefill,
+    network: &mut Network,
+    frame: &mut FrameBuffers,
+    from_scan: bool,
+    focal_baseline: f32,
+    max_depth: f32,
+) -> Result<(), EngineError> {
+    let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+    let left = network.image_input("left").ok_or_else(|| {
+        NetworkError::Spec(model::ModelSpecError::Inconsistent("encoder has no `left` input".into()))
+    })?;
+    let (image, sparse) = neural.inputs_mut();
+    image.copy_from_slice(left);
+    frame.padding.pad_plane_with_zeros(depth, sparse);
+    let (dense, confidence) = neural.run()?;
+    frame.padding.unpad_plane(dense, &mut frame.neural_depth);
+    frame.padding.unpad_plane(confidence, &mut frame.confidence);
+    let near = focal_baseline / NEURAL_MAX_DISPARITY;
+    for ((d, c), &z) in frame.neural_depth.iter_mut().zip(frame.confidence.iter_mut()).zip(depth) {
+        if z > crate::prefill::VALID_DEPTH {
+            (*d, *c) = (z, 1.0);
+        } else {
+            *d = d.clamp(near, max_depth.max(near));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,13 @@
+//! `graft-engine`: one frame in, the anytime disparity out, with no transport attached.
+//!
+//! LiDAR projection ([`projection`]), the pre-fill ([`prefill`]: IP-Basic and
+//! nearest-neighbour completion), early-fusion inputs ([`fusion`]), ONNX Runtime loading
+//! ([`runtime`]) and the engine itself ([`engine`]: the network's three graphs, the
+//! correlation lookup, the anytime policy). It knows nothing of iceoryx2, the daemon or the
+//! eval tool: see `ARCHITECTURE.md` for the layering rule.
+
+pub mod engine;
+pub mod fusion;
+pub mod prefill;
+pub mod projection;
+pub mod runtime;

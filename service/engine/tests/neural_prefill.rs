@@ -1,0 +1,85 @@
+//! The neural pre-fill in the engine (`guidance = "neural"`): a real `prefill.onnx` session
+//! completes a simulated frame's 300 LiDAR points into the initial disparity.
+
+use graft_engine::engine::{Engine, EngineConfig, EngineError};
+use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector};
+use graft_schemas::{CameraId, FrameLayout, PixelEncoding};
+use graft_sim::{SceneConfig, Simulator};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(path)
+}
+
+#[test]
+fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
+    let frame = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(3)).unwrap().render(0);
+    let (w, h) = (frame.width(), frame.height());
+    let points = sample_visible_points(&frame.scan.points, &frame.calib, w as usize, h as usize, 300, 5);
+    let config = EngineConfig {
+        model_dir: repo("models/golden"),
+        prefill_model: repo("models/golden-prefill"),
+        guidance: "neural".into(),
+        intra_threads: 1,
+        warm_up_size: [w, h],
+        ..Default::default()
+    };
+    let mut engine = Engine::new(config).unwrap();
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+    let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+    let load = engine
+        .load_frame(
+            (&ll, frame.left.as_raw()),
+            (&rl, frame.right.as_raw()),
+            Some(&points),
+            Some(&frame.calib),
+        )
+        .unwrap();
+    assert_eq!(
+        load.guidance,
+        Some(graft_schemas::Guidance::Neural),
+        "{} points, {:?}",
+        points.len(),
+        load.projection
+    );
+
+    let initial = engine.prefill_disparity().to_vec();
+    let confidence = engine.confidence().to_vec();
+    assert!(initial.iter().all(|d| d.is_finite() && *d > 0.0), "the neural pre-fill is dense and positive");
+    assert!(confidence.iter().all(|c| *c > 0.0 && *c <= 1.0), "confidence in (0, 1]");
+
+    // At every projected point the initial disparity is the point's own, fully confident.
+    let projector =
+        Projector::new(&frame.calib, w as usize, h as usize, ProjectionConfig::default()).unwrap();
+    let mut scan = projector.scan_buffer(points.len());
+    projector.project(&points, &mut scan).unwrap();
+    assert!(scan.points().len() > 200);
+    for p in scan.points() {
+        let pixel = p.pixel as usize;
+        assert!((initial[pixel] - p.disparity).abs() <= 1e-4 * p.disparity, "pixel {pixel}");
+        assert_eq!(confidence[pixel], 1.0);
+    }
+
+    let refined = engine.refine(Instant::now() + Duration::from_secs(30)).unwrap();
+    assert!(refined.iterations > 0);
+    assert!(engine.disparity().iter().all(|d| d.is_finite()));
+}
+
+#[test]
+fn a_missing_neural_prefill_is_a_clear_config_error() {
+    let config = EngineConfig {
+        model_dir: repo("models/golden"),
+        prefill_model: repo("models/no-such-prefill"),
+        guidance: "neural".into(),
+        warm_up_size: [0, 0],
+        ..Default::default()
+    };
+    match Engine::new(config) {
+        Err(EngineError::Config(message)) => {
+            assert!(message.contains("no-such-prefill") && message.contains("export_prefill.py"), "{message}")
+        }
+        Err(other) => panic!("unexpected error {other}"),
+        Ok(_) => panic!("an engine without its neural pre-fill"),
+    }
+}

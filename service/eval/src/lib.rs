@@ -1,0 +1,411 @@
+//! `graft-eval` (run as `graftd eval`): accuracy of the engine over a dataset, swept over guidance, sparsity,
+//! iterations and time budgets (issue #8, accuracy).
+//!
+//! For each frame and each (guidance, sparsity) run, the frame is loaded once through
+//! [`Engine::load_frame_sparse`] (the engine's own pre-fill) and refined once with
+//! [`Engine::refine_checkpoints`], scoring the answer at every requested iteration count
+//! (one encoder run per sweep, as `models/evaluate.py` does); each time budget reloads the
+//! frame and runs the product's deadline loop, [`Engine::refine`], with the budget counted
+//! from the start of refinement. `t = 0` (the pre-fill alone) is scored for IP-Basic only,
+//! as in `evaluate.py`.
+//!
+//! | module | job |
+//! |---|---|
+//! | [`dataset`] | formats → frames: images, guidance, ground truth |
+//! | [`metrics`] | Bad1, Bad2, EPE, depth MAE / RMSE, depth-range split |
+//! | [`report`] | the records, as Markdown and JSON |
+//! | [`plot`] | anytime curves as PNG |
+
+pub mod dataset;
+pub mod metrics;
+pub mod plot;
+pub mod report;
+
+use dataset::{Dataset, DatasetError, Format, Sparsity};
+use graft_engine::engine::{Engine, EngineConfig, EngineError, SparseGuidance};
+use graft_schemas::{CameraId, FrameLayout, Guidance, PixelEncoding};
+use metrics::MeanScores;
+use report::{EvalReport, Record};
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// A guidance to evaluate, with one sparsity or (`None`) every sparsity of the sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GuidanceSpec {
+    pub guidance: Guidance,
+    pub sparsity: Option<Sparsity>,
+}
+
+impl std::str::FromStr for GuidanceSpec {
+    type Err = EvalError;
+
+    /// `none`, `naive`, `ipbasic`, `neural`, optionally with one sparsity as in
+    /// `evaluate.py`'s names: `naive_300`, `ipbasic_beams8`.
+    fn from_str(s: &str) -> Result<Self, EvalError> {
+        let bad = || EvalError::BadGuidance(s.to_string());
+        let (name, sparsity) = match s.split_once('_') {
+            Some((name, rest)) => {
+                let sparsity = match rest.strip_prefix("beams") {
+                    Some(n) => Sparsity::Beams(n.parse().map_err(|_| bad())?),
+                    None => Sparsity::Points(rest.parse().map_err(|_| bad())?),
+                };
+                (name, Some(sparsity))
+            }
+            None => (s, None),
+        };
+        let guidance = match name {
+            "none" if sparsity.is_none() => Guidance::None,
+            "naive" => Guidance::Naive,
+            "ipbasic" => Guidance::IpBasic,
+            "neural" => Guidance::Neural,
+            _ => return Err(bad()),
+        };
+        Ok(Self { guidance, sparsity })
+    }
+}
+
+/// What to evaluate.
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    pub dataset: PathBuf,
+    /// Detected from the folders when `None`.
+    pub format: Option<Format>,
+    pub model_dir: PathBuf,
+    /// The neural pre-fill (for `neural` guidance).
+    pub prefill_model: PathBuf,
+    /// Uniform point counts of the sparsity sweep.
+    pub points: Vec<usize>,
+    /// Beam counts; `None`: 4, 8, 16 where the format has a scan, none elsewhere.
+    pub beams: Option<Vec<usize>>,
+    /// Iteration counts to score (0 = the pre-fill alone).
+    pub iters: Vec<u32>,
+    /// Time budgets to score (milliseconds from the start of refinement).
+    pub budget_ms: Vec<f64>,
+    /// Most iterations a budget run may take.
+    pub budget_max_iters: u32,
+    pub guidance: Vec<GuidanceSpec>,
+    pub seed: u64,
+    /// First N frames only.
+    pub frames: Option<usize>,
+    /// ONNX Runtime intra-op threads.
+    pub threads: usize,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+}
+
+impl Default for EvalConfig {
+    /// The model card's sweep (`models/evaluate.py`'s defaults).
+    fn default() -> Self {
+        Self {
+            dataset: PathBuf::new(),
+            format: None,
+            model_dir: EngineConfig::default().model_dir,
+            prefill_model: EngineConfig::default().prefill_model,
+            points: vec![300, 1000, 3000],
+            beams: None,
+            iters: vec![0, 1, 2, 4, 8, 16, 32],
+            budget_ms: Vec::new(),
+            budget_max_iters: 32,
+            guidance: ["none", "naive_300", "ipbasic"].iter().map(|g| g.parse().expect("valid")).collect(),
+            seed: 0,
+            frames: None,
+            threads: 2,
+            progress: false,
+        }
+    }
+}
+
+/// Why an evaluation could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum EvalError {
+    #[error(
+        "`{0}` is not a guidance (none, naive, ipbasic, neural; optionally _N or _beamsN, e.g. naive_300)"
+    )]
+    BadGuidance(String),
+    #[error("nothing to evaluate: {0}")]
+    Empty(&'static str),
+    #[error("dataset: {0}")]
+    Dataset(#[from] DatasetError),
+    #[error("engine: {0}")]
+    Engine(#[from] EngineError),
+}
+
+/// One (guidance, sparsity) run of the sweep.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Run {
+    guidance: Guidance,
+    sparsity: Option<Sparsity>,
+}
+
+impl Run {
+    /// `evaluate.py`'s row name: `none`, `naive_300`, `ipbasic_beams8`.
+    fn label(&self) -> String {
+        match self.sparsity {
+            None => self.guidance.name().to_string(),
+            Some(s) => format!("{}_{}", self.guidance.name(), s.label()),
+        }
+    }
+}
+
+/// The runs of a sweep, in order, without duplicates.
+fn expand(config: &EvalConfig, format: Format) -> Result<Vec<Run>, EvalError> {
+    let beams =
+        config.beams.clone().unwrap_or_else(|| if format.has_beams() { vec![4, 8, 16] } else { vec![] });
+    let all: Vec<Sparsity> = config
+        .points
+        .iter()
+        .map(|&n| Sparsity::Points(n))
+        .chain(beams.iter().map(|&n| Sparsity::Beams(n)))
+        .collect();
+    let mut runs = Vec::new();
+    for spec in &config.guidance {
+        let candidates: Vec<Run> = match (spec.guidance, spec.sparsity) {
+            (Guidance::None, _) => vec![Run { guidance: Guidance::None, sparsity: None }],
+            (g, Some(s)) => vec![Run { guidance: g, sparsity: Some(s) }],
+            (g, None) => all.iter().map(|&s| Run { guidance: g, sparsity: Some(s) }).collect(),
+        };
+        for run in candidates {
+            if let Some(Sparsity::Beams(beams)) = run.sparsity {
+                if !format.has_beams() {
+                    return Err(DatasetError::NoBeams { format, beams }.into());
+                }
+            }
+            if !runs.contains(&run) {
+                runs.push(run);
+            }
+        }
+    }
+    if runs.is_empty() {
+        return Err(EvalError::Empty("no guidance"));
+    }
+    Ok(runs)
+}
+
+/// A progress bar on stderr, drawn by hand (one line, redrawn in place).
+struct Progress {
+    enabled: bool,
+    tty: bool,
+    total: usize,
+    start: Instant,
+}
+
+impl Progress {
+    fn draw(&self, done: usize, what: &str) {
+        if !self.enabled {
+            return;
+        }
+        const WIDTH: usize = 30;
+        let filled = WIDTH * done / self.total.max(1);
+        let elapsed = self.start.elapsed().as_secs_f64();
+        let eta = if done > 0 { elapsed / done as f64 * (self.total - done) as f64 } else { 0.0 };
+        let mut err = std::io::stderr().lock();
+        if !self.tty {
+            // Logs and pipes get one line per frame instead of a redrawn bar.
+            if done > 0 {
+                let _ = writeln!(err, "frame {what} ({done}/{}, {elapsed:.0} s)", self.total);
+            }
+            return;
+        }
+        let _ = write!(
+            err,
+            "\r[{}{}] {done}/{} frames, {elapsed:.0} s, eta {eta:.0} s  {what:<24}",
+            "#".repeat(filled),
+            ".".repeat(WIDTH - filled),
+            self.total
+        );
+        if done == self.total {
+            let _ = writeln!(err);
+        }
+        let _ = err.flush();
+    }
+}
+
+/// Accumulated scores of one record.
+struct Cell {
+    run: Run,
+    iters: Option<u32>,
+    budget_ms: Option<f64>,
+    scores: MeanScores,
+    iterations: u64,
+}
+
+/// Runs the sweep.
+pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
+    let dataset = Dataset::open(&config.dataset, config.format)?;
+    let format = dataset.format();
+    let runs = expand(config, format)?;
+    let mut iters: Vec<u32> = config.iters.clone();
+    iters.sort_unstable();
+    iters.dedup();
+    if iters.is_empty() && config.budget_ms.is_empty() {
+        return Err(EvalError::Empty("give --iters or --budget-ms"));
+    }
+    let frames = config.frames.unwrap_or(usize::MAX).min(dataset.names().len());
+
+    let mut engine_config = EngineConfig {
+        model_dir: config.model_dir.clone(),
+        prefill_model: config.prefill_model.clone(),
+        intra_threads: config.threads,
+        warm_up_size: [0, 0],
+        ..Default::default()
+    };
+    engine_config.policy.max_iters = config.budget_max_iters;
+    let mut engine = Engine::new(engine_config)?;
+
+    // Cells in the order of the report: per run, iterations then budgets.
+    let mut cells = Vec::new();
+    for &run in &runs {
+        for &t in &iters {
+            // The pre-fill alone is a result for the dense pre-fills only (evaluate.py's rows).
+            if t > 0 || matches!(run.guidance, Guidance::IpBasic | Guidance::Neural) {
+                cells.push(Cell {
+                    run,
+                    iters: Some(t),
+                    budget_ms: None,
+                    scores: Default::default(),
+                    iterations: 0,
+                });
+            }
+        }
+        for &b in &config.budget_ms {
+            cells.push(Cell {
+                run,
+                iters: None,
+                budget_ms: Some(b),
+                scores: Default::default(),
+                iterations: 0,
+            });
+        }
+    }
+
+    let progress = Progress {
+        enabled: config.progress,
+        tty: std::io::stderr().is_terminal(),
+        total: frames,
+        start: Instant::now(),
+    };
+    let started = Instant::now();
+    progress.draw(0, "");
+    for index in 0..frames {
+        let frame = dataset.load(index)?;
+        let (w, h) = (frame.width(), frame.height());
+        let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+        let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+        let (left, right) = ((&ll, frame.left.as_raw().as_slice()), (&rl, frame.right.as_raw().as_slice()));
+        for &run in &runs {
+            let sample = match run.sparsity {
+                None => frame.unguided(),
+                Some(s) => frame.sample(s, config.seed)?,
+            };
+            let guide = if sample.guide_is_depth {
+                SparseGuidance::Depth(&sample.guide)
+            } else {
+                SparseGuidance::Disparity(&sample.guide)
+            };
+            let fb = frame.focal_baseline;
+            engine.set_guidance(run.guidance)?;
+            let mine = |c: &Cell| c.run == run;
+            if !iters.is_empty() {
+                let checkpoints: Vec<u32> =
+                    cells.iter().filter(|c| mine(c)).filter_map(|c| c.iters).collect();
+                engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref())?;
+                engine.refine_checkpoints(&checkpoints, |t, disparity| {
+                    let scores = metrics::score(disparity, &sample.truth, fb);
+                    if let Some(c) = cells.iter_mut().find(|c| mine(c) && c.iters == Some(t)) {
+                        c.scores.add(&scores);
+                        c.iterations += t as u64;
+                    }
+                })?;
+            }
+            for cell in cells.iter_mut().filter(|c| mine(c) && c.budget_ms.is_some()) {
+                let budget = Duration::from_secs_f64(cell.budget_ms.unwrap_or(0.0).max(0.0) / 1e3);
+                engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref())?;
+                let refined = engine.refine(Instant::now() + budget)?;
+                cell.scores.add(&metrics::score(engine.disparity(), &sample.truth, fb));
+                cell.iterations += refined.iterations as u64;
+            }
+        }
+        progress.draw(index + 1, &frame.name);
+    }
+
+    let records = cells
+        .iter()
+        .map(|c| {
+            let n = c.scores.frames().max(1) as f64;
+            let s = c.scores.finish();
+            Record {
+                dataset: format.name().to_string(),
+                label: c.run.label(),
+                guidance: c.run.guidance.name().to_string(),
+                sparsity: c.run.sparsity.map(|s| s.to_string()),
+                iters: c.iters,
+                budget_ms: c.budget_ms,
+                mean_iterations: c.iterations as f64 / n,
+                frames: c.scores.frames(),
+                all: s.all,
+                near: s.near,
+                far: s.far,
+            }
+        })
+        .collect();
+    Ok(EvalReport {
+        dataset: config.dataset.display().to_string(),
+        format: format.name().to_string(),
+        model: config.model_dir.display().to_string(),
+        frames,
+        seed: config.seed,
+        max_disp: metrics::MAX_DISP as f64,
+        depth_cap_m: metrics::DEPTH_CAP_M as f64,
+        min_pred_disp: metrics::MIN_PRED_DISP as f64,
+        seconds: started.elapsed().as_secs_f64(),
+        records,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn guidance_names_parse_as_evaluate_py_writes_them() {
+        let p = |s: &str| s.parse::<GuidanceSpec>();
+        assert_eq!(p("none").unwrap(), GuidanceSpec { guidance: Guidance::None, sparsity: None });
+        assert_eq!(p("naive_300").unwrap().sparsity, Some(Sparsity::Points(300)));
+        assert_eq!(p("ipbasic_beams8").unwrap().sparsity, Some(Sparsity::Beams(8)));
+        assert_eq!(p("ipbasic").unwrap(), GuidanceSpec { guidance: Guidance::IpBasic, sparsity: None });
+        assert_eq!(
+            p("neural_300").unwrap(),
+            GuidanceSpec { guidance: Guidance::Neural, sparsity: Some(Sparsity::Points(300)) }
+        );
+        for bad in ["fancy", "none_300", "naive_x", "ipbasic_beams"] {
+            assert!(matches!(p(bad), Err(EvalError::BadGuidance(_))), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_default_sweep_is_the_model_cards() {
+        let runs = expand(&EvalConfig::default(), Format::Sim).unwrap();
+        let labels: Vec<String> = runs.iter().map(Run::label).collect();
+        assert_eq!(
+            labels,
+            [
+                "none",
+                "naive_300",
+                "ipbasic_300",
+                "ipbasic_1000",
+                "ipbasic_3000",
+                "ipbasic_beams4",
+                "ipbasic_beams8",
+                "ipbasic_beams16"
+            ]
+        );
+        // No beams without a scan, unless asked for (then it is an error).
+        assert_eq!(expand(&EvalConfig::default(), Format::Kitti2015).unwrap().len(), 5);
+        let beams = EvalConfig { beams: Some(vec![8]), ..Default::default() };
+        assert!(matches!(
+            expand(&beams, Format::Kitti2015),
+            Err(EvalError::Dataset(DatasetError::NoBeams { .. }))
+        ));
+    }
+}

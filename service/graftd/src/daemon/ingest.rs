@@ -1,0 +1,255 @@
+//! graftd's input side: subscribers and listeners on the camera, LiDAR and calibration
+//! services, validation of every received header, and hand-off to the frame sync.
+//!
+//! Samples stay in shared memory while they wait in the sync (zero copy); the engine reads
+//! them once, straight into its input tensors, and they are released before inference.
+
+use super::stats::{Rejection, Stats};
+use super::sync::{DropReason, FrameSync, Part, Stream};
+use graft_schemas::{
+    CalibrationWire, CameraFrameHeader, CameraId, FrameLayout, LidarPoint, LidarScanHeader, Limits,
+    ServiceNames, StereoCalibration,
+};
+use graft_transport::ConnectError;
+use graft_transport::{self as transport, EVENT_NOTIFIER_DEAD};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use std::cell::Cell;
+
+pub type CameraSample = Sample<ipc::Service, [u8], CameraFrameHeader>;
+pub type LidarSample = Sample<ipc::Service, [LidarPoint], LidarScanHeader>;
+
+/// A validated input waiting in the sync.
+#[derive(Debug)]
+pub enum Input {
+    Camera { layout: FrameLayout, sample: CameraSample },
+    Lidar { sample: LidarSample },
+}
+
+impl Input {
+    pub fn camera(&self) -> Option<(&FrameLayout, &[u8])> {
+        match self {
+            Input::Camera { layout, sample } => Some((layout, sample.payload())),
+            Input::Lidar { .. } => None,
+        }
+    }
+
+    pub fn lidar(&self) -> Option<&[LidarPoint]> {
+        match self {
+            Input::Lidar { sample } => Some(sample.payload()),
+            Input::Camera { .. } => None,
+        }
+    }
+}
+
+/// What draining the inputs found, beyond the samples pushed into the sync.
+#[derive(Debug, Default)]
+pub struct Drained {
+    /// A newer calibration, if one arrived.
+    pub calibration: Option<Result<StereoCalibration, String>>,
+    /// A producer's process died (its node should be cleaned up).
+    pub producer_died: bool,
+}
+
+struct Port<
+    P: ?Sized + core::fmt::Debug + IceoryxSend + ZeroCopySend + 'static,
+    H: core::fmt::Debug + ZeroCopySend + 'static,
+> {
+    service: String,
+    subscriber: Subscriber<ipc::Service, P, H>,
+    listener: Listener<ipc::Service>,
+}
+
+/// Per-drain counters, folded into [`Stats`] once the sync no longer borrows them.
+#[derive(Default)]
+struct Counts {
+    malformed: [u64; 3],
+    receive: [u64; 3],
+    gaps: [u64; 3],
+}
+
+/// The daemon's input ports.
+pub struct Ingest {
+    left: Port<[u8], CameraFrameHeader>,
+    right: Port<[u8], CameraFrameHeader>,
+    lidar: Port<[LidarPoint], LidarScanHeader>,
+    calibration: Port<CalibrationWire, ()>,
+    limits: Limits,
+    /// Last frame id seen per stream, to count ids skipped (frames lost upstream of the sync).
+    last_ids: [Cell<Option<u64>>; 3],
+}
+
+fn port_error(service: &str, port: &'static str, e: impl core::fmt::Debug) -> ConnectError {
+    ConnectError::Port { service: service.to_string(), port, reason: format!("{e:?}") }
+}
+
+macro_rules! open_port {
+    ($node:expr, $service:expr, $open:path) => {{
+        let service: String = $service;
+        let pubsub = $open($node, &service)?;
+        let events = transport::open_event($node, &service)?;
+        let subscriber =
+            pubsub.subscriber_builder().create().map_err(|e| port_error(&service, "subscriber", e))?;
+        let listener = events.listener_builder().create().map_err(|e| port_error(&service, "listener", e))?;
+        Port { service, subscriber, listener }
+    }};
+}
+
+impl Ingest {
+    pub fn open(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+        limits: Limits,
+    ) -> Result<Self, ConnectError> {
+        Ok(Self {
+            left: open_port!(node, names.left_camera(), transport::open_camera),
+            right: open_port!(node, names.right_camera(), transport::open_camera),
+            lidar: open_port!(node, names.lidar(), transport::open_lidar),
+            calibration: open_port!(node, names.calibration(), transport::open_calibration),
+            limits,
+            last_ids: Default::default(),
+        })
+    }
+
+    /// The listeners to attach to the daemon's WaitSet.
+    pub fn listeners(&self) -> [&Listener<ipc::Service>; 4] {
+        [&self.left.listener, &self.right.listener, &self.lidar.listener, &self.calibration.listener]
+    }
+
+    /// Drains every pending notification and sample: valid parts go into `sync`, invalid
+    /// ones are logged and counted, displaced ones counted.
+    pub fn drain(&self, sync: &mut FrameSync<Input>, stats: &mut Stats) -> Drained {
+        let mut drained = Drained::default();
+        for listener in self.listeners() {
+            let _ = listener.try_wait(|activation| {
+                if activation.id == EVENT_NOTIFIER_DEAD {
+                    drained.producer_died = true;
+                }
+            });
+        }
+        let mut on_drop = |stream: Stream, reason: DropReason, part: Part<Input>| {
+            tracing::debug!(
+                stream = stream.name(),
+                reason = reason.name(),
+                frame_id = part.frame_id,
+                "dropped input"
+            );
+            stats.record_drop(stream, reason);
+        };
+        let mut counts = Counts::default();
+        self.drain_camera(&self.left, CameraId::Left, Stream::Left, sync, &mut on_drop, &mut counts);
+        self.drain_camera(&self.right, CameraId::Right, Stream::Right, sync, &mut on_drop, &mut counts);
+        self.drain_lidar(sync, &mut on_drop, &mut counts);
+        for stream in Stream::ALL {
+            let i = stream as usize;
+            for (reason, n) in
+                [(Rejection::Malformed, counts.malformed[i]), (Rejection::Receive, counts.receive[i])]
+            {
+                for _ in 0..n {
+                    stats.record_rejection(stream, reason);
+                }
+            }
+            if counts.gaps[i] > 0 {
+                stats.record_gap(stream, counts.gaps[i]);
+            }
+        }
+        drained.calibration = self.drain_calibration();
+        drained
+    }
+
+    fn drain_camera(
+        &self,
+        port: &Port<[u8], CameraFrameHeader>,
+        side: CameraId,
+        stream: Stream,
+        sync: &mut FrameSync<Input>,
+        on_drop: &mut impl FnMut(Stream, DropReason, Part<Input>),
+        counts: &mut Counts,
+    ) {
+        loop {
+            let sample = match port.subscriber.receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => return,
+                Err(e) => {
+                    tracing::warn!(service = %port.service, error = ?e, "receive failed");
+                    counts.receive[stream as usize] += 1;
+                    return;
+                }
+            };
+            let header = *sample.user_header();
+            let layout = match header.validate(sample.payload().len(), &self.limits) {
+                Ok(layout) if layout.camera == side => layout,
+                Ok(layout) => {
+                    tracing::warn!(service = %port.service, frame_id = header.frame_id, camera = ?layout.camera, "frame from the wrong camera rejected");
+                    counts.malformed[stream as usize] += 1;
+                    continue;
+                }
+                Err(e) => {
+                    tracing::warn!(service = %port.service, frame_id = header.frame_id, error = %e, "malformed frame rejected");
+                    counts.malformed[stream as usize] += 1;
+                    continue;
+                }
+            };
+            counts.gaps[stream as usize] += self.skipped(stream, header.frame_id);
+            let part = Part {
+                frame_id: header.frame_id,
+                stamp_ns: header.stamp_ns,
+                value: Input::Camera { layout, sample },
+            };
+            if sync.push(stream, part, on_drop) {
+                tracing::warn!(service = %port.service, frame_id = header.frame_id, "frame ids went backwards with a newer stamp: treating it as a restarted producer");
+            }
+        }
+    }
+
+    fn drain_lidar(
+        &self,
+        sync: &mut FrameSync<Input>,
+        on_drop: &mut impl FnMut(Stream, DropReason, Part<Input>),
+        counts: &mut Counts,
+    ) {
+        let port = &self.lidar;
+        loop {
+            let sample = match port.subscriber.receive() {
+                Ok(Some(sample)) => sample,
+                Ok(None) => return,
+                Err(e) => {
+                    tracing::warn!(service = %port.service, error = ?e, "receive failed");
+                    counts.receive[Stream::Lidar as usize] += 1;
+                    return;
+                }
+            };
+            let header = *sample.user_header();
+            if let Err(e) = header.validate(sample.payload().len(), &self.limits) {
+                tracing::warn!(service = %port.service, frame_id = header.frame_id, error = %e, "malformed scan rejected");
+                counts.malformed[Stream::Lidar as usize] += 1;
+                continue;
+            }
+            counts.gaps[Stream::Lidar as usize] += self.skipped(Stream::Lidar, header.frame_id);
+            let part =
+                Part { frame_id: header.frame_id, stamp_ns: header.stamp_ns, value: Input::Lidar { sample } };
+            if sync.push(Stream::Lidar, part, on_drop) {
+                tracing::warn!(service = %port.service, frame_id = header.frame_id, "scan ids went backwards with a newer stamp: treating it as a restarted producer");
+            }
+        }
+    }
+
+    /// Ids skipped since the last frame of `stream` (0 on the first frame or a restart).
+    fn skipped(&self, stream: Stream, id: u64) -> u64 {
+        let last = self.last_ids[stream as usize].replace(Some(id));
+        match last {
+            Some(last) if id > last + 1 => id - last - 1,
+            _ => 0,
+        }
+    }
+
+    fn drain_calibration(&self) -> Option<Result<StereoCalibration, String>> {
+        let mut newest = None;
+        while let Ok(Some(sample)) = self.calibration.subscriber.receive() {
+            newest = Some(sample.payload().to_calibration().map_err(|e| e.to_string()));
+        }
+        newest
+    }
+}

@@ -1,0 +1,390 @@
+//! The daemon around the engine: iceoryx2 ingest, frame sync, deadlines, publishing.
+//!
+//! One thread does everything (iceoryx2 `ipc` ports are `!Send`): it sleeps on a WaitSet over
+//! the input event services, drains every pending sample into the [`sync::FrameSync`], takes
+//! the newest complete set, loads it into the engine (the only read of the shared-memory
+//! frames), releases the samples, refines until the frame's deadline and publishes.
+//! Frames arriving meanwhile wait in iceoryx2's bounded buffers; newer ones supersede older.
+
+pub mod config;
+pub mod ingest;
+pub mod publish;
+pub mod stats;
+pub mod sync;
+
+use config::GraftdConfig;
+use graft_engine::engine::{Engine, EngineError};
+use graft_schemas::time::monotonic_ns;
+use graft_schemas::{
+    DisparityHeader, Guidance, ResultStatus, ServiceNames, StageTimings, StereoCalibration, ValidWindow,
+};
+use graft_transport::ConnectError;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use ingest::{Ingest, Input};
+use publish::ResultPublisher;
+use stats::Stats;
+use std::time::{Duration, Instant};
+use sync::{FrameSet, FrameSync, Poll};
+
+/// Why the daemon could not start or had to stop.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Connect(#[from] ConnectError),
+    #[error("engine: {0}")]
+    Engine(#[from] EngineError),
+    #[error("config: {0}")]
+    Config(#[from] config::ConfigError),
+    #[error("wait set: {0}")]
+    WaitSet(String),
+}
+
+/// How the daemon ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// SIGINT.
+    Interrupted,
+    /// SIGTERM.
+    Terminated,
+    /// `max_frames` results were published.
+    FrameLimit,
+}
+
+/// The running daemon.
+pub struct Daemon {
+    ingest: Ingest,
+    core: Core,
+}
+
+/// Everything but the input ports (which the WaitSet borrows while the daemon runs).
+struct Core {
+    config: GraftdConfig,
+    node: Node<ipc::Service>,
+    publisher: ResultPublisher,
+    engine: Engine,
+    sync: FrameSync<Input>,
+    calibration: Option<StereoCalibration>,
+    stats: Stats,
+    /// Stop after this many published results (tests, benches); `None` = run until a signal.
+    max_frames: Option<u64>,
+}
+
+fn ns_to_instant(ns: u64, now_ns: u64, now: Instant) -> Instant {
+    if ns >= now_ns {
+        now + Duration::from_nanos(ns - now_ns)
+    } else {
+        now.checked_sub(Duration::from_nanos(now_ns - ns)).unwrap_or(now)
+    }
+}
+
+fn micros(d: Duration) -> u32 {
+    d.as_micros().min(u32::MAX as u128) as u32
+}
+
+impl Daemon {
+    /// Opens every service and loads the model.
+    pub fn new(config: GraftdConfig) -> Result<Self, DaemonError> {
+        let mut ice = iceoryx2::config::Config::default();
+        if let Some(prefix) = &config.service.shm_prefix {
+            ice.global.prefix = FileName::new(prefix.as_bytes())
+                .map_err(|e| ConnectError::InvalidName { name: prefix.clone(), reason: format!("{e:?}") })?;
+        }
+        let node_name = NodeName::new(&config.service.node_name).map_err(|e| ConnectError::InvalidName {
+            name: config.service.node_name.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .config(&ice)
+            .name(&node_name)
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| ConnectError::Node(format!("{e:?}")))?;
+        let names = ServiceNames::new(config.service.prefix.clone());
+        let limits = config.limits.limits();
+        let ingest = Ingest::open(&node, &names, limits)?;
+        let publisher = ResultPublisher::open(&node, &names, &limits)?;
+        let mut engine = Engine::new(config.engine.clone())?;
+        let [w, h] = config.engine.warm_up_size;
+        engine.warm_up_for(w, h)?;
+        let calibration = config.calibration.load()?;
+        let sync =
+            FrameSync::new(config.sync.match_by, Duration::from_secs_f64(config.sync.lidar_wait_ms / 1e3));
+        tracing::info!(
+            prefix = %names.prefix(),
+            model = %engine.spec().name,
+            guidance = engine.guidance().name(),
+            budget_ms = config.deadline.budget_ms,
+            calibration = if calibration.is_some() { "config" } else { "service" },
+            "graftd ready"
+        );
+        let core = Core {
+            config,
+            node,
+            publisher,
+            engine,
+            sync,
+            calibration,
+            stats: Stats::default(),
+            max_frames: None,
+        };
+        Ok(Self { ingest, core })
+    }
+
+    /// Stop after `n` published results.
+    pub fn with_max_frames(mut self, n: Option<u64>) -> Self {
+        self.core.max_frames = n;
+        self
+    }
+
+    /// Runs until a signal (or the frame limit).
+    pub fn run(self) -> Result<Exit, DaemonError> {
+        let Daemon { ingest, mut core } = self;
+        core.run(&ingest)
+    }
+}
+
+impl Core {
+    fn run(&mut self, ingest: &Ingest) -> Result<Exit, DaemonError> {
+        let waitset = WaitSetBuilder::new()
+            .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+            .create::<ipc::Service>()
+            .map_err(|e| DaemonError::WaitSet(format!("{e:?}")))?;
+        let listeners = ingest.listeners();
+        let mut guards = Vec::new();
+        for listener in listeners {
+            guards.push(
+                waitset.attach_notification(listener).map_err(|e| DaemonError::WaitSet(format!("{e:?}")))?,
+            );
+        }
+        let stats_interval = Duration::from_secs_f64(self.config.stats.interval_s.max(0.0));
+        let idle_timeout = Duration::from_millis(250);
+        let mut timeout = idle_timeout;
+        loop {
+            let result = waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
+                .map_err(|e| DaemonError::WaitSet(format!("{e:?}")))?;
+            match result {
+                WaitSetRunResult::Interrupt => return Ok(self.shutdown(Exit::Interrupted)),
+                WaitSetRunResult::TerminationRequest => return Ok(self.shutdown(Exit::Terminated)),
+                _ => {}
+            }
+            timeout = idle_timeout;
+            let drained = ingest.drain(&mut self.sync, &mut self.stats);
+            if let Some(calibration) = drained.calibration {
+                match calibration {
+                    Ok(c) => {
+                        tracing::info!(
+                            focal_px = c.focal_px(),
+                            baseline_m = c.baseline_m(),
+                            "calibration received"
+                        );
+                        self.calibration = Some(c);
+                    }
+                    Err(e) => {
+                        tracing::warn!(error = %e, "invalid calibration rejected; keeping the previous one")
+                    }
+                }
+            }
+            if drained.producer_died {
+                let cleaned = self.node.try_cleanup_dead_nodes();
+                tracing::warn!(cleaned = cleaned.cleanups, "a producer died; cleaned up its resources");
+            }
+            loop {
+                let mut on_drop =
+                    |stream: sync::Stream, reason: sync::DropReason, _part: sync::Part<Input>| {
+                        self.stats.record_drop(stream, reason);
+                    };
+                match self.sync.poll(monotonic_ns(), &mut on_drop) {
+                    Poll::Ready(set) => {
+                        self.process(set);
+                        if self.max_frames.is_some_and(|n| self.stats.published >= n) {
+                            return Ok(self.shutdown(Exit::FrameLimit));
+                        }
+                        // Frames may have arrived during inference: take the newest.
+                        let _ = ingest.drain(&mut self.sync, &mut self.stats);
+                    }
+                    Poll::WaitingForLidar(left) => {
+                        timeout = left.min(idle_timeout);
+                        break;
+                    }
+                    Poll::Idle => break,
+                }
+            }
+            if !stats_interval.is_zero() && self.stats.due(stats_interval) {
+                self.log_stats();
+            }
+        }
+    }
+
+    fn shutdown(&mut self, exit: Exit) -> Exit {
+        let stats = &mut self.stats;
+        self.sync.clear(&mut |stream, reason, _| stats.record_drop(stream, reason));
+        self.log_stats();
+        tracing::info!(?exit, "graftd stopping");
+        exit
+    }
+
+    fn log_stats(&mut self) {
+        let s = self.stats.summarize();
+        tracing::info!(
+            fps = format_args!("{:.1}", s.fps),
+            published = s.published,
+            iterations_p50 = s.iterations_p50,
+            latency_p50_ms = format_args!("{:.1}", s.latency_p50_ms),
+            latency_p99_ms = format_args!("{:.1}", s.latency_p99_ms),
+            deadline_misses = s.deadline_misses,
+            missing_lidar = s.missing_lidar,
+            engine_errors = s.engine_errors,
+            dropped = s.dropped,
+            rejected = s.rejected,
+            detail = %s.drop_detail,
+            "stats"
+        );
+    }
+
+    /// Runs one frame set through the engine and publishes the result.
+    fn process(&mut self, set: FrameSet<Input>) {
+        let now_ns = monotonic_ns();
+        let now = Instant::now();
+        let complete_ns = set.complete_ns;
+        let (left_layout, left_pixels) = set.left.value.camera().expect("left stream holds camera frames");
+        let (right_layout, right_pixels) =
+            set.right.value.camera().expect("right stream holds camera frames");
+        let left_header_deadline = match &set.left.value {
+            Input::Camera { sample, .. } => sample.user_header().deadline_ns,
+            Input::Lidar { .. } => 0,
+        };
+        let budget_ns = (self.config.deadline.budget_ms * 1e6) as u64;
+        let deadline_ns =
+            if left_header_deadline != 0 { left_header_deadline } else { complete_ns + budget_ns };
+        let deadline = ns_to_instant(deadline_ns, now_ns, now);
+        let lidar_points = set.lidar.as_ref().and_then(|p| p.value.lidar());
+        let mut status = ResultStatus::empty();
+        if set.lidar.is_none() {
+            status.insert(ResultStatus::MISSING_LIDAR);
+        }
+        if self.calibration.is_none() {
+            status.insert(ResultStatus::MISSING_CALIBRATION);
+        }
+        let _span = tracing::debug_span!("frame", frame_id = set.left.frame_id).entered();
+        let load = self.engine.load_frame(
+            (left_layout, left_pixels),
+            (right_layout, right_pixels),
+            lidar_points,
+            self.calibration.as_ref(),
+        );
+        let (width, height) = (left_layout.width, left_layout.height);
+        let header_base = DisparityHeader {
+            frame_id: set.left.frame_id,
+            left_stamp_ns: set.left.stamp_ns,
+            right_stamp_ns: set.right.stamp_ns,
+            lidar_stamp_ns: set.lidar.as_ref().map_or(0, |p| p.stamp_ns),
+            complete_stamp_ns: complete_ns,
+            deadline_ns,
+            width,
+            height,
+            focal_px: self.calibration.as_ref().map_or(0.0, |c| c.focal_px() as f32),
+            baseline_m: self.calibration.as_ref().map_or(0.0, |c| c.baseline_m() as f32),
+            valid_window: ValidWindow { x_offset: 0, y_offset: 0, width, height },
+            min_disparity: 0.0,
+            max_disparity: 192.0,
+            delta_d: 0.0,
+            ..Default::default()
+        };
+        // The engine holds its own copy now: release the shared-memory samples before inference.
+        drop(set);
+        let load = match load {
+            Ok(load) => load,
+            Err(e) => {
+                tracing::warn!(error = %e, "frame rejected by the engine");
+                self.stats.engine_errors += 1;
+                return;
+            }
+        };
+        if let Some(p) = load.projection {
+            if p.non_finite > 0 {
+                status.insert(ResultStatus::DEGRADED_INPUT);
+                tracing::debug!(non_finite = p.non_finite, "non-finite LiDAR points dropped");
+            }
+        }
+        let refined = match self.engine.refine(deadline) {
+            Ok(r) => r,
+            Err(e) => {
+                tracing::warn!(error = %e, "refinement failed; publishing the pre-fill");
+                self.stats.engine_errors += 1;
+                status.insert(ResultStatus::DEGRADED_INPUT);
+                graft_engine::engine::Refinement {
+                    iterations: 0,
+                    stop: None,
+                    encoder: Duration::ZERO,
+                    iterations_time: Duration::ZERO,
+                    upsample: Duration::ZERO,
+                }
+            }
+        };
+        match refined.stop {
+            Some(graft_engine::engine::anytime::StopReason::Deadline) => {
+                status.insert(ResultStatus::DEADLINE_REACHED)
+            }
+            Some(graft_engine::engine::anytime::StopReason::Converged) => {
+                status.insert(ResultStatus::CONVERGED_EARLY)
+            }
+            Some(graft_engine::engine::anytime::StopReason::MaxIterations) => {
+                status.insert(ResultStatus::MAX_ITERATIONS)
+            }
+            None => {}
+        }
+        if refined.iterations == 0 {
+            status.insert(ResultStatus::PREFILL_ONLY);
+        }
+        let mut header = header_base;
+        header.iterations = refined.iterations;
+        header.guidance = load.guidance.unwrap_or(Guidance::None) as u32;
+        header.lidar_points_used = load.projection.map_or(0, |p| p.kept as u32);
+        header.timings = StageTimings {
+            preprocess_us: micros(load.preprocess),
+            projection_us: micros(load.projection_time),
+            prefill_us: micros(load.prefill_time),
+            encoder_us: micros(refined.encoder),
+            iterations_us: micros(refined.iterations_time),
+            upsample_us: micros(refined.upsample),
+            publish_us: 0,
+            total_us: 0,
+        };
+        let publish_start = Instant::now();
+        let sent = self.publisher.publish(self.engine.disparity(), header, |h| {
+            let sent_ns = monotonic_ns();
+            h.publish_stamp_ns = sent_ns;
+            if sent_ns > deadline_ns {
+                h.status.insert(ResultStatus::DEADLINE_MISSED);
+            }
+            h.timings.publish_us = micros(publish_start.elapsed());
+            h.timings.total_us = ((sent_ns.saturating_sub(complete_ns)) / 1000).min(u32::MAX as u64) as u32;
+            h.status.bits |= status.bits;
+        });
+        let latency = Duration::from_nanos(monotonic_ns().saturating_sub(complete_ns));
+        match sent {
+            Ok(()) => {
+                let missed = monotonic_ns() > deadline_ns;
+                self.stats.record_result(
+                    latency,
+                    refined.iterations,
+                    missed,
+                    status.contains(ResultStatus::MISSING_LIDAR),
+                );
+                tracing::debug!(
+                    frame_id = header.frame_id,
+                    iterations = refined.iterations,
+                    latency_ms = latency.as_secs_f64() * 1e3,
+                    missed,
+                    "published"
+                );
+            }
+            Err(e) => {
+                tracing::warn!(error = %e, "result not published");
+                self.stats.engine_errors += 1;
+            }
+        }
+    }
+}

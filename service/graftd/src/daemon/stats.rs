@@ -1,0 +1,219 @@
+//! Running statistics for the periodic stats line: fps, iterations, latency, misses, drops.
+
+use super::sync::{DropReason, Stream};
+use std::time::{Duration, Instant};
+
+/// Frames remembered for percentiles (a ring; preallocated so recording never allocates).
+const WINDOW: usize = 1024;
+
+/// Why an input was rejected before it reached the sync.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Rejection {
+    /// Header invalid or disagreeing with the payload (dims, encoding, counts, limits).
+    Malformed,
+    /// Receiving from iceoryx2 failed.
+    Receive,
+}
+
+/// Counters since start plus a window of recent frames.
+#[derive(Debug)]
+pub struct Stats {
+    last_report: Instant,
+    frames_at_last_report: u64,
+    /// Results published.
+    pub published: u64,
+    /// Results published after their deadline.
+    pub deadline_misses: u64,
+    /// Frames run without LiDAR.
+    pub missing_lidar: u64,
+    /// Frames whose engine run failed (published flagged, or not at all).
+    pub engine_errors: u64,
+    /// Dropped parts by stream and reason.
+    drops: [[u64; DropReason::ALL.len()]; Stream::ALL.len()],
+    /// Rejected inputs by stream and reason.
+    rejected: [[u64; 2]; Stream::ALL.len()],
+    /// Frame ids skipped per stream: frames lost before reaching graftd (a subscriber buffer
+    /// overflowed while graftd was busy) or never sent by the producer.
+    gaps: [u64; Stream::ALL.len()],
+    latencies_us: Box<[u32; WINDOW]>,
+    iterations: Box<[u32; WINDOW]>,
+    window_len: usize,
+    window_next: usize,
+    scratch: Box<[u32; WINDOW]>,
+}
+
+impl Default for Stats {
+    fn default() -> Self {
+        let now = Instant::now();
+        Self {
+            last_report: now,
+            frames_at_last_report: 0,
+            published: 0,
+            deadline_misses: 0,
+            missing_lidar: 0,
+            engine_errors: 0,
+            drops: Default::default(),
+            rejected: Default::default(),
+            gaps: Default::default(),
+            latencies_us: Box::new([0; WINDOW]),
+            iterations: Box::new([0; WINDOW]),
+            window_len: 0,
+            window_next: 0,
+            scratch: Box::new([0; WINDOW]),
+        }
+    }
+}
+
+/// A snapshot for the stats line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Summary {
+    pub fps: f64,
+    pub published: u64,
+    pub iterations_p50: u32,
+    pub latency_p50_ms: f64,
+    pub latency_p99_ms: f64,
+    pub deadline_misses: u64,
+    pub missing_lidar: u64,
+    pub engine_errors: u64,
+    pub dropped: u64,
+    pub rejected: u64,
+    /// Frame ids skipped, all streams.
+    pub gaps: u64,
+    /// `stream:reason=count` for every non-zero drop, gap or rejection counter.
+    pub drop_detail: String,
+}
+
+impl Stats {
+    pub fn record_drop(&mut self, stream: Stream, reason: DropReason) {
+        self.drops[stream as usize][reason as usize] += 1;
+    }
+
+    pub fn record_rejection(&mut self, stream: Stream, reason: Rejection) {
+        self.rejected[stream as usize][reason as usize] += 1;
+    }
+
+    pub fn record_gap(&mut self, stream: Stream, skipped: u64) {
+        self.gaps[stream as usize] += skipped;
+    }
+
+    pub fn gaps(&self, stream: Stream) -> u64 {
+        self.gaps[stream as usize]
+    }
+
+    pub fn drops(&self, stream: Stream, reason: DropReason) -> u64 {
+        self.drops[stream as usize][reason as usize]
+    }
+
+    pub fn rejections(&self, stream: Stream, reason: Rejection) -> u64 {
+        self.rejected[stream as usize][reason as usize]
+    }
+
+    /// Records one published result.
+    pub fn record_result(&mut self, latency: Duration, iterations: u32, missed: bool, missing_lidar: bool) {
+        self.published += 1;
+        self.deadline_misses += missed as u64;
+        self.missing_lidar += missing_lidar as u64;
+        self.latencies_us[self.window_next] = latency.as_micros().min(u32::MAX as u128) as u32;
+        self.iterations[self.window_next] = iterations;
+        self.window_next = (self.window_next + 1) % WINDOW;
+        self.window_len = (self.window_len + 1).min(WINDOW);
+    }
+
+    /// Whether `interval` has passed since the last summary.
+    pub fn due(&self, interval: Duration) -> bool {
+        self.last_report.elapsed() >= interval
+    }
+
+    /// Summarises the recent window and restarts the fps interval.
+    pub fn summarize(&mut self) -> Summary {
+        let now = Instant::now();
+        let secs = now.duration_since(self.last_report).as_secs_f64().max(1e-9);
+        let fps = (self.published - self.frames_at_last_report) as f64 / secs;
+        self.last_report = now;
+        self.frames_at_last_report = self.published;
+        let n = self.window_len;
+        let latency_p50 = percentile(&self.latencies_us[..n], &mut self.scratch[..n], 0.50);
+        let latency_p99 = percentile(&self.latencies_us[..n], &mut self.scratch[..n], 0.99);
+        let iterations_p50 = percentile(&self.iterations[..n], &mut self.scratch[..n], 0.50);
+        let mut detail = Vec::new();
+        for stream in Stream::ALL {
+            for reason in DropReason::ALL {
+                let c = self.drops(stream, reason);
+                if c > 0 {
+                    detail.push(format!("{}:{}={c}", stream.name(), reason.name()));
+                }
+            }
+            if self.gaps(stream) > 0 {
+                detail.push(format!("{}:gap={}", stream.name(), self.gaps(stream)));
+            }
+            for (reason, name) in [(Rejection::Malformed, "malformed"), (Rejection::Receive, "receive")] {
+                let c = self.rejections(stream, reason);
+                if c > 0 {
+                    detail.push(format!("{}:{name}={c}", stream.name()));
+                }
+            }
+        }
+        Summary {
+            fps,
+            published: self.published,
+            iterations_p50,
+            latency_p50_ms: latency_p50 as f64 / 1e3,
+            latency_p99_ms: latency_p99 as f64 / 1e3,
+            deadline_misses: self.deadline_misses,
+            missing_lidar: self.missing_lidar,
+            engine_errors: self.engine_errors,
+            dropped: self.drops.iter().flatten().sum(),
+            rejected: self.rejected.iter().flatten().sum(),
+            gaps: self.gaps.iter().sum(),
+            drop_detail: detail.join(" "),
+        }
+    }
+}
+
+/// Nearest-rank percentile of `values`, sorted in `scratch` (same length); 0 when empty.
+fn percentile(values: &[u32], scratch: &mut [u32], q: f64) -> u32 {
+    if values.is_empty() {
+        return 0;
+    }
+    scratch.copy_from_slice(values);
+    scratch.sort_unstable();
+    let rank = ((q * values.len() as f64).ceil() as usize).clamp(1, values.len());
+    scratch[rank - 1]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_and_counters() {
+        let mut stats = Stats::default();
+        for i in 1..=100u64 {
+            stats.record_result(Duration::from_millis(i), 8, i > 98, i % 50 == 0);
+        }
+        stats.record_drop(Stream::Left, DropReason::Superseded);
+        stats.record_drop(Stream::Lidar, DropReason::Stale);
+        stats.record_rejection(Stream::Right, Rejection::Malformed);
+        stats.record_gap(Stream::Right, 2);
+        let s = stats.summarize();
+        assert_eq!(s.published, 100);
+        assert_eq!(s.latency_p50_ms, 50.0);
+        assert_eq!(s.latency_p99_ms, 99.0);
+        assert_eq!(s.iterations_p50, 8);
+        assert_eq!((s.deadline_misses, s.missing_lidar, s.dropped, s.rejected), (2, 2, 2, 1));
+        assert_eq!(s.gaps, 2);
+        assert_eq!(s.drop_detail, "left:superseded=1 right:gap=2 right:malformed=1 lidar:stale=1");
+    }
+
+    #[test]
+    fn the_window_is_a_ring() {
+        let mut stats = Stats::default();
+        for _ in 0..WINDOW {
+            stats.record_result(Duration::from_millis(500), 1, false, false);
+        }
+        for _ in 0..WINDOW {
+            stats.record_result(Duration::from_millis(5), 1, false, false);
+        }
+        assert_eq!(stats.summarize().latency_p99_ms, 5.0);
+    }
+}

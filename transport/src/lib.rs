@@ -1,0 +1,148 @@
+//! `graft-transport`: the iceoryx2 services of one graft deployment, opened with the same
+//! settings on both sides (graftd and `graft-client`).
+//!
+//! iceoryx2 refuses to connect peers whose service settings disagree, so the settings live
+//! here once and the daemon opens its side through these same functions.
+//!
+//! Sizing (each subscriber can hold `buffer + borrowed` samples, the publisher `loans`, so a
+//! publisher's segment holds `subscribers × (buffer + borrowed) + loans + history` samples):
+//!
+//! | service | payload | publishers | subscribers | buffer | borrowed | history |
+//! |---|---|---|---|---|---|---|
+//! | camera/left, camera/right | `[u8]` + `CameraFrameHeader` | 2 | 3 | 2 | 3 | 0 |
+//! | lidar | `[LidarPoint]` + `LidarScanHeader` | 2 | 3 | 2 | 3 | 0 |
+//! | calibration | `CalibrationWire` | 2 | 4 | 1 | 1 | 1 |
+//! | disparity | `[f32]` + `DisparityHeader` | 2 | 8 | 2 | 1 | 0 |
+//!
+//! Measured at 1242x375 (`ls -l /dev/shm` while graftd and graft-rig run): each camera
+//! publisher's data segment is 23.8 MB (17 slots of 1.4 MB), the LiDAR publisher's 1.1 MB
+//! (17 slots of 4096 points; it grows by powers of two for larger scans), graftd's disparity
+//! publisher's 46.6 MB (25 slots of 1.86 MB), plus a few KB of management segments: about
+//! 95 MB of shared memory in all, of which tmpfs backs only the slots actually written.
+//!
+//! Two publishers per input service leave room for a restarted producer while its dead
+//! predecessor is not yet cleaned up. Every service overflows safely: a full subscriber
+//! buffer drops its oldest sample, so a slow consumer never blocks a producer (newest wins).
+
+mod error;
+pub use error::ConnectError;
+
+use graft_schemas::{CalibrationWire, CameraFrameHeader, DisparityHeader, LidarPoint, LidarScanHeader};
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+/// Publishers allowed per input service.
+pub const INPUT_MAX_PUBLISHERS: usize = 2;
+/// Subscribers allowed per input service (graftd plus e.g. a recorder).
+pub const INPUT_MAX_SUBSCRIBERS: usize = 3;
+/// Samples a subscriber buffers per input service.
+pub const INPUT_BUFFER: usize = 2;
+/// Samples a subscriber may hold at once per input service: the frame sync holds up to two
+/// per stream, plus the one just received before the oldest is dropped.
+pub const INPUT_BORROWED: usize = 3;
+/// Subscribers allowed on the disparity service.
+pub const RESULT_MAX_SUBSCRIBERS: usize = 8;
+/// Samples a result subscriber buffers.
+pub const RESULT_BUFFER: usize = 2;
+/// Event id a publisher sends after each sample.
+pub const EVENT_SAMPLE: EventId = EventId::new(1);
+/// Event id iceoryx2 sends when a notifier's process died.
+pub const EVENT_NOTIFIER_DEAD: EventId = EventId::new(2);
+
+pub type CameraService = publish_subscribe::PortFactory<ipc::Service, [u8], CameraFrameHeader>;
+pub type LidarService = publish_subscribe::PortFactory<ipc::Service, [LidarPoint], LidarScanHeader>;
+pub type CalibrationService = publish_subscribe::PortFactory<ipc::Service, CalibrationWire, ()>;
+pub type DisparityService = publish_subscribe::PortFactory<ipc::Service, [f32], DisparityHeader>;
+pub type EventService = event::PortFactory<ipc::Service>;
+
+fn service_name(name: &str) -> Result<ServiceName, ConnectError> {
+    ServiceName::new(name)
+        .map_err(|e| ConnectError::InvalidName { name: name.to_string(), reason: format!("{e:?}") })
+}
+
+fn open_error(service: &str, type_name: &str, e: PublishSubscribeOpenOrCreateError) -> ConnectError {
+    match e {
+        PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+            PublishSubscribeOpenError::IncompatibleTypes,
+        ) => ConnectError::SchemaMismatch { service: service.to_string(), type_name: type_name.to_string() },
+        other => ConnectError::Service { service: service.to_string(), reason: format!("{other:?}") },
+    }
+}
+
+fn header_type_name<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: returns the literal given in #[type_name].
+    unsafe { <T as ZeroCopySend>::type_name() }
+}
+
+/// Opens (or creates) a camera service.
+pub fn open_camera(node: &Node<ipc::Service>, name: &str) -> Result<CameraService, ConnectError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[u8]>()
+        .user_header::<CameraFrameHeader>()
+        .max_publishers(INPUT_MAX_PUBLISHERS)
+        .max_subscribers(INPUT_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(INPUT_BUFFER)
+        .subscriber_max_borrowed_samples(INPUT_BORROWED)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| open_error(name, header_type_name::<CameraFrameHeader>(), e))
+}
+
+/// Opens (or creates) the LiDAR service.
+pub fn open_lidar(node: &Node<ipc::Service>, name: &str) -> Result<LidarService, ConnectError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[LidarPoint]>()
+        .user_header::<LidarScanHeader>()
+        .max_publishers(INPUT_MAX_PUBLISHERS)
+        .max_subscribers(INPUT_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(INPUT_BUFFER)
+        .subscriber_max_borrowed_samples(INPUT_BORROWED)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| open_error(name, header_type_name::<LidarScanHeader>(), e))
+}
+
+/// Opens (or creates) the calibration service: history 1, so a late subscriber gets the latest.
+pub fn open_calibration(node: &Node<ipc::Service>, name: &str) -> Result<CalibrationService, ConnectError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<CalibrationWire>()
+        .max_publishers(INPUT_MAX_PUBLISHERS)
+        .max_subscribers(4)
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| open_error(name, header_type_name::<CalibrationWire>(), e))
+}
+
+/// Opens (or creates) the disparity result service.
+pub fn open_disparity(node: &Node<ipc::Service>, name: &str) -> Result<DisparityService, ConnectError> {
+    node.service_builder(&service_name(name)?)
+        .publish_subscribe::<[f32]>()
+        .user_header::<DisparityHeader>()
+        .max_publishers(2)
+        .max_subscribers(RESULT_MAX_SUBSCRIBERS)
+        .subscriber_max_buffer_size(RESULT_BUFFER)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| open_error(name, header_type_name::<DisparityHeader>(), e))
+}
+
+/// Opens (or creates) the event service beside a publish-subscribe service of the same name.
+pub fn open_event(node: &Node<ipc::Service>, name: &str) -> Result<EventService, ConnectError> {
+    node.service_builder(&service_name(name)?)
+        .event()
+        .max_notifiers(INPUT_MAX_PUBLISHERS + 2)
+        .max_listeners(RESULT_MAX_SUBSCRIBERS)
+        .notifier_dead_event(EVENT_NOTIFIER_DEAD)
+        .open_or_create()
+        .map_err(|e| ConnectError::Service { service: name.to_string(), reason: format!("{e:?}") })
+}
