@@ -29,11 +29,9 @@ impl LidarPublisher {
     /// [`LidarScanHeader::new`]) is validated against the points first.
     pub fn publish(&self, header: LidarScanHeader, points: &[LidarPoint]) -> Result<(), PublishError> {
         header.validate(points.len(), &self.limits)?;
-        self.send(header, points.len(), |out| {
-            for (dst, src) in out.iter_mut().zip(points) {
-                dst.write(*src);
-            }
-        })
+        let mut sample = self.loan_uninit(points.len())?.write_from_slice(points);
+        *sample.user_header_mut() = header;
+        self.send(sample)
     }
 
     /// Loans a scan of `count` points, lets `fill` write them in place, and sends it.
@@ -46,33 +44,19 @@ impl LidarPublisher {
     ) -> Result<(), PublishError> {
         let header = LidarScanHeader::new(frame_id, stamp_ns, u32::try_from(count).unwrap_or(u32::MAX));
         header.validate(count, &self.limits)?;
-        let mut sample = self
-            .publisher
-            .loan_slice(count)
-            .map_err(|e| PublishError::Loan { service: self.service.clone(), reason: format!("{e:?}") })?;
+        let mut sample = self.loan_uninit(count)?.write_from_fn(|_| LidarPoint::default());
         *sample.user_header_mut() = header;
         fill(sample.payload_mut());
-        sample
-            .send()
-            .map_err(|e| PublishError::Send { service: self.service.clone(), reason: format!("{e:?}") })?;
-        let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
-        Ok(())
+        self.send(sample)
     }
 
-    fn send(
-        &self,
-        header: LidarScanHeader,
-        count: usize,
-        fill: impl FnOnce(&mut [core::mem::MaybeUninit<LidarPoint>]),
-    ) -> Result<(), PublishError> {
-        let mut sample = self
-            .publisher
+    fn loan_uninit(&self, count: usize) -> Result<UninitScan, PublishError> {
+        self.publisher
             .loan_slice_uninit(count)
-            .map_err(|e| PublishError::Loan { service: self.service.clone(), reason: format!("{e:?}") })?;
-        *sample.user_header_mut() = header;
-        fill(sample.payload_mut());
-        // SAFETY: `fill` wrote every one of the `count` elements.
-        let sample = unsafe { sample.assume_init() };
+            .map_err(|e| PublishError::Loan { service: self.service.clone(), reason: format!("{e:?}") })
+    }
+
+    fn send(&self, sample: Scan) -> Result<(), PublishError> {
         sample
             .send()
             .map_err(|e| PublishError::Send { service: self.service.clone(), reason: format!("{e:?}") })?;
@@ -80,6 +64,13 @@ impl LidarPublisher {
         Ok(())
     }
 }
+
+type Scan = iceoryx2::sample_mut::SampleMut<ipc::Service, [LidarPoint], LidarScanHeader>;
+type UninitScan = iceoryx2::sample_mut_uninit::SampleMutUninit<
+    ipc::Service,
+    [core::mem::MaybeUninit<LidarPoint>],
+    LidarScanHeader,
+>;
 
 impl LidarPublisherBuilder {
     /// Points in a typical scan: sizes the initial shared memory; larger scans grow it.

@@ -68,7 +68,8 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
     assert!(fusion.right_pixels > kept / 2 && fusion.right_pixels <= fusion.left_pixels);
     assert_eq!(xyz_pixels(&mut engine, "left_xyz"), fusion.left_pixels);
     assert_eq!(xyz_pixels(&mut engine, "right_xyz"), fusion.right_pixels);
-    let refined = engine.refine(Instant::now() + Duration::from_secs(30)).unwrap();
+    let mut out = vec![0.0; engine.output_len()];
+    let refined = engine.refine(Instant::now() + Duration::from_secs(30), &mut out).unwrap();
     assert_eq!(refined.iterations, 3);
 
     // With IP-Basic initialisation the XYZ inputs are the same (the model was trained so)...
@@ -115,8 +116,9 @@ fn the_xyz_inputs_change_the_answer_and_stay_zero_without_a_rig() {
             .load_frame_sparse((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), sparse, fb, calib)
             .unwrap();
         let pixels = xyz_pixels(&mut engine, "left_xyz");
-        engine.refine(Instant::now() + Duration::from_secs(30)).unwrap();
-        (load.fusion, pixels, engine.disparity().to_vec())
+        let mut out = vec![0.0; engine.output_len()];
+        engine.refine(Instant::now() + Duration::from_secs(30), &mut out).unwrap();
+        (load.fusion, pixels, out)
     };
     let (with_rig, pixels_with, fused) = run(Some(&frame.calib));
     let (without, pixels_without, plain) = run(None);

@@ -61,9 +61,10 @@ fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
         assert_eq!(confidence[pixel], 1.0);
     }
 
-    let refined = engine.refine(Instant::now() + Duration::from_secs(30)).unwrap();
+    let mut out = vec![f32::NAN; engine.output_len()];
+    let refined = engine.refine(Instant::now() + Duration::from_secs(30), &mut out).unwrap();
     assert!(refined.iterations > 0);
-    assert!(engine.disparity().iter().all(|d| d.is_finite()));
+    assert!(out.iter().all(|d| d.is_finite()));
 }
 
 #[test]

@@ -66,16 +66,17 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
             LidarPoint { x: velo.x as f32, y: velo.y as f32, z: velo.z as f32, intensity: 0.5 }
         })
         .collect();
+    let mut out = vec![0.0; (w * h) as usize]; // the caller's answer buffer (graftd: the loaned sample)
     let load = engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     assert!(load.projection.is_some_and(|p| p.kept > 250), "{:?}", load.projection);
     assert!(load.prefill.is_some(), "the IP-Basic pre-fill ran");
-    engine.refine(Instant::now() + Duration::from_secs(10)).unwrap();
+    engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
     let n_load = allocations_during(|| {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     });
     let mut iterations = 0;
     let n_refine = allocations_during(|| {
-        iterations = engine.refine(Instant::now() + Duration::from_secs(10)).unwrap().iterations;
+        iterations = engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap().iterations;
     });
     assert_eq!(iterations, 6);
     assert_eq!((n_load, n_refine), (0, 0), "a warmed-up frame allocated (load, refine) times");
@@ -93,7 +94,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     };
     let mut engine = Engine::new(config).unwrap();
     engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
-    engine.refine(Instant::now() + Duration::from_secs(10)).unwrap();
+    engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
     let n_load = allocations_during(|| {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     });
@@ -114,7 +115,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     let mut engine = Engine::new(config).unwrap();
     let load = engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     assert!(load.fusion.is_some_and(|f| f.top_k_points == 100), "{:?} {:?}", load.projection, load.fusion);
-    engine.refine(Instant::now() + Duration::from_secs(10)).unwrap();
+    engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
     let n_load = allocations_during(|| {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     });

@@ -287,6 +287,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
     };
     let started = Instant::now();
     progress.draw(0, "");
+    let mut output = Vec::new(); // the answer buffer refine writes into, sized per frame
     for index in 0..frames {
         let frame = dataset.load(index)?;
         let (w, h) = (frame.width(), frame.height());
@@ -310,7 +311,8 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                 let checkpoints: Vec<u32> =
                     cells.iter().filter(|c| mine(c)).filter_map(|c| c.iters).collect();
                 engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref())?;
-                engine.refine_checkpoints(&checkpoints, |t, disparity| {
+                output.resize(w as usize * h as usize, 0.0);
+                engine.refine_checkpoints(&checkpoints, &mut output, |t, disparity| {
                     let scores = metrics::score(disparity, &sample.truth, fb);
                     if let Some(c) = cells.iter_mut().find(|c| mine(c) && c.iters == Some(t)) {
                         c.scores.add(&scores);
@@ -321,8 +323,9 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
             for cell in cells.iter_mut().filter(|c| mine(c) && c.budget_ms.is_some()) {
                 let budget = Duration::from_secs_f64(cell.budget_ms.unwrap_or(0.0).max(0.0) / 1e3);
                 engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref())?;
-                let refined = engine.refine(Instant::now() + budget)?;
-                cell.scores.add(&metrics::score(engine.disparity(), &sample.truth, fb));
+                output.resize(w as usize * h as usize, 0.0);
+                let refined = engine.refine(Instant::now() + budget, &mut output)?;
+                cell.scores.add(&metrics::score(&output, &sample.truth, fb));
                 cell.iterations += refined.iterations as u64;
             }
         }

@@ -225,6 +225,7 @@ fn infer(args: InferArgs) -> Result<()> {
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
     let mut runs: Vec<[f64; 7]> = Vec::with_capacity(args.repeat.max(1));
     let mut iterations = Vec::with_capacity(args.repeat.max(1));
+    let mut disparity = vec![0.0; w as usize * h as usize];
     for run in 0..args.repeat.max(1) {
         let start = Instant::now();
         let load = engine.load_frame(
@@ -233,7 +234,7 @@ fn infer(args: InferArgs) -> Result<()> {
             scan.as_deref(),
             calib.as_ref(),
         )?;
-        let refined = engine.refine(Instant::now() + budget)?;
+        let refined = engine.refine(Instant::now() + budget, &mut disparity)?;
         let total = start.elapsed();
         let stages = [
             load.preprocess,
@@ -268,10 +269,9 @@ fn infer(args: InferArgs) -> Result<()> {
     if runs.len() > 1 {
         print_stage_table(&runs, &iterations);
     }
-    let disparity = engine.disparity();
-    graft_dataset::write_png16_values(&args.out, disparity, w, h)?;
+    graft_dataset::write_png16_values(&args.out, &disparity, w, h)?;
     let color = args.out.with_extension("color.png");
-    graft_dataset::viz::save_png(&color, &graft_dataset::viz::colorize_disparity(disparity, w, h, 96.0))?;
+    graft_dataset::viz::save_png(&color, &graft_dataset::viz::colorize_disparity(&disparity, w, h, 96.0))?;
     println!("wrote {} and {}", args.out.display(), color.display());
     Ok(())
 }

@@ -143,6 +143,8 @@ pub enum EngineError {
     SizeMismatch { left_width: u32, left_height: u32, right_width: u32, right_height: u32 },
     #[error("no frame loaded")]
     NoFrame,
+    #[error("output buffer holds {found} values, the frame is {width}x{height}")]
+    OutputSize { found: usize, width: usize, height: usize },
     #[error("sparse guidance holds {found} values, the frame is {width}x{height}")]
     SparseSize { found: usize, width: usize, height: usize },
 }
@@ -222,8 +224,6 @@ struct FrameBuffers {
     /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity.
     prefill_disparity: Vec<f32>,
     padded_scratch: Vec<f32>,
-    /// The published answer at frame resolution.
-    output: Vec<f32>,
     loaded: bool,
 }
 
@@ -529,11 +529,29 @@ impl Engine {
         Ok(stats)
     }
 
-    /// Refines the loaded frame until `deadline` allows no more, leaving the answer in
-    /// [`Self::disparity`].
-    pub fn refine(&mut self, deadline: Instant) -> Result<Refinement, EngineError> {
+    /// Refines the loaded frame until `deadline` allows no more and writes the answer at
+    /// frame resolution (disparity in px, 0 = invalid) into `out`, the caller's buffer:
+    /// graftd hands it the loaned result sample, so nothing is copied after. Whatever
+    /// happens, `out` then holds this frame's answer: the refined disparity, or the
+    /// pre-fill when no step fitted or the network failed (the error is still returned).
+    pub fn refine(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
         let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
+        let (width, height) = (frame.padding.width, frame.padding.height);
+        if out.len() != width * height {
+            return Err(EngineError::OutputSize { found: out.len(), width, height });
+        }
         frame.loaded = false;
+        let result = self.refine_into(deadline, out);
+        if !matches!(&result, Ok(r) if r.iterations > 0) {
+            let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
+            out.copy_from_slice(&frame.prefill_disparity);
+        }
+        result
+    }
+
+    /// [`Self::refine`]'s loop; writes `out` only when a step ran and upsampling succeeded.
+    fn refine_into(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let mut report = Refinement {
             iterations: 0,
             stop: None,
@@ -547,7 +565,6 @@ impl Engine {
             start + self.encoder_cost.upper(margin) + self.finish_cost.upper(margin) <= deadline;
         let relax = self.config.policy.relax_rate;
         if !encoder_fits {
-            frame.output.copy_from_slice(&frame.prefill_disparity);
             if let Some([encoder, _, finish]) = &self.idle_costs {
                 self.encoder_cost.relax_towards(encoder, relax);
                 self.finish_cost.relax_towards(finish, relax);
@@ -568,7 +585,6 @@ impl Engine {
         report.stop = Some(run.stop);
         report.iterations_time = run.steps_time;
         if run.iterations == 0 {
-            frame.output.copy_from_slice(&frame.prefill_disparity);
             if let Some([_, step, finish]) = &self.idle_costs {
                 self.step_cost.relax_towards(step, relax);
                 self.finish_cost.relax_towards(finish, relax);
@@ -577,7 +593,7 @@ impl Engine {
         }
         let t = Instant::now();
         let full = self.network.upsample()?;
-        frame.padding.unpad_plane(full, &mut frame.output);
+        frame.padding.unpad_plane(full, out);
         report.upsample = t.elapsed();
         self.finish_cost.observe(report.upsample);
         Ok(report)
@@ -586,18 +602,23 @@ impl Engine {
     /// Refines the loaded frame for exactly `max(checkpoints)` iterations, ignoring the
     /// deadline policy, and hands the answer at frame resolution to `report(t, disparity)`
     /// after each step count `t` in `checkpoints` (`t = 0`: the pre-fill, without running the
-    /// network). One encoder run serves a whole iteration sweep (evaluation); the buffers
-    /// are the ones [`Self::refine`] uses, and [`Self::disparity`] holds the last answer.
+    /// network). One encoder run serves a whole iteration sweep (evaluation); `out` (frame
+    /// size) is the working buffer handed to `report` and holds the last answer after.
     pub fn refine_checkpoints(
         &mut self,
         checkpoints: &[u32],
+        out: &mut [f32],
         mut report: impl FnMut(u32, &[f32]),
     ) -> Result<(), EngineError> {
         let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
+        let (width, height) = (frame.padding.width, frame.padding.height);
+        if out.len() != width * height {
+            return Err(EngineError::OutputSize { found: out.len(), width, height });
+        }
         frame.loaded = false;
-        frame.output.copy_from_slice(&frame.prefill_disparity);
+        out.copy_from_slice(&frame.prefill_disparity);
         if checkpoints.contains(&0) {
-            report(0, &frame.output);
+            report(0, out);
         }
         let last = checkpoints.iter().copied().max().unwrap_or(0);
         if last == 0 {
@@ -613,9 +634,9 @@ impl Engine {
             if checkpoints.contains(&i) {
                 let t = Instant::now();
                 let full = self.network.upsample()?;
-                frame.padding.unpad_plane(full, &mut frame.output);
+                frame.padding.unpad_plane(full, out);
                 self.finish_cost.observe(t.elapsed());
-                report(i, &frame.output);
+                report(i, out);
             }
         }
         Ok(())
@@ -653,9 +674,10 @@ impl Engine {
         self.frame.as_ref().map(|f| f.confidence.as_slice()).unwrap_or(&[])
     }
 
-    /// The latest answer, `width × height` of the frame, disparity in pixels (0 = invalid).
-    pub fn disparity(&self) -> &[f32] {
-        self.frame.as_ref().map(|f| f.output.as_slice()).unwrap_or(&[])
+    /// Values of an answer for the loaded frame (`width × height`; 0 before any frame): the
+    /// length of the buffer [`Self::refine`] writes.
+    pub fn output_len(&self) -> usize {
+        self.frame.as_ref().map_or(0, |f| f.prefill_disparity.len())
     }
 
     /// The pre-filled initial disparity of the loaded frame at frame resolution (t = 0).
@@ -702,7 +724,6 @@ impl Engine {
             confidence: vec![0.0; n],
             prefill_disparity: vec![0.0; n],
             padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],
-            output: vec![0.0; n],
             loaded: false,
         });
         self.warm_up()

@@ -308,9 +308,19 @@ impl Core {
                 tracing::debug!(non_finite = p.non_finite, "non-finite LiDAR points dropped");
             }
         }
-        let refined = match self.engine.refine(deadline) {
+        // The engine writes its answer straight into the loaned result sample.
+        let mut loan = match self.publisher.loan(width, height) {
+            Ok(loan) => loan,
+            Err(e) => {
+                tracing::warn!(error = %e, "no result sample to write into; frame dropped");
+                self.stats.engine_errors += 1;
+                return;
+            }
+        };
+        let refined = match self.engine.refine(deadline, loan.disparity_mut()) {
             Ok(r) => r,
             Err(e) => {
+                // The loan holds this frame's pre-fill (Engine::refine's contract).
                 tracing::warn!(error = %e, "refinement failed; publishing the pre-fill");
                 self.stats.engine_errors += 1;
                 status.insert(ResultStatus::DEGRADED_INPUT);
@@ -353,8 +363,8 @@ impl Core {
             total_us: 0,
         };
         let publish_start = Instant::now();
-        let sent = self.publisher.publish(self.engine.disparity(), header, |h| {
-            let sent_ns = monotonic_ns();
+        // One clock read stamps the result, decides DEADLINE_MISSED and feeds the stats.
+        let sent = self.publisher.send(loan, header, |h, sent_ns| {
             h.publish_stamp_ns = sent_ns;
             if sent_ns > deadline_ns {
                 h.status.insert(ResultStatus::DEADLINE_MISSED);
@@ -363,10 +373,10 @@ impl Core {
             h.timings.total_us = ((sent_ns.saturating_sub(complete_ns)) / 1000).min(u32::MAX as u64) as u32;
             h.status.bits |= status.bits;
         });
-        let latency = Duration::from_nanos(monotonic_ns().saturating_sub(complete_ns));
         match sent {
-            Ok(()) => {
-                let missed = monotonic_ns() > deadline_ns;
+            Ok(sent_ns) => {
+                let latency = Duration::from_nanos(sent_ns.saturating_sub(complete_ns));
+                let missed = sent_ns > deadline_ns;
                 self.stats.record_result(
                     latency,
                     refined.iterations,

@@ -1,24 +1,38 @@
-//! graftd's output side: loan a result in shared memory, write the disparity in place, send.
+//! graftd's output side: loan a result in shared memory, let the engine write the disparity
+//! straight into it, stamp the header, send.
 //!
 //! The disparity service overflows safely (a full subscriber loses its oldest result), so a
 //! slow or absent subscriber never blocks graftd.
 
+use graft_schemas::time::monotonic_ns;
 use graft_schemas::{DisparityHeader, Limits, ServiceNames};
 use graft_transport::ConnectError;
 use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::{LoanError, SendError};
 use iceoryx2::prelude::*;
+use iceoryx2::sample_mut::SampleMut;
 
 /// Why a result could not be published.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum PublishError {
     #[error("result of {len} values does not match {width}x{height}")]
     Size { len: usize, width: u32, height: u32 },
-    #[error("cannot loan a result sample: {0}")]
-    Loan(String),
-    #[error("cannot send the result: {0}")]
-    Send(String),
+    #[error("cannot loan a result sample")]
+    Loan(#[source] LoanError),
+    #[error("cannot send the result")]
+    Send(#[source] SendError),
+}
+
+/// A result sample on loan: the engine writes the disparity into [`Self::disparity_mut`].
+pub struct ResultLoan(SampleMut<ipc::Service, [f32], DisparityHeader>);
+
+impl ResultLoan {
+    /// The disparity, row-major, in shared memory.
+    pub fn disparity_mut(&mut self) -> &mut [f32] {
+        self.0.payload_mut()
+    }
 }
 
 /// The disparity publisher and its event notifier.
@@ -49,37 +63,31 @@ impl ResultPublisher {
         Ok(Self { publisher, notifier })
     }
 
-    /// Sends one result. `fill_header` runs last, right before the send, so it can stamp it.
-    pub fn publish(
+    /// Loans a zeroed result of `width × height` values in shared memory (iceoryx2's
+    /// `loan_slice` initialises it: no `unsafe` here, and no copy later).
+    pub fn loan(&self, width: u32, height: u32) -> Result<ResultLoan, PublishError> {
+        let len = width as usize * height as usize;
+        self.publisher.loan_slice(len).map(ResultLoan).map_err(PublishError::Loan)
+    }
+
+    /// Sends a loaned result. `stamp` runs last, right before the send, with the one clock
+    /// read of the publish (monotonic ns), which is also returned for the caller's stats.
+    pub fn send(
         &self,
-        disparity: &[f32],
+        mut loan: ResultLoan,
         mut header: DisparityHeader,
-        fill_header: impl FnOnce(&mut DisparityHeader),
-    ) -> Result<(), PublishError> {
-        if disparity.len() != header.width as usize * header.height as usize {
-            return Err(PublishError::Size {
-                len: disparity.len(),
-                width: header.width,
-                height: header.height,
-            });
+        stamp: impl FnOnce(&mut DisparityHeader, u64),
+    ) -> Result<u64, PublishError> {
+        let len = loan.0.payload().len();
+        if len != header.width as usize * header.height as usize {
+            return Err(PublishError::Size { len, width: header.width, height: header.height });
         }
-        let mut sample = self
-            .publisher
-            .loan_slice_uninit(disparity.len())
-            .map_err(|e| PublishError::Loan(format!("{e:?}")))?;
-        let mut sample_filled = {
-            let s = sample.payload_mut();
-            for (dst, src) in s.iter_mut().zip(disparity) {
-                dst.write(*src);
-            }
-            // SAFETY: every element was written just above.
-            unsafe { sample.assume_init() }
-        };
-        fill_header(&mut header);
-        *sample_filled.user_header_mut() = header;
-        sample_filled.send().map_err(|e| PublishError::Send(format!("{e:?}")))?;
+        let sent_ns = monotonic_ns();
+        stamp(&mut header, sent_ns);
+        *loan.0.user_header_mut() = header;
+        loan.0.send().map_err(PublishError::Send)?;
         // A lost wake-up only delays subscribers to their next timeout; the result is sent.
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
-        Ok(())
+        Ok(sent_ns)
     }
 }
