@@ -78,7 +78,7 @@ impl SparseDisparity {
 /// `disparity`, deterministically from `seed`; all valid pixels when there are fewer.
 ///
 /// ```
-/// use graft_sim::{uniform_points, Raster};
+/// use graft_dataset::{uniform_points, Raster};
 /// let map = Raster::from_vec(4, 2, vec![0.0, 1.0, 2.0, 0.0, 3.0, 0.0, 5.0, 6.0]).unwrap();
 /// let s = uniform_points(&map, 3, 42);
 /// assert_eq!(s.len(), 3);
@@ -189,7 +189,7 @@ pub fn visible_rings(
 /// top to bottom.
 ///
 /// ```
-/// use graft_sim::beam_rings;
+/// use graft_dataset::beam_rings;
 /// assert_eq!(beam_rings(0..=48, 4), vec![0, 21, 37, 48]);
 /// // The rings of KITTI's HDL-64E that reach its left image are 0..=44 or 0..=45.
 /// assert_eq!(beam_rings(0..=44, 4), vec![0, 20, 34, 44]);
