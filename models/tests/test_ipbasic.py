@@ -16,7 +16,7 @@ from graft_models import ipbasic
 from tolerance import GRAPH_ULPS, assert_close_in_ulps
 
 REPO = Path(__file__).resolve().parents[2]
-GOLDEN = REPO / "service" / "tests" / "data" / "ipbasic"
+GOLDEN = REPO / "service" / "engine" / "tests" / "data" / "ipbasic"
 KITTI = REPO.parent / "shared" / "data" / "kitti-object-sample"
 
 

@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "graft_models"))
 import ipbasic  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[2]
-DEFAULT_OUT = REPO / "service" / "tests" / "data" / "ipbasic"
+DEFAULT_OUT = REPO / "service" / "engine" / "tests" / "data" / "ipbasic"
 
 # variant name -> (method, options) for graft_models.ipbasic
 VARIANTS = {
