@@ -15,6 +15,7 @@
 use graft_client::schemas::{CameraId, PixelEncoding};
 use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
+use graft_engine::engine::image::Padding;
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::ModelSpec;
 use graft_engine::engine::network::Network;
@@ -127,9 +128,21 @@ fn correlation_lookup(bencher: divan::Bencher) {
     bencher.bench_local(|| lookup(&corr, radius, black_box(&disparity), fh, fw, &mut taps));
 }
 
-/// Convex upsampling of the feature-grid disparity to the padded frame.
+/// Upsampling to the published frame as graftd does it: `mask.onnx` + the Rust convex
+/// combination and x2 upscale, written straight into the 1242x375 frame.
 #[divan::bench(sample_count = 50)]
 fn convex_upsample(bencher: divan::Bencher) {
+    let mut network = network();
+    network.step().expect("step");
+    let (w, h) = size();
+    let padding = Padding::new(w, h, network.spec().input.pad_multiple);
+    let mut out = vec![0.0f32; w * h];
+    bencher.bench_local(|| network.upsample_into(&padding, &mut out).expect("upsample"));
+}
+
+/// The same by the whole `upsample.onnx` graph (what graftd ran before the Rust path).
+#[divan::bench(sample_count = 20)]
+fn convex_upsample_onnx_graph(bencher: divan::Bencher) {
     let mut network = network();
     network.step().expect("step");
     bencher.bench_local(|| network.upsample().expect("upsample").len());

@@ -30,7 +30,12 @@ from .model import GraftStereo
 OPSET = 18  # dynamo emits Split(num_outputs), which needs opset >= 18 (field notes)
 FORMAT = "graft-model"
 FORMAT_VERSION = 1
-GRAPH_FILES = {"encoder": "encoder.onnx", "update": "update.onnx", "upsample": "upsample.onnx"}
+GRAPH_FILES = {
+    "encoder": "encoder.onnx",
+    "update": "update.onnx",
+    "upsample": "upsample.onnx",
+    "mask": "mask.onnx",
+}
 
 
 # ---------------------------------------------------------------------------------------
@@ -86,6 +91,12 @@ def graph_specs(cfg: GraftConfig) -> dict[str, dict[str, list[TensorSpec]]]:
         "upsample": {
             "inputs": [hidden[0], disp],
             "outputs": [TensorSpec("disp_full", (1, 1, "H", "W"), "disparity")],
+        },
+        # upsample's learned part alone: the engine does the convex combination and the
+        # bilinear upscale in Rust, straight into the published frame (CONTRACT.md §6).
+        "mask": {
+            "inputs": [hidden[0]],
+            "outputs": [TensorSpec("mask", (1, 9 * cfg.upsample_factor**2, hf, wf), "upsample_mask")],
         },
     }
 
@@ -208,6 +219,17 @@ class UpsampleGraph(nn.Module):
         return self.model.upsample(*tensors)
 
 
+class MaskGraph(nn.Module):
+    """The convex-upsampling weights' logits (0.25 * mask head), as upsample uses them."""
+
+    def __init__(self, model: GraftStereo):
+        super().__init__()
+        self.model = model
+
+    def forward(self, *tensors):  # (hidden0,); varargs like the other wrappers
+        return self.model.update_block.upsample_mask(*tensors)
+
+
 def _dynamic_shapes(specs: list[TensorSpec], cfg: GraftConfig) -> tuple:
     """torch.export dims: the frame is H = pad_multiple * h_blocks, so every stride in the
     contract divides it exactly (lets the exporter prove pooled sizes match)."""
@@ -303,7 +325,7 @@ def export_graphs(
     source: str,
     sample_hw: tuple[int, int] | None = None,
 ) -> dict:
-    """Export encoder/update/upsample ONNX graphs and model.json into out_dir."""
+    """Export encoder/update/upsample/mask ONNX graphs and model.json into out_dir."""
     cfg = model.cfg
     model = model.eval()
     out = Path(out_dir)
@@ -312,7 +334,12 @@ def export_graphs(
     height, width = sample_hw or (2 * pm, 4 * pm)
     values = example_inputs(cfg, height, width)
     specs = graph_specs(cfg)
-    wrappers = {"encoder": EncoderGraph(model), "update": UpdateGraph(model), "upsample": UpsampleGraph(model)}
+    wrappers = {
+        "encoder": EncoderGraph(model),
+        "update": UpdateGraph(model),
+        "upsample": UpsampleGraph(model),
+        "mask": MaskGraph(model),
+    }
     for graph, wrapper in wrappers.items():
         wrapper.eval()
         ins, outs = specs[graph]["inputs"], specs[graph]["outputs"]

@@ -44,7 +44,7 @@ def test_regeneration_reproduces_committed_golden(regenerated):
         else:
             # graph outputs differ in the last bits between CPUs (AVX2 vs AVX-512 kernels)
             assert_close_in_ulps(x, y, GRAPH_ULPS, a["name"])
-    for graph in ("encoder", "update", "upsample"):
+    for graph in ("encoder", "update", "upsample", "mask"):
         assert (regenerated / f"{graph}.onnx").read_bytes() == (GOLDEN / f"{graph}.onnx").read_bytes()
 
 

@@ -2,6 +2,7 @@
 //! `models/make_golden.py` from PyTorch and Python ONNX Runtime, random weights, seed 0):
 //! padding, initial disparity, correlation lookup, every update iteration and upsampling.
 
+use graft_engine::engine::convex::ConvexUpsampler;
 use graft_engine::engine::image::{init_disparity_to_features, Padding};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::ModelSpec;
@@ -97,6 +98,9 @@ fn every_iteration_matches_pytorch() {
     let mut net = Network::load(spec, SessionOptions { intra_threads: 1 }).unwrap();
     let shape = &g.shapes["frame.left"];
     net.prepare(shape[2], shape[3]).unwrap();
+    let raw = g.manifest["checks"]["padding"]["raw_hw"].as_array().unwrap();
+    let (h0, w0) = (raw[0].as_u64().unwrap() as usize, raw[1].as_u64().unwrap() as usize);
+    let padding = Padding::new(w0, h0, net.spec().input.pad_multiple);
     net.image_input("left").unwrap().copy_from_slice(&g.tensor("frame.left"));
     net.image_input("right").unwrap().copy_from_slice(&g.tensor("frame.right"));
     net.encode().unwrap();
@@ -119,5 +123,37 @@ fn every_iteration_matches_pytorch() {
         close("disp", net.disparity());
         close("hidden0_out", net.hidden(0));
         close("disp_full", net.upsample().unwrap());
+        // The product's path: mask.onnx + the Rust convex upsampling, into the frame window.
+        let mut frame = vec![0.0; w0 * h0];
+        net.upsample_into(&padding, &mut frame).unwrap();
+        let mut reference = vec![0.0; w0 * h0];
+        padding.unpad_plane(&g.tensor(&format!("iter{it}.disp_full")), &mut reference);
+        assert_close_in_ulps(&format!("iter{it} frame"), &frame, &reference, ITERATED_ULPS);
     }
+}
+
+#[test]
+fn rust_convex_upsampling_matches_the_reference() {
+    let g = Golden::load();
+    let (disp, mask) = (g.tensor("convex.disp"), g.tensor("convex.mask"));
+    let shape = &g.shapes["convex.disp"];
+    let (fh, fw, f) = (shape[2], shape[3], 8);
+    // s = 1: the network-resolution result itself (a padding with nothing to crop).
+    let mut up = vec![0.0; fh * f * fw * f];
+    ConvexUpsampler::new(fh, fw, f, 1).upsample(&disp, &mask, &Padding::new(fw * f, fh * f, f), &mut up);
+    assert_close_in_ulps("convex.disp_up", &up, &g.tensor("convex.disp_up"), GRAPH_ULPS);
+    // s = 2: then the bilinear x2 upscale (golden upscale.disp is that of convex.disp_up).
+    let (h, w) = (fh * f * 2, fw * f * 2);
+    let mut full = vec![0.0; h * w];
+    ConvexUpsampler::new(fh, fw, f, 2).upsample(&disp, &mask, &Padding::new(w, h, 2 * f), &mut full);
+    let upscaled = g.tensor("upscale.disp");
+    assert_close_in_ulps("upscale.disp", &full, &upscaled, GRAPH_ULPS);
+    // A frame window of it is written as the crop of the whole (unpadding fused in).
+    let window = Padding::new(w - 5, h - 3, 2 * f);
+    assert_eq!((window.left, window.top, window.padded_width(), window.padded_height()), (2, 1, w, h));
+    let mut cropped = vec![0.0; (w - 5) * (h - 3)];
+    ConvexUpsampler::new(fh, fw, f, 2).upsample(&disp, &mask, &window, &mut cropped);
+    let mut expected = vec![0.0; cropped.len()];
+    window.unpad_plane(&full, &mut expected);
+    assert_eq!(cropped, expected);
 }

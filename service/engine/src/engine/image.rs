@@ -77,27 +77,54 @@ impl Padding {
 
 /// Converts one camera frame into a padded `[3, H', W']` RGB float tensor in 0..255.
 /// MONO8 is replicated into the three channels.
+///
+/// One pass per row: the frame's pixels are de-interleaved straight into the three planes'
+/// interior, the left/right pads are filled from the row's edge values, and each padding
+/// row above and below is a copy of the nearest computed row (edge replication).
 pub fn camera_to_planar_rgb(layout: &FrameLayout, pixels: &[u8], padding: &Padding, out: &mut [f32]) {
     let (w, h) = (layout.width as usize, layout.height as usize);
     assert_eq!((w, h), (padding.width, padding.height), "padding was made for another size");
     let (pw, ph) = (padding.padded_width(), padding.padded_height());
     assert_eq!(out.len(), 3 * pw * ph);
     let stride = layout.row_stride as usize;
-    let (order, bpp): ([usize; 3], usize) = match layout.encoding {
-        PixelEncoding::Rgb8 => ([0, 1, 2], 3),
-        PixelEncoding::Bgr8 => ([2, 1, 0], 3),
-        PixelEncoding::Mono8 => ([0, 0, 0], 1),
-    };
     let plane = pw * ph;
-    for y in 0..ph {
-        let sy = Padding::source(y, padding.top, h);
-        let row = &pixels[sy * stride..sy * stride + w * bpp];
-        for (c, &offset) in order.iter().enumerate() {
-            let out_row = &mut out[c * plane + y * pw..c * plane + (y + 1) * pw];
-            for (x, value) in out_row.iter_mut().enumerate() {
-                let sx = Padding::source(x, padding.left, w);
-                *value = row[sx * bpp + offset] as f32;
+    let (red, rest) = out.split_at_mut(plane);
+    let (green, blue) = rest.split_at_mut(plane);
+    let (left, top) = (padding.left, padding.top);
+    for y in 0..h {
+        let src = &pixels[y * stride..];
+        let row = (top + y) * pw;
+        let (r, g, b) = (&mut red[row..row + pw], &mut green[row..row + pw], &mut blue[row..row + pw]);
+        let interior = left..left + w;
+        let (ri, gi, bi) = (&mut r[interior.clone()], &mut g[interior.clone()], &mut b[interior]);
+        match layout.encoding {
+            PixelEncoding::Rgb8 | PixelEncoding::Bgr8 => {
+                let (ri, bi) = if layout.encoding == PixelEncoding::Bgr8 { (bi, ri) } else { (ri, bi) };
+                let planes = ri.iter_mut().zip(gi.iter_mut()).zip(bi.iter_mut());
+                for (((r, g), b), px) in planes.zip(src[..3 * w].chunks_exact(3)) {
+                    (*r, *g, *b) = (px[0] as f32, px[1] as f32, px[2] as f32);
+                }
             }
+            PixelEncoding::Mono8 => {
+                for (((r, g), b), &v) in ri.iter_mut().zip(gi.iter_mut()).zip(bi.iter_mut()).zip(&src[..w]) {
+                    let v = v as f32;
+                    (*r, *g, *b) = (v, v, v);
+                }
+            }
+        }
+        for channel in [r, g, b] {
+            let (first, last) = (channel[left], channel[left + w - 1]);
+            channel[..left].fill(first);
+            channel[left + w..].fill(last);
+        }
+    }
+    for channel in [red, green, blue] {
+        let (first, last) = (top * pw, (top + h - 1) * pw);
+        for y in 0..top {
+            channel.copy_within(first..first + pw, y * pw);
+        }
+        for y in top + h..ph {
+            channel.copy_within(last..last + pw, y * pw);
         }
     }
 }
@@ -179,6 +206,45 @@ mod tests {
         let mut out = vec![0.0; 6];
         camera_to_planar_rgb(&layout, &pixels, &p, &mut out);
         assert_eq!(out, [1.0, 10.0, 2.0, 20.0, 3.0, 30.0]);
+    }
+
+    /// The definition, pixel by pixel: padded (x, y) reads source pixel (x - left, y - top)
+    /// clamped into the frame.
+    fn planar_reference(layout: &FrameLayout, pixels: &[u8], p: &Padding) -> Vec<f32> {
+        let (pw, ph) = (p.padded_width(), p.padded_height());
+        let (order, bpp): ([usize; 3], usize) = match layout.encoding {
+            PixelEncoding::Rgb8 => ([0, 1, 2], 3),
+            PixelEncoding::Bgr8 => ([2, 1, 0], 3),
+            PixelEncoding::Mono8 => ([0, 0, 0], 1),
+        };
+        let mut out = vec![0.0; 3 * pw * ph];
+        for (c, &offset) in order.iter().enumerate() {
+            for y in 0..ph {
+                for x in 0..pw {
+                    let (sx, sy) = (Padding::source(x, p.left, p.width), Padding::source(y, p.top, p.height));
+                    out[c * pw * ph + y * pw + x] =
+                        pixels[sy * layout.row_stride as usize + sx * bpp + offset] as f32;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_encoding_and_padding_matches_the_pixelwise_definition() {
+        for encoding in [PixelEncoding::Rgb8, PixelEncoding::Bgr8, PixelEncoding::Mono8] {
+            for (w, h, multiple) in [(37, 11, 8), (32, 16, 16), (5, 3, 32), (1, 1, 4)] {
+                let bpp = if encoding == PixelEncoding::Mono8 { 1 } else { 3 };
+                let stride = (w * bpp + 3) as u32;
+                let layout =
+                    FrameLayout { camera: CameraId::Left, encoding, width: w, height: h, row_stride: stride };
+                let pixels: Vec<u8> = (0..stride * h).map(|i| (i * 37 % 251) as u8).collect();
+                let p = Padding::new(w as usize, h as usize, multiple);
+                let mut out = vec![-1.0; 3 * p.padded_width() * p.padded_height()];
+                camera_to_planar_rgb(&layout, &pixels, &p, &mut out);
+                assert_eq!(out, planar_reference(&layout, &pixels, &p), "{encoding:?} {w}x{h} /{multiple}");
+            }
+        }
     }
 
     #[test]

@@ -17,6 +17,7 @@
 //! | [`anytime`] | one bounded step vs. when to stop: the deadline policy and cost estimates |
 
 pub mod anytime;
+pub mod convex;
 pub mod image;
 pub mod lookup;
 pub mod model;
@@ -592,8 +593,7 @@ impl Engine {
             return Ok(report);
         }
         let t = Instant::now();
-        let full = self.network.upsample()?;
-        frame.padding.unpad_plane(full, out);
+        self.network.upsample_into(&frame.padding, out)?;
         report.upsample = t.elapsed();
         self.finish_cost.observe(report.upsample);
         Ok(report)
@@ -633,8 +633,7 @@ impl Engine {
             self.step_cost.observe(t.elapsed());
             if checkpoints.contains(&i) {
                 let t = Instant::now();
-                let full = self.network.upsample()?;
-                frame.padding.unpad_plane(full, out);
+                self.network.upsample_into(&frame.padding, out)?;
                 self.finish_cost.observe(t.elapsed());
                 report(i, out);
             }
@@ -732,11 +731,22 @@ impl Engine {
     /// Runs the graphs once at the new size on blank inputs, so the first real frame plans
     /// with measured costs (and ONNX Runtime has done its one-time allocations).
     fn warm_up(&mut self) -> Result<(), EngineError> {
+        // The t = 0 buffer doubles as the upsampling's output here (the next load rewrites it).
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
+        let (padding, mut out) = (frame.padding, std::mem::take(&mut frame.prefill_disparity));
+        let measured = self.measure_costs(&padding, &mut out);
+        if let Some(frame) = self.frame.as_mut() {
+            frame.prefill_disparity = out;
+        }
+        measured
+    }
+
+    fn measure_costs(&mut self, padding: &Padding, out: &mut [f32]) -> Result<(), EngineError> {
         // One unmeasured run of each graph pays the one-time costs; the next few give the
         // mean and spread the policy plans the first real frame with.
         self.network.encode()?;
         self.network.step()?;
-        self.network.upsample()?;
+        self.network.upsample_into(padding, out)?;
         if let Some(neural) = &mut self.neural {
             neural.run()?;
         }
@@ -752,7 +762,7 @@ impl Engine {
         }
         for _ in 0..3 {
             let t = Instant::now();
-            self.network.upsample()?;
+            self.network.upsample_into(padding, out)?;
             self.finish_cost.observe(t.elapsed());
         }
         self.network.disparity_mut().fill(0.0);

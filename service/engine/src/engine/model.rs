@@ -51,8 +51,12 @@ pub struct InputSpec {
 
 #[derive(Debug, Clone, Deserialize)]
 pub struct NetworkSpec {
-    /// Frame pixels per feature pixel.
+    /// Frame pixels per feature pixel (`input_downscale × upsample_factor`).
     pub feature_stride: usize,
+    /// The network runs on the pair average-pooled by this factor (1 or 2).
+    pub input_downscale: usize,
+    /// Convex upsampling factor, `2^n_downsample`.
+    pub upsample_factor: usize,
     pub corr_levels: usize,
     pub corr_radius: usize,
     pub corr_channels: usize,
@@ -72,6 +76,10 @@ pub struct Graphs {
     pub encoder: GraphSpec,
     pub update: GraphSpec,
     pub upsample: GraphSpec,
+    /// `upsample`'s mask head alone (CONTRACT.md §6): when present the engine does the
+    /// convex upsampling itself.
+    #[serde(default)]
+    pub mask: Option<GraphSpec>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -178,6 +186,15 @@ impl ModelSpec {
             || self.init_disparity.divide_by != n.feature_stride
         {
             return fail(format!("unsupported init_disparity rule {:?}", self.init_disparity));
+        }
+        if n.input_downscale == 0
+            || n.upsample_factor == 0
+            || n.feature_stride != n.input_downscale * n.upsample_factor
+        {
+            return fail(format!(
+                "feature_stride {} != input_downscale {} x upsample_factor {}",
+                n.feature_stride, n.input_downscale, n.upsample_factor
+            ));
         }
         if self.input.pad_multiple == 0 || !self.input.pad_multiple.is_multiple_of(n.feature_stride) {
             return fail("pad_multiple must be a multiple of feature_stride".into());

@@ -1,5 +1,7 @@
 //! The network, driven through ONNX Runtime: the encoder once per frame, the update graph
-//! once per iteration, the upsampling graph once per published result.
+//! once per iteration, the upsampling graph once per published result (or, for models
+//! with `mask.onnx`, only the mask head, the convex upsampling being done in Rust:
+//! [`super::convex`]).
 //!
 //! Every tensor is allocated once per frame size and bound once through IoBindings; an
 //! iteration then only writes the looked-up correlation taps into a bound input, runs the
@@ -7,6 +9,8 @@
 //! two buffer sets with one binding each way, so nothing is rebound, copied or allocated
 //! per iteration.
 
+use super::convex::ConvexUpsampler;
+use super::image::Padding;
 use super::lookup::{lookup, CorrLevel};
 use super::model::{ModelSpec, ModelSpecError, TensorSpec};
 use crate::runtime::{self, RuntimeError, SessionOptions};
@@ -39,6 +43,8 @@ pub struct Network {
     encoder: Session,
     update: Session,
     upsample: Session,
+    /// The convex-upsampling mask head alone (`mask.onnx`), when the model has it.
+    mask: Option<Session>,
     buffers: Option<Buffers>,
 }
 
@@ -68,8 +74,18 @@ struct Buffers {
     update_binding: [IoBinding; 2],
     /// `upsample_binding[k]` reads hidden set k.
     upsample_binding: [IoBinding; 2],
+    /// The mask head's output, bindings and the Rust upsampler (models with `mask.onnx`).
+    mask: Option<MaskBuffers>,
     // Keeps the context tensors alive; they are bound to both update bindings.
     _context: Vec<Tensor<f32>>,
+}
+
+/// `mask.onnx`'s output and bindings, and the Rust half of upsampling.
+struct MaskBuffers {
+    logits: Tensor<f32>,
+    /// `binding[k]` reads hidden set k.
+    binding: [IoBinding; 2],
+    upsampler: ConvexUpsampler,
 }
 
 /// Runs a bound graph without ort's output bookkeeping, which allocates on every run.
@@ -101,7 +117,11 @@ impl Network {
         let encoder = runtime::load_session(&spec.graphs.encoder.path(&dir), options)?;
         let update = runtime::load_session(&spec.graphs.update.path(&dir), options)?;
         let upsample = runtime::load_session(&spec.graphs.upsample.path(&dir), options)?;
-        Ok(Self { spec, encoder, update, upsample, buffers: None })
+        let mask = match &spec.graphs.mask {
+            Some(graph) => Some(runtime::load_session(&graph.path(&dir), options)?),
+            None => None,
+        };
+        Ok(Self { spec, encoder, update, upsample, mask, buffers: None })
     }
 
     pub fn spec(&self) -> &ModelSpec {
@@ -118,8 +138,8 @@ impl Network {
             return Ok(());
         }
         self.buffers = None;
-        self.buffers =
-            Some(Buffers::new(&self.spec, &self.encoder, &self.update, &self.upsample, height, width)?);
+        let sessions = [&self.encoder, &self.update, &self.upsample];
+        self.buffers = Some(Buffers::new(&self.spec, sessions, self.mask.as_ref(), height, width)?);
         Ok(())
     }
 
@@ -183,11 +203,32 @@ impl Network {
         Ok((total / delta.len().max(1) as f64) as f32)
     }
 
-    /// Convex upsampling of the current disparity to the padded frame, in frame pixels.
+    /// Convex upsampling of the current disparity to the padded frame, in frame pixels,
+    /// by the whole `upsample.onnx` graph (the reference; tests and models without
+    /// `mask.onnx`).
     pub fn upsample(&mut self) -> Result<&[f32], NetworkError> {
         let b = self.buffers.as_mut().expect("prepare() before use");
         run_bound(&mut self.upsample, &b.upsample_binding[b.current], "upsample")?;
         Ok(b.disp_full.extract_tensor().1)
+    }
+
+    /// The current disparity upsampled to the frame and written into `out` (the window of
+    /// `padding`, frame px): the mask head in ONNX Runtime and the convex combination and
+    /// upscale in Rust when the model has `mask.onnx`, else `upsample.onnx` and an unpad.
+    pub fn upsample_into(&mut self, padding: &Padding, out: &mut [f32]) -> Result<(), NetworkError> {
+        let b = self.buffers.as_mut().expect("prepare() before use");
+        match (&mut b.mask, &mut self.mask) {
+            (Some(m), Some(session)) => {
+                run_bound(session, &m.binding[b.current], "mask")?;
+                let disp = b.disp.extract_tensor().1;
+                m.upsampler.upsample(disp, m.logits.extract_tensor().1, padding, out);
+            }
+            _ => {
+                run_bound(&mut self.upsample, &b.upsample_binding[b.current], "upsample")?;
+                padding.unpad_plane(b.disp_full.extract_tensor().1, out);
+            }
+        }
+        Ok(())
     }
 
     /// The latest hidden state of `level` (for tests against golden vectors).
@@ -210,9 +251,8 @@ impl Network {
 impl Buffers {
     fn new(
         spec: &ModelSpec,
-        encoder: &Session,
-        update: &Session,
-        upsample: &Session,
+        [encoder, update, upsample]: [&Session; 3],
+        mask_session: Option<&Session>,
         height: usize,
         width: usize,
     ) -> Result<Self, NetworkError> {
@@ -321,6 +361,29 @@ impl Buffers {
             u.bind_output(full_spec.name.as_str(), &mut disp_full).map_err(ort_err("upsample"))?;
             upsample_binding.push(u);
         }
+        let mask = match (&spec.graphs.mask, mask_session) {
+            (Some(graph), Some(session)) => {
+                let hidden_spec = find(graph, "hidden", true)?;
+                let logits_spec = find(graph, "upsample_mask", false)?;
+                let mut logits = tensor(&logits_spec, "mask")?;
+                let mut binding = Vec::new();
+                for set in &hidden {
+                    let mut m = session.create_binding().map_err(ort_err("mask"))?;
+                    m.bind_input(hidden_spec.name.as_str(), &set[0]).map_err(ort_err("mask"))?;
+                    m.bind_output(logits_spec.name.as_str(), &mut logits).map_err(ort_err("mask"))?;
+                    binding.push(m);
+                }
+                let net = &spec.network;
+                let upsampler = ConvexUpsampler::new(
+                    feature_height,
+                    feature_width,
+                    net.upsample_factor,
+                    net.input_downscale,
+                );
+                Some((logits, binding, upsampler))
+            }
+            _ => None,
+        };
         // The disparity input is written by Rust between runs: make sure it starts at zero.
         disp.extract_tensor_mut().1.fill(0.0);
         let to_pair = |mut v: Vec<IoBinding>| -> [IoBinding; 2] {
@@ -344,6 +407,11 @@ impl Buffers {
             encoder_binding,
             update_binding: to_pair(update_binding),
             upsample_binding: to_pair(upsample_binding),
+            mask: mask.map(|(logits, binding, upsampler)| MaskBuffers {
+                logits,
+                binding: to_pair(binding),
+                upsampler,
+            }),
             _context: context.into_iter().map(|(_, t)| t).collect(),
         })
     }
