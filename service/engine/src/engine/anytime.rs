@@ -102,6 +102,22 @@ impl CostEstimate {
         self.samples
     }
 
+    /// The cost to plan with for stages run one after the other: their means added, plus
+    /// `sigmas` standard deviations of the sum (variances add). Adding each stage's own
+    /// `upper` instead would count the spread `sigmas` times per stage, which on a slow or
+    /// noisy machine plans far more time than the stages take together.
+    pub fn upper_of_sum(stages: &[&CostEstimate], sigmas: f32) -> Duration {
+        let mean: f64 = stages.iter().map(|s| s.mean_s).sum();
+        let var: f64 = stages.iter().map(|s| s.var_s2.max(0.0)).sum();
+        let planned = mean + f64::from(sigmas.max(0.0)) * var.sqrt();
+        // Finite config and observations give a finite plan; anything else plans "never fits".
+        if planned.is_finite() {
+            Duration::from_secs_f64(planned.clamp(0.0, 3600.0))
+        } else {
+            Duration::from_secs(3600)
+        }
+    }
+
     /// Moves mean and variance the fraction `rate` of the way to `baseline`'s (for a stage
     /// that was skipped, see [`StopPolicy::relax_rate`]).
     pub fn relax_towards(&mut self, baseline: &CostEstimate, rate: f32) {
@@ -124,8 +140,8 @@ pub struct RunReport {
 
 /// Decides, before each step, whether it fits.
 impl StopPolicy {
-    /// Whether one more step (planned at `step.upper(margin)`) plus the finishing work fits
-    /// between `now` and `deadline`.
+    /// Whether one more step plus the finishing work (planned together, see
+    /// [`CostEstimate::upper_of_sum`]) and the reserve fits between `now` and `deadline`.
     pub fn step_fits(
         &self,
         now: Instant,
@@ -133,10 +149,19 @@ impl StopPolicy {
         step: &CostEstimate,
         finish: &CostEstimate,
     ) -> bool {
-        let need = step.upper(self.margin_sigmas)
-            + finish.upper(self.margin_sigmas)
-            + Duration::from_secs_f32(self.reserve_ms.max(0.0) / 1000.0);
+        self.fits(now, deadline, &[step, finish])
+    }
+
+    /// Whether `stages`, run one after the other, plus the reserve fit before `deadline`.
+    pub fn fits(&self, now: Instant, deadline: Instant, stages: &[&CostEstimate]) -> bool {
+        let need = CostEstimate::upper_of_sum(stages, self.margin_sigmas) + self.reserve();
         now.checked_add(need).is_some_and(|end| end <= deadline)
+    }
+
+    /// `reserve_ms` as a duration (0 unless finite and positive; at most a second).
+    pub fn reserve(&self) -> Duration {
+        let ms = if self.reserve_ms.is_finite() { self.reserve_ms.clamp(0.0, 1000.0) } else { 0.0 };
+        Duration::from_secs_f32(ms / 1000.0)
     }
 
     /// Runs steps until the policy says stop. `step_cost` learns from every step; `finish`
@@ -180,6 +205,27 @@ impl StopPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stages_in_sequence_plan_their_spread_once() {
+        let mut a = CostEstimate::with_prior(Duration::from_millis(30));
+        let mut b = CostEstimate::with_prior(Duration::from_millis(10));
+        for i in 0..200 {
+            a.observe(Duration::from_micros(30_000 + (i % 2) * 4_000)); // sd ~2 ms
+            b.observe(Duration::from_micros(10_000 + (i % 2) * 4_000));
+        }
+        let together = CostEstimate::upper_of_sum(&[&a, &b], 3.0);
+        let separately = a.upper(3.0) + b.upper(3.0);
+        let means = a.mean() + b.mean();
+        // sqrt(2) sigma of the sum instead of 2 sigmas: 3·2·(2 - √2) ≈ 3.5 ms less planned.
+        assert!(together < separately && together > means, "{together:?} {separately:?} {means:?}");
+        let saved = (separately - together).as_secs_f64() * 1e3;
+        assert!((saved - 3.0 * 2.0 * (2.0 - 2f64.sqrt())).abs() < 0.5, "{saved} ms");
+        // Hostile config values never panic and never fit.
+        let hostile = StopPolicy { margin_sigmas: f32::INFINITY, reserve_ms: f32::NAN, ..Default::default() };
+        let now = Instant::now();
+        assert!(!hostile.fits(now, now + Duration::from_secs(1), &[&a, &b]));
+    }
 
     /// A step that sleeps a fixed time and halves its update each call.
     struct Sleeper {

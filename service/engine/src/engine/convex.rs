@@ -33,6 +33,8 @@ pub struct ConvexUpsampler {
     row: Vec<f32>,
     /// The convex result at network-input resolution, `(f·fh) × (f·fw)` (only when `s > 1`).
     up: Vec<f32>,
+    /// The upscale's tables for the last frame window (built on the first frame: warm-up).
+    resize: ResizeTables,
 }
 
 impl ConvexUpsampler {
@@ -49,6 +51,7 @@ impl ConvexUpsampler {
             acc: vec![0.0; fw],
             row: vec![0.0; fw * factor],
             up,
+            resize: ResizeTables::default(),
         }
     }
 
@@ -80,7 +83,7 @@ impl ConvexUpsampler {
             self.convex(disp, mask, |row, values| {
                 up[row * up_width..(row + 1) * up_width].copy_from_slice(values);
             });
-            upscale_into(&up, fh * f, up_width, s, padding, out);
+            upscale_into(&up, fh * f, up_width, s, padding, out, &mut self.resize);
             self.up = up;
         }
     }
@@ -107,26 +110,9 @@ impl ConvexUpsampler {
             for a in 0..f {
                 for b in 0..f {
                     let sub = a * f + b;
-                    let logits = |k: usize| &mask[(k * f * f + sub) * cells + y * fw..][..fw];
-                    // Softmax over the 9 neighbours, per column, shifted by its max.
-                    self.max.copy_from_slice(logits(0));
-                    for k in 1..9 {
-                        for (m, &l) in self.max.iter_mut().zip(logits(k)) {
-                            *m = m.max(l);
-                        }
-                    }
-                    self.sum.fill(0.0);
-                    self.acc.fill(0.0);
-                    for k in 0..9 {
-                        let (l, nb) = (logits(k), &self.neighbours[k * fw..(k + 1) * fw]);
-                        let columns =
-                            self.sum.iter_mut().zip(self.acc.iter_mut()).zip(l.iter().zip(&self.max));
-                        for (((sum, acc), (&l, &m)), &n) in columns.zip(nb) {
-                            let w = exp_nonpositive(l - m);
-                            *sum += w;
-                            *acc += w * n;
-                        }
-                    }
+                    let first = sub * cells + y * fw;
+                    let (max, sum, acc) = (&mut self.max, &mut self.sum, &mut self.acc);
+                    softmax_weighted_sum(mask, first, f * f * cells, &self.neighbours, max, sum, acc);
                     // Column x of this sub-pixel lands at network column x·f + b.
                     for ((out, &acc), &sum) in
                         self.row[b..].iter_mut().step_by(f).zip(&self.acc).zip(&self.sum)
@@ -136,6 +122,42 @@ impl ConvexUpsampler {
                 }
                 emit(y * f + a, &self.row);
             }
+        }
+    }
+}
+
+/// For each column x of one sub-pixel row: the softmax over the 9 neighbours of the
+/// logits `mask[first + k·stride + x]`, applied to `neighbours[k·fw + x]`; the weighted
+/// sum goes to `acc`, the weights' sum to `sum` (divide for the result). Compiled for
+/// AVX2+FMA and AVX-512 as well as the baseline, picked at run time (`multiversion`).
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
+fn softmax_weighted_sum(
+    mask: &[f32],
+    first: usize,
+    stride: usize,
+    neighbours: &[f32],
+    max: &mut [f32],
+    sum: &mut [f32],
+    acc: &mut [f32],
+) {
+    let fw = max.len();
+    let (sum, acc) = (&mut sum[..fw], &mut acc[..fw]);
+    let logits = |k: usize| &mask[first + k * stride..][..fw];
+    max.copy_from_slice(logits(0));
+    for k in 1..9 {
+        let l = logits(k);
+        for x in 0..fw {
+            max[x] = if l[x] > max[x] { l[x] } else { max[x] };
+        }
+    }
+    sum.fill(0.0);
+    acc.fill(0.0);
+    for k in 0..9 {
+        let (l, nb) = (logits(k), &neighbours[k * fw..(k + 1) * fw]);
+        for x in 0..fw {
+            let w = exp_nonpositive(l[x] - max[x]);
+            sum[x] += w;
+            acc[x] += w * nb[x];
         }
     }
 }
@@ -157,38 +179,72 @@ fn exp_nonpositive(x: f32) -> f32 {
     const LN2_LO: f32 = -2.121_944_4e-4;
     // Round to nearest by the 1.5 · 2^23 trick (SSE2 only: no floor instruction needed).
     const ROUND: f32 = 12_582_912.0;
-    let x = x.max(-87.0);
-    let n = (x * LOG2E + ROUND) - ROUND;
+    let x = if x > -87.0 { x } else { -87.0 }; // also maps NaN to -87 (weight ~0)
+    let shifted = x * LOG2E + ROUND;
+    let n = shifted - ROUND;
     let r = (x - n * LN2_HI) - n * LN2_LO;
     // Taylor to degree 6 on |r| <= ln2 / 2: relative error below 1.2e-7.
     let p = 1.0
         + r * (1.0 + r * (0.5 + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
-    // 2^n by the exponent bits: n in [-126, 0].
-    let two_n = f32::from_bits(((n as i32 + 127) as u32) << 23);
+    // 2^n by the exponent bits, n in [-126, 0], read from the rounding trick's mantissa
+    // (no float-to-int conversion: that keeps the loop vectorised).
+    let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    let two_n = f32::from_bits(n_bits.wrapping_add(127) << 23);
     p * two_n
 }
 
-/// Bilinear `×s` resize of `up` (`uh × uw`, network px) with half-pixel centres, values
-/// `×s`, written for the frame window of `padding` only.
-fn upscale_into(up: &[f32], uh: usize, uw: usize, s: usize, padding: &Padding, out: &mut [f32]) {
-    let (w, h) = (padding.width, padding.height);
+/// Source taps of the bilinear `×s` resize with half-pixel centres for each output
+/// coordinate of a frame window: `(i0, i1, weight of i1)` (ONNX `Resize` linear
+/// `half_pixel`, PyTorch `align_corners=False`: source `(u + 0.5) / s - 0.5`, clamped).
+fn resize_taps(start: usize, count: usize, source_len: usize, s: usize, taps: &mut Vec<(u32, u32, f32)>) {
+    taps.clear();
     let inv = 1.0 / s as f32;
-    let gain = s as f32;
-    // Source coordinate of output u: (u + 0.5) / s - 0.5, clamped to [0, n - 1].
-    let source = |u: usize, n: usize| -> (usize, usize, f32) {
-        let c = ((u as f32 + 0.5) * inv - 0.5).clamp(0.0, (n - 1) as f32);
+    for u in start..start + count {
+        let c = ((u as f32 + 0.5) * inv - 0.5).clamp(0.0, (source_len - 1) as f32);
         let i0 = c as usize;
-        let i1 = (i0 + 1).min(n - 1);
-        (i0, i1, c - i0 as f32)
-    };
-    for (y, out_row) in out.chunks_exact_mut(w).enumerate().take(h) {
-        let (y0, y1, wy) = source(y + padding.top, uh);
-        let (r0, r1) = (&up[y0 * uw..(y0 + 1) * uw], &up[y1 * uw..(y1 + 1) * uw]);
-        for (x, o) in out_row.iter_mut().enumerate() {
-            let (x0, x1, wx) = source(x + padding.left, uw);
-            let top = r0[x0] + (r0[x1] - r0[x0]) * wx;
-            let bottom = r1[x0] + (r1[x1] - r1[x0]) * wx;
-            *o = gain * (top + (bottom - top) * wy);
+        let i1 = (i0 + 1).min(source_len - 1);
+        taps.push((i0 as u32, i1 as u32, c - i0 as f32));
+    }
+}
+
+/// Per-window tables and a row buffer for [`upscale_into`], rebuilt when the window changes.
+#[derive(Debug, Default)]
+struct ResizeTables {
+    window: Option<(usize, usize, usize, usize)>,
+    columns: Vec<(u32, u32, f32)>,
+    rows: Vec<(u32, u32, f32)>,
+    blended: Vec<f32>,
+}
+
+/// Bilinear `×s` resize of `up` (`uh × uw`, network px) with half-pixel centres, values
+/// `×s`, written for the frame window of `padding` only: each output row blends its two
+/// source rows once (vectorised), then gathers its columns through the tables.
+fn upscale_into(
+    up: &[f32],
+    uh: usize,
+    uw: usize,
+    s: usize,
+    padding: &Padding,
+    out: &mut [f32],
+    t: &mut ResizeTables,
+) {
+    let (w, h) = (padding.width, padding.height);
+    let window = (padding.left, padding.top, w, h);
+    if t.window != Some(window) {
+        resize_taps(padding.left, w, uw, s, &mut t.columns);
+        resize_taps(padding.top, h, uh, s, &mut t.rows);
+        t.blended.resize(uw, 0.0);
+        t.window = Some(window);
+    }
+    let gain = s as f32;
+    for (out_row, &(y0, y1, wy)) in out.chunks_exact_mut(w).zip(&t.rows) {
+        let (r0, r1) = (&up[y0 as usize * uw..][..uw], &up[y1 as usize * uw..][..uw]);
+        for ((v, &a), &b) in t.blended.iter_mut().zip(r0).zip(r1) {
+            *v = gain * (a + (b - a) * wy);
+        }
+        for (o, &(x0, x1, wx)) in out_row.iter_mut().zip(&t.columns) {
+            let (a, b) = (t.blended[x0 as usize], t.blended[x1 as usize]);
+            *o = a + (b - a) * wx;
         }
     }
 }

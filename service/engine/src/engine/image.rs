@@ -235,7 +235,7 @@ mod tests {
         for encoding in [PixelEncoding::Rgb8, PixelEncoding::Bgr8, PixelEncoding::Mono8] {
             for (w, h, multiple) in [(37, 11, 8), (32, 16, 16), (5, 3, 32), (1, 1, 4)] {
                 let bpp = if encoding == PixelEncoding::Mono8 { 1 } else { 3 };
-                let stride = (w * bpp + 3) as u32;
+                let stride = w * bpp + 3;
                 let layout =
                     FrameLayout { camera: CameraId::Left, encoding, width: w, height: h, row_stride: stride };
                 let pixels: Vec<u8> = (0..stride * h).map(|i| (i * 37 % 251) as u8).collect();

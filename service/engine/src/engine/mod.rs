@@ -288,6 +288,15 @@ impl Engine {
         self.guidance
     }
 
+    /// What running the network at all needs on this machine, as measured at warm-up: the
+    /// encoder, one step and the upsampling, planned with the policy's margin (None before
+    /// a warm-up). The daemon compares it with its budget at start.
+    pub fn idle_network_cost(&self) -> Option<(Duration, [Duration; 3])> {
+        let [e, s, f] = self.idle_costs.as_ref()?;
+        let planned = CostEstimate::upper_of_sum(&[e, s, f], self.config.policy.margin_sigmas);
+        Some((planned + self.config.policy.reserve(), [e.mean(), s.mean(), f.mean()]))
+    }
+
     /// Running estimates of encoder, step and finishing costs.
     pub fn costs(&self) -> (CostEstimate, CostEstimate, CostEstimate) {
         (self.encoder_cost, self.step_cost, self.finish_cost)
@@ -560,12 +569,23 @@ impl Engine {
             iterations_time: Duration::ZERO,
             upsample: Duration::ZERO,
         };
-        let margin = self.config.policy.margin_sigmas;
         let start = Instant::now();
-        let encoder_fits =
-            start + self.encoder_cost.upper(margin) + self.finish_cost.upper(margin) <= deadline;
+        // The network runs only if the encoder, one step and the upsampling fit together:
+        // an encoder whose answer cannot be published in time is wasted work.
+        let encoder_fits = self.config.policy.fits(
+            start,
+            deadline,
+            &[&self.encoder_cost, &self.step_cost, &self.finish_cost],
+        );
         let relax = self.config.policy.relax_rate;
         if !encoder_fits {
+            tracing::debug!(
+                left_ms = deadline.saturating_duration_since(start).as_secs_f64() * 1e3,
+                encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
+                step_ms = self.step_cost.mean().as_secs_f64() * 1e3,
+                upsample_ms = self.finish_cost.mean().as_secs_f64() * 1e3,
+                "network skipped: encoder + one step + upsampling do not fit before the deadline"
+            );
             if let Some([encoder, _, finish]) = &self.idle_costs {
                 self.encoder_cost.relax_towards(encoder, relax);
                 self.finish_cost.relax_towards(finish, relax);

@@ -107,6 +107,7 @@ impl Daemon {
         let mut engine = Engine::new(config.engine.clone())?;
         let [w, h] = config.engine.warm_up_size;
         engine.warm_up_for(w, h)?;
+        warn_if_the_network_cannot_fit(&engine, config.deadline.budget_ms);
         let calibration = config.calibration.load()?;
         let sync =
             FrameSync::new(config.sync.match_by, Duration::from_secs_f64(config.sync.lidar_wait_ms / 1e3));
@@ -396,5 +397,28 @@ impl Core {
                 self.stats.engine_errors += 1;
             }
         }
+    }
+}
+
+/// Degrade by design: when the encoder, one step and the upsampling measured at warm-up do
+/// not fit the budget on this machine, say so once, with the numbers and the budget that
+/// would fit (the pre-fill alone, flagged, is what subscribers will get).
+fn warn_if_the_network_cannot_fit(engine: &Engine, budget_ms: f64) {
+    let Some((planned, [encoder, step, upsample])) = engine.idle_network_cost() else { return };
+    let ms = |d: Duration| d.as_secs_f64() * 1e3;
+    // Rough room for ingest, pre-processing and the pre-fill before the network starts.
+    let before_network_ms = 15.0;
+    if ms(planned) + before_network_ms > budget_ms {
+        tracing::warn!(
+            encoder_ms = ms(encoder),
+            step_ms = ms(step),
+            upsample_ms = ms(upsample),
+            planned_ms = ms(planned),
+            budget_ms,
+            budget_that_fits_ms = (ms(planned) + before_network_ms).ceil(),
+            "the network does not fit the budget on this machine: results will be the pre-fill alone"
+        );
+    } else {
+        tracing::info!(planned_ms = ms(planned), budget_ms, "network cost measured at warm-up");
     }
 }
