@@ -1,0 +1,203 @@
+#!/usr/bin/env python3
+"""Issue 16 probe: parameters, MACs and ONNX Runtime timings of the candidates (arch.py).
+
+    taskset -c 1 models/.venv/bin/python models/probe/cost_probe.py --threads 1 \
+        --out out/probe16/cost.json
+
+Random weights. Exports encoder.onnx and update.onnx of each candidate at the padded KITTI
+frame 1248x384 (static shapes, dynamo exporter, opset 18: the contract's exporter settings
+minus dynamic axes) and times them with the product's session options (N intra-op threads,
+inter-op 1, no spinning, ORT_ENABLE_ALL): median of --runs runs after 2 warm-ups, for
+--rounds rounds interleaved over the candidates.
+
+What each graph contains:
+- encoder: as graft-cpu (trunk, context, coarse correlation pyramid) plus, per learned fine
+  term, its head and either the all-pairs volume (stride 8) or the features (stride 4, for an
+  on-the-fly lookup). Census codes are NOT in the graph (the Rust engine would compute them).
+- update: graft-cpu's update graph with the wider `corr` input (coarse taps + fine taps).
+The per-iteration Rust lookup of the fine terms is not timed; its operation count is given.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+from arch import ProbeStereo, candidates  # noqa: E402
+from graft_models.corr import correlation_volume  # noqa: E402
+from graft_models.onnx_export import OPSET, UpsampleGraph, _quiet, make_session  # noqa: E402
+
+HEIGHT, WIDTH = 384, 1248
+
+
+class ProbeEncoderGraph(nn.Module):
+    def __init__(self, model: ProbeStereo):
+        super().__init__()
+        self.model = model
+
+    def forward(self, left, right):
+        m = self.model
+        enc = m.encode(left, right)
+        context = [t for level in enc.context for t in level]
+        fine = []
+        for spec, (fl, fr) in zip(m.pcfg.fine, enc.fine):
+            if spec.kind != "learned":
+                continue
+            fine += [correlation_volume(fl, fr)] if spec.stride == 8 else [fl, fr]
+        return (*[c[0] for c in enc.pyramid], *enc.hidden, *context, *fine)
+
+
+class ProbeUpdateGraph(nn.Module):
+    def __init__(self, model: ProbeStereo):
+        super().__init__()
+        self.model = model
+
+    def forward(self, hidden0, cz, cr, cq, corr, disp):
+        hidden, delta = self.model.step([hidden0], [(cz, cr, cq)], corr, disp)
+        return (*hidden, delta)
+
+
+def count(model: ProbeStereo, fn) -> float:
+    total = {"macs": 0.0}
+
+    def hook(module, _i, out):
+        kh, kw = module.kernel_size
+        total["macs"] += out.numel() * (module.in_channels // module.groups) * kh * kw
+
+    hs = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, nn.Conv2d)]
+    try:
+        with torch.no_grad():
+            fn()
+    finally:
+        for h in hs:
+            h.remove()
+    return total["macs"]
+
+
+def measure_static(model: ProbeStereo) -> dict:
+    """MACs per stage at 1248x384 and the inputs of the update graph."""
+    cfg, pcfg = model.cfg, model.pcfg
+    left = torch.rand(1, 3, HEIGHT, WIDTH) * 255
+    right = torch.roll(left, -32, dims=3)
+    holder = {}
+
+    def enc_fn():
+        holder["enc"] = model.encode(left, right)
+
+    enc_macs = count(model, enc_fn)
+    enc = holder["enc"]
+    _, hf, wf, _ = enc.pyramid[0].shape
+    enc_macs += hf * wf * wf * cfg.feature_dim
+    lookup_ops = 0.0  # Rust-side per iteration (multiply-adds or popcounts), fine terms only
+    fine_desc = []
+    for spec, (fl, fr) in zip(pcfg.fine, enc.fine):
+        _, c, h, w = fl.shape
+        if spec.kind == "learned" and spec.stride == 8:
+            enc_macs += h * w * w * c
+            lookup_ops += h * w * spec.taps * 2  # reads + lerp, like CorrBlock1D
+            fine_desc.append(f"learned all-pairs volume [{h},{w},{w}] (1 level)")
+        elif spec.kind == "learned":
+            lookup_ops += h * w * spec.taps * 2 * c  # on-the-fly dot products
+            fine_desc.append(f"learned features 2x[{c},{h},{w}], on-the-fly dots")
+        else:
+            lookup_ops += h * w * spec.taps * 2  # popcounts (xor + popcnt)
+            fine_desc.append(f"census {spec.window}x{spec.window} codes 2x[{h},{w}] u32 (Rust)")
+    disp = torch.rand(1, 1, hf, wf) * 4
+    corr = model.all_taps(enc, disp)
+    step_macs = count(model, lambda: model.step(enc.hidden, enc.context, corr, disp))
+    up_macs = count(model, lambda: model.upsample(enc.hidden[0], disp))
+    return {"enc_macs": enc_macs, "step_macs": step_macs, "up_macs": up_macs,
+            "lookup_ops_fine": lookup_ops, "coarse_lookup_taps": hf * wf * cfg.corr_channels * 2,
+            "params": sum(p.numel() for p in model.parameters()), "feature_hw": [hf, wf],
+            "corr_channels": pcfg.corr_channels, "fine": fine_desc,
+            "update_inputs": {"hidden0": enc.hidden[0], "cz": enc.context[0][0], "cr": enc.context[0][1],
+                              "cq": enc.context[0][2], "corr": corr, "disp": disp},
+            "images": (left, right)}
+
+
+def export(wrapper: nn.Module, args: tuple, names_in: list[str], path: Path) -> None:
+    wrapper.eval()
+    with _quiet(), torch.no_grad():
+        torch.onnx.export(wrapper, args, str(path), input_names=names_in, opset_version=OPSET,
+                          external_data=False, dynamo=True, verbose=False)
+
+
+def timed(session, feeds, runs: int) -> list[float]:
+    for _ in range(2):
+        session.run(None, feeds)
+    out = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        session.run(None, feeds)
+        out.append((time.perf_counter() - t0) * 1e3)
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--configs", nargs="*", default=None)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--rounds", type=int, default=3)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--keep-graphs", type=Path, default=None, help="write the ONNX files here")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    cands = candidates()
+    names = args.configs or list(cands)
+    tmp = Path(args.keep_graphs or tempfile.mkdtemp())
+    results, sessions = {}, {}
+    for name in names:
+        torch.manual_seed(0)
+        model = ProbeStereo(cands[name]).eval()
+        st = measure_static(model)
+        d = tmp / name
+        d.mkdir(parents=True, exist_ok=True)
+        left, right = st.pop("images")
+        upd = st.pop("update_inputs")
+        t0 = time.time()
+        export(ProbeEncoderGraph(model), (left, right), ["left", "right"], d / "encoder.onnx")
+        export(ProbeUpdateGraph(model), tuple(upd.values()), list(upd), d / "update.onnx")
+        if name == names[0]:
+            export(UpsampleGraph(model), (upd["hidden0"], upd["disp"]), ["hidden0", "disp"], d / "upsample.onnx")
+        print(f"{name}: exported in {time.time() - t0:.0f} s", flush=True)
+        sess = {"encoder": (make_session(d / "encoder.onnx", args.threads),
+                            {"left": left.numpy(), "right": right.numpy()}),
+                "update": (make_session(d / "update.onnx", args.threads),
+                           {k: v.numpy() for k, v in upd.items()})}
+        if (d / "upsample.onnx").exists():
+            sess["upsample"] = (make_session(d / "upsample.onnx", args.threads),
+                                {"hidden0": upd["hidden0"].numpy(), "disp": upd["disp"].numpy()})
+        sessions[name] = sess
+        results[name] = {**st, "note": cands[name].note, "times": {g: [] for g in sess}}
+    for rnd in range(args.rounds):
+        for name in names:
+            for graph, (s, feeds) in sessions[name].items():
+                runs = max(3, args.runs // 3) if graph == "encoder" else args.runs
+                results[name]["times"][graph] += timed(s, feeds, runs)
+        print(f"round {rnd + 1}/{args.rounds} done", flush=True)
+    for name in names:
+        r = results[name]
+        r["median_ms"] = {g: statistics.median(t) for g, t in r["times"].items()}
+        print(f"{name}: params {r['params']} enc {r['enc_macs'] / 1e9:.3f} GMAC step {r['step_macs'] / 1e9:.3f} GMAC "
+              f"| enc {r['median_ms']['encoder']:.1f} ms step {r['median_ms']['update']:.2f} ms "
+              f"({args.threads} thread) | fine lookup ops {r['lookup_ops_fine'] / 1e6:.2f} M", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"threads": args.threads, "frame": [HEIGHT, WIDTH], "results": results}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

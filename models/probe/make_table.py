@@ -1,0 +1,69 @@
+#!/usr/bin/env python3
+"""Issue 16 probe: the Markdown tables of ARCH_PROBE.md from the probe's raw outputs.
+
+    models/.venv/bin/python models/probe/make_table.py --cost out/probe16/cost_1t.json \
+        --runs out/probe16/runs > out/probe16/table.md
+
+Cost table: cost_probe.py's JSON. Accuracy table: each run's eval.json (eval_probe.py) and
+log.jsonl (train_probe.py: steps, training minutes, last 40-step mean training loss).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+ORDER = ["base", "census4", "census2", "fcorr8", "fcorr4", "census4-fcorr8"]
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--cost", type=Path, nargs="+", required=True, help="cost_probe.py JSON files (medians pooled)")
+    p.add_argument("--runs", type=Path, required=True)
+    args = p.parse_args()
+    costs = [json.loads(c.read_text()) for c in args.cost]
+    res = costs[0]["results"]
+    names = [n for n in ORDER if n in res] + [n for n in res if n not in ORDER]
+    print(f"Cost at 1248x384, ONNX Runtime {costs[0]['threads']} intra-op thread(s), pinned to one core; "
+          f"median over {len(costs)} file(s) x rounds x runs.\n")
+    print("| candidate | params | corr ch (update input) | encoder GMAC | step GMAC | encoder ms | step ms | "
+          "upsample ms | fine lookup ops / iter (Rust) | new per-frame tensors |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    import statistics
+    for n in names:
+        r = res[n]
+        times = {g: [t for c in costs for t in c["results"][n]["times"].get(g, [])] for g in r["times"]}
+        med = {g: statistics.median(t) for g, t in times.items() if t}
+        up = f"{med['upsample']:.1f}" if "upsample" in med else "(= base)"
+        print(f"| `{n}` | {r['params']:,} | {r['corr_channels']} | {r['enc_macs'] / 1e9:.3f} | {r['step_macs'] / 1e9:.3f} | "
+              f"{med['encoder']:.1f} | {med['update']:.2f} | {up} | {r['lookup_ops_fine'] / 1e6:.2f} M | "
+              f"{'; '.join(r['fine']) or '-'} |")
+    print()
+    print("| candidate | steps | train min | loss (last 40) | guidance | t | EPE px | Bad1 % | Bad2 % | Bad3 % |")
+    print("|---|---:|---:|---:|---|---:|---:|---:|---:|---:|")
+    for n in names:
+        ev = args.runs / n / "eval.json"
+        if not ev.exists():
+            print(f"| `{n}` | - | - | - | (not run) | | | | | |")
+            continue
+        e = json.loads(ev.read_text())
+        recs = [json.loads(line) for line in (args.runs / n / "log.jsonl").read_text().splitlines()]
+        steps = [r for r in recs if "loss" in r]
+        last = steps[-1]
+        loss = sum(r["loss"] for r in steps[-2:]) / len(steps[-2:])
+        head = f"| `{n}` | {last['step']} | {last['elapsed_s'] / 60:.1f} | {loss:.2f} "
+        first = True
+        for g, by_t in e["table"].items():
+            for t in ["0", "1", "4", "8", "16"]:
+                if t not in by_t:
+                    continue
+                m = by_t[t]
+                lead = head if first else "| | | | "
+                first = False
+                label = "pre-fill alone" if t == "0" else t
+                print(f"{lead}| {g} | {label} | {m['epe']:.2f} | {m['bad1']:.1f} | {m['bad2']:.1f} | {m['bad3']:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

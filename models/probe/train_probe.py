@@ -1,0 +1,138 @@
+#!/usr/bin/env python3
+"""Issue 16 probe: train one candidate of arch.py with train.py's recipe (resumable).
+
+    OMP_NUM_THREADS=1 taskset -c 1 models/.venv/bin/python models/probe/train_probe.py \
+        --config census4 --data out/probe16/data/train --out out/probe16/runs/census4 \
+        --steps 300 --crop 192x448 --batch 4 --iters 8 --threads 1
+
+Same data pipeline, loss, optimiser and schedule as models/train.py (its Sampler,
+sequence_loss, train_step; AdamW + one-cycle over --steps; seed 1234), only the network
+differs. Recipe knobs for the longer run (defaults = train.py's recipe):
+  --zero-p / --naive-p   guidance mode probabilities (train.py: 0.25 / 0.15)
+  --iters-schedule       e.g. "0:8,1500:12": training iterations from a given step on
+  --zero-p-schedule      e.g. "0:0.5,1000:0.25": zero-init probability from a given step on
+                         (overrides --zero-p; naive stays --naive-p, the rest is ipbasic)
+Writes OUT/last.pth (resume state, atomic), OUT/weights.pth and OUT/log.jsonl.
+--resume continues from OUT/last.pth (same --steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+sys.path.insert(0, str(HERE))
+
+import train as base_train  # noqa: E402  (models/train.py)
+from arch import ProbeStereo, candidates, save_probe  # noqa: E402
+from graft_data import SimDataset  # noqa: E402
+from graft_models import training  # noqa: E402
+from graft_models.training import build_optim  # noqa: E402
+
+
+def parse_schedule(text: str, kind=int) -> list[tuple[int, float]]:
+    out = []
+    for part in text.split(","):
+        s, n = part.split(":")
+        out.append((int(s), kind(n)))
+    return sorted(out)
+
+
+def value_at(schedule, step: int):
+    n = schedule[0][1]
+    for s, k in schedule:
+        if step >= s:
+            n = k
+    return n
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", required=True, help=f"one of {', '.join(candidates())}")
+    p.add_argument("--data", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--steps", type=int, default=300)
+    p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--crop", type=base_train.parse_size, default=(192, 448))
+    p.add_argument("--iters", type=int, default=8)
+    p.add_argument("--iters-schedule", default=None, help='e.g. "0:8,1500:12" (overrides --iters)')
+    p.add_argument("--zero-p", type=float, default=0.25)
+    p.add_argument("--zero-p-schedule", default=None, help='e.g. "0:0.5,1000:0.25" (overrides --zero-p)')
+    p.add_argument("--naive-p", type=float, default=0.15)
+    p.add_argument("--lr", type=float, default=4e-4)
+    p.add_argument("--wd", type=float, default=1e-5)
+    p.add_argument("--pct-start", type=float, default=0.05)
+    p.add_argument("--seed", type=int, default=1234)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--ckpt-minutes", type=float, default=5.0)
+    p.add_argument("--log-every", type=int, default=20)
+    p.add_argument("--stop-after-minutes", type=float, default=None)
+    p.add_argument("--resume", action="store_true")
+    args = p.parse_args()
+
+    torch.set_num_threads(args.threads)
+    device = torch.device("cpu")
+    args.out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    base_train.GUIDANCE_P["zero"] = args.zero_p
+    base_train.GUIDANCE_P["naive"] = args.naive_p
+    schedule = parse_schedule(args.iters_schedule) if args.iters_schedule else [(0, args.iters)]
+    zero_sched = parse_schedule(args.zero_p_schedule, float) if args.zero_p_schedule else [(0, args.zero_p)]
+
+    model = ProbeStereo(candidates()[args.config]).to(device)
+    optimizer, scheduler = build_optim(model, args.lr, args.wd, args.steps, args.pct_start)
+    step, elapsed = 0, 0.0
+    last = args.out / "last.pth"
+    if args.resume and last.exists():
+        data = torch.load(last, map_location=device, weights_only=True)
+        model.load_state_dict(data["model"])
+        step, elapsed = training.restore_state(data, optimizer, scheduler, rng)
+    n_params = sum(q.numel() for q in model.parameters())
+    print(f"{args.config}: {n_params} parameters, crop {args.crop}, batch {args.batch}, "
+          f"iters {schedule}, steps {args.steps}, zero p {zero_sched}, naive p {args.naive_p}, "
+          f"threads {args.threads}", flush=True)
+    sampler = base_train.Sampler(SimDataset(args.data), args.crop, rng)
+    log = open(args.out / "log.jsonl", "a")
+    state = {"step": step}
+
+    def save_ckpt(model_, path, **extra):
+        save_probe(model_, path, **extra)
+
+    def checkpoint(at_step: int, at_elapsed: float, final: bool = False) -> None:
+        training.save_state(save_ckpt, model, last, optimizer, scheduler, at_step, at_elapsed, rng, args)
+        save_probe(model, str(args.out / "weights.pth"), step=at_step, elapsed_s=at_elapsed)
+        log.write(json.dumps({"checkpoint": at_step, "elapsed_s": round(at_elapsed, 1), "final": final}) + "\n")
+        log.flush()
+
+    def step_fn(batch):
+        n = value_at(schedule, state["step"])
+        state["step"] += 1
+        m = base_train.train_step(model, optimizer, scheduler, batch, n, "none", device)
+        m["iters"] = n
+        return m
+
+    def next_batch():
+        base_train.GUIDANCE_P["zero"] = value_at(zero_sched, state["step"])
+        return sampler.batch(args.batch, device)
+
+    state["step"] = step
+    model.train()
+    training.run(step=step, elapsed=elapsed, steps=args.steps,
+                 next_batch=next_batch,
+                 train_step=step_fn, lr=lambda: scheduler.get_last_lr()[0],
+                 describe=lambda a: f"loss {a['loss']:.3f} epe {a['epe']:.3f} bad1 {a['bad1']:.1f} iters {a['iters']:.0f}",
+                 checkpoint=checkpoint, log=log, log_every=args.log_every,
+                 ckpt_minutes=args.ckpt_minutes, stop_after_minutes=args.stop_after_minutes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
