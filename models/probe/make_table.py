@@ -40,6 +40,20 @@ def main() -> None:
               f"{med['encoder']:.1f} | {med['update']:.2f} | {up} | {r['lookup_ops_fine'] / 1e6:.2f} M | "
               f"{'; '.join(r['fine']) or '-'} |")
     print()
+    print("Summary (held-out sim, seed 90210, 12 frames; zero init and IP-Basic 300 points):\n")
+    print("| candidate | zero t=8 EPE / Bad1 / Bad3 | zero t=16 EPE / Bad3 | IP-Basic t=8 EPE / Bad1 / Bad3 | "
+          "IP-Basic t=16 EPE / Bad1 / Bad3 |")
+    print("|---|---|---|---|---|")
+    for n in names:
+        ev = args.runs / n / "eval.json"
+        if not ev.exists():
+            print(f"| `{n}` | not run | | | |")
+            continue
+        tb = json.loads(ev.read_text())["table"]
+        z8, z16, i8, i16 = tb["none"]["8"], tb["none"]["16"], tb["ipbasic_300"]["8"], tb["ipbasic_300"]["16"]
+        print(f"| `{n}` | {z8['epe']:.2f} / {z8['bad1']:.1f} / {z8['bad3']:.1f} | {z16['epe']:.2f} / {z16['bad3']:.1f} | "
+              f"{i8['epe']:.2f} / {i8['bad1']:.1f} / {i8['bad3']:.1f} | {i16['epe']:.2f} / {i16['bad1']:.1f} / {i16['bad3']:.1f} |")
+    print()
     print("| candidate | steps | train min | loss (last 40) | guidance | t | EPE px | Bad1 % | Bad2 % | Bad3 % |")
     print("|---|---:|---:|---:|---|---:|---:|---:|---:|---:|")
     for n in names:
@@ -50,9 +64,9 @@ def main() -> None:
         e = json.loads(ev.read_text())
         recs = [json.loads(line) for line in (args.runs / n / "log.jsonl").read_text().splitlines()]
         steps = [r for r in recs if "loss" in r]
-        last = steps[-1]
+        ck = [r for r in recs if "checkpoint" in r][-1]
         loss = sum(r["loss"] for r in steps[-2:]) / len(steps[-2:])
-        head = f"| `{n}` | {last['step']} | {last['elapsed_s'] / 60:.1f} | {loss:.2f} "
+        head = f"| `{n}` | {ck['checkpoint']} | {ck['elapsed_s'] / 60:.1f} | {loss:.2f} "
         first = True
         for g, by_t in e["table"].items():
             for t in ["0", "1", "4", "8", "16"]:

@@ -13,7 +13,7 @@ for c in $CONFIGS; do
   run=out/probe16/runs/$c
   taskset -c 1 $PY models/probe/train_probe.py --config "$c" --data out/probe16/data/train \
       --out "$run" --steps "$STEPS" --crop 256x512 --batch 4 --iters 8 --threads 1 --resume \
-      > "out/probe16/train_$c.log" 2>&1
+      >> "out/probe16/train_$c.log" 2>&1
   taskset -c 1 $PY models/probe/eval_probe.py --checkpoint "$run/weights.pth" \
       --data out/probe16/data/heldout --out "$run/eval.json" > "out/probe16/eval_$c.log" 2>&1
 done

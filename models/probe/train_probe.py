@@ -13,14 +13,18 @@ differs. Recipe knobs for the longer run (defaults = train.py's recipe):
   --zero-p-schedule      e.g. "0:0.5,1000:0.25": zero-init probability from a given step on
                          (overrides --zero-p; naive stays --naive-p, the rest is ipbasic)
 Writes OUT/last.pth (resume state, atomic), OUT/weights.pth and OUT/log.jsonl.
---resume continues from OUT/last.pth (same --steps).
+--resume continues from OUT/last.pth (same --steps). --init W starts from the weights W
+(fresh optimiser and schedule). SIGTERM / SIGINT (`kill PID`) finish the current step, save
+OUT/last.pth + OUT/weights.pth and exit 0, so a run can be stopped without losing work.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -75,6 +79,7 @@ def main() -> int:
     p.add_argument("--log-every", type=int, default=20)
     p.add_argument("--stop-after-minutes", type=float, default=None)
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--init", type=Path, default=None, help="start from these weights (fresh optimiser)")
     args = p.parse_args()
 
     torch.set_num_threads(args.threads)
@@ -91,6 +96,9 @@ def main() -> int:
     optimizer, scheduler = build_optim(model, args.lr, args.wd, args.steps, args.pct_start)
     step, elapsed = 0, 0.0
     last = args.out / "last.pth"
+    if args.init is not None and not (args.resume and last.exists()):
+        model.load_state_dict(torch.load(args.init, map_location=device, weights_only=True)["model"])
+        print(f"initialised from {args.init}", flush=True)
     if args.resume and last.exists():
         data = torch.load(last, map_location=device, weights_only=True)
         model.load_state_dict(data["model"])
@@ -101,7 +109,7 @@ def main() -> int:
           f"threads {args.threads}", flush=True)
     sampler = base_train.Sampler(SimDataset(args.data), args.crop, rng)
     log = open(args.out / "log.jsonl", "a")
-    state = {"step": step}
+    state = {"step": step, "elapsed": elapsed}
 
     def save_ckpt(model_, path, **extra):
         save_probe(model_, path, **extra)
@@ -112,11 +120,26 @@ def main() -> int:
         log.write(json.dumps({"checkpoint": at_step, "elapsed_s": round(at_elapsed, 1), "final": final}) + "\n")
         log.flush()
 
+    stop = {"flag": False}
+
+    def on_signal(signum, _frame):
+        stop["flag"] = True
+        print(f"signal {signum}: stopping after this step", flush=True)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+
     def step_fn(batch):
+        t0 = time.time()
         n = value_at(schedule, state["step"])
         state["step"] += 1
         m = base_train.train_step(model, optimizer, scheduler, batch, n, "none", device)
         m["iters"] = n
+        state["elapsed"] += time.time() - t0
+        if stop["flag"]:
+            checkpoint(state["step"], state["elapsed"], False)
+            print(f"saved {last} at step {state['step']}; resume with --resume", flush=True)
+            sys.exit(0)
         return m
 
     def next_batch():
