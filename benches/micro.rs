@@ -12,14 +12,14 @@
 //! (override with `GRAFT_BENCH_MODEL=DIR`) with 2 intra-op threads, as graftd runs it; the
 //! pixel stages run on the calling thread (one core). Read medians: the machine is shared.
 
-use graft_client::schemas::{CameraId, PixelEncoding};
+use graft_client::schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
-use graft_engine::engine::image::Padding;
+use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::ModelSpec;
 use graft_engine::engine::network::Network;
-use graft_engine::prefill::{PrefillConfig, PrefillMethod, Prefiller};
+use graft_engine::prefill::{GridPrefill, PrefillConfig, PrefillMethod, Prefiller};
 use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector};
 use graft_engine::runtime::SessionOptions;
 use graft_sim::{Frame, SceneConfig, Simulator};
@@ -71,6 +71,48 @@ fn ip_basic_300_points(bencher: divan::Bencher, method: &str) {
     let mut prefiller = Prefiller::new(w, h).expect("prefiller");
     let mut out = vec![0.0; w * h];
     bencher.bench_local(|| prefiller.prefill(&config, black_box(&sparse), &mut out).expect("prefill"));
+}
+
+/// Camera bytes to the network's input, both images (RGB8 → padded planar f32), as
+/// `Engine::load_frame` does it.
+#[divan::bench]
+fn camera_to_network_input(bencher: divan::Bencher) {
+    let f = frame();
+    let (w, h) = size();
+    let padding = Padding::new(w, h, 32);
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
+    let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
+    let plane = 3 * padding.padded_width() * padding.padded_height();
+    let (mut left_input, mut right_input) = (vec![0.0f32; plane], vec![0.0f32; plane]);
+    bencher.bench_local(|| {
+        camera_to_planar_rgb(&left, black_box(f.left.as_raw()), &padding, &mut left_input);
+        camera_to_planar_rgb(&right, black_box(f.right.as_raw()), &padding, &mut right_input);
+    });
+}
+
+/// The network's start at the feature grid from the same 300 points, as graftd's default
+/// `network_init` runs it before the encoder instead of the full-resolution pre-fill: the
+/// projected points into the cell map, nearest fill, block means.
+#[divan::bench]
+fn network_init_feature_grid(bencher: divan::Bencher) {
+    let f = frame();
+    let (w, h) = size();
+    let points = sample_visible_points(&f.scan.points, &f.calib, w, h, 300, 7);
+    let projector = Projector::new(&f.calib, w, h, ProjectionConfig::default()).expect("projector");
+    let mut scan = projector.scan_buffer(points.len());
+    projector.project(&points, &mut scan).expect("project");
+    let padding = Padding::new(w, h, 32);
+    let (pw, ph) = (padding.padded_width(), padding.padded_height());
+    let mut grid = GridPrefill::new(pw, ph, 16);
+    let mut init = vec![0.0f32; (pw / 16) * (ph / 16)];
+    bencher.bench_local(|| {
+        grid.clear();
+        for p in black_box(scan.points()) {
+            let pixel = p.pixel as usize;
+            grid.add(pixel % w + padding.left, pixel / w + padding.top, p.depth);
+        }
+        grid.finish(385.0, &mut init)
+    });
 }
 
 /// The model's network prepared for the padded KITTI frame, encoded once.

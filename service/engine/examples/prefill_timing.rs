@@ -12,7 +12,8 @@
 mod common;
 
 use common::Rng;
-use graft_engine::prefill::{depth_to_disparity, PrefillConfig, PrefillMethod, Prefiller};
+use graft_engine::engine::image::Padding;
+use graft_engine::prefill::{depth_to_disparity, GridPrefill, PrefillConfig, PrefillMethod, Prefiller};
 use graft_engine::projection::{ProjectionConfig, Projector};
 use graft_schemas::StereoCalibration;
 use std::time::Instant;
@@ -85,5 +86,22 @@ fn main() {
         });
         let default = if method == PrefillMethod::default() { "  (default)" } else { "" };
         println!("{:<20} median {med:6.3} ms  (p10 {p10:.3}, p90 {p90:.3}){default}", method.name());
+    }
+    // The network's start at the feature grid (graftd's default `network_init`): what runs
+    // before the encoder instead of the full-resolution pre-fill.
+    if only.as_deref().is_none_or(|o| o == "feature_grid") {
+        let padding = Padding::new(width, height, 32);
+        let (pw, ph) = (padding.padded_width(), padding.padded_height());
+        let mut grid = GridPrefill::new(pw, ph, 16);
+        let mut init = vec![0.0f32; (pw / 16) * (ph / 16)];
+        let (med, p10, p90) = time_ms(runs, || {
+            grid.clear();
+            grid.add_map(&sparse, width, padding.left, padding.top);
+            grid.finish(fb, &mut init);
+        });
+        println!(
+            "{:<20} median {med:6.3} ms  (p10 {p10:.3}, p90 {p90:.3})  (feature grid only)",
+            "feature_grid"
+        );
     }
 }

@@ -13,6 +13,13 @@
 //! Outputs go to a [`SparseScan`] allocated once per image size: the projector writes the
 //! kept points and the full-resolution maps into it without allocating, and clears only
 //! the pixels the previous scan wrote.
+//!
+//! Cost: most of a 360° scan is behind the camera or outside its field of view. A
+//! branch-free f32 pre-filter (AVX2 / AVX-512 when the CPU has them) settles those points
+//! with a margin wider than its rounding, and only the rest take the exact f64 path above,
+//! so results are those of the plain per-point projection (tested against it). Full
+//! 64-beam KITTI scan, 120k points, one core of the developers' 2-vCPU Xeon VM, noisy:
+//! 0.88 → 0.55-0.60 ms (`cargo bench --bench micro -- lidar_projection`).
 
 use graft_schemas::{KittiCalibError, LidarPoint, StereoCalibration};
 use nalgebra::Matrix3x4;
@@ -164,53 +171,63 @@ impl Projector {
         let mut stats = ProjectionStats { input: points.len(), ..Default::default() };
         let m = &self.matrix;
         let (w, h) = (self.width as f64, self.height as f64);
-        for (index, point) in points.iter().enumerate() {
-            if !point.is_finite() {
-                stats.non_finite += 1;
-                continue;
-            }
-            let (x, y, z) = (point.x as f64, point.y as f64, point.z as f64);
-            let depth = m[(2, 0)] * x + m[(2, 1)] * y + m[(2, 2)] * z + m[(2, 3)];
-            if depth <= self.config.min_depth_m {
-                stats.behind += 1;
-                continue;
-            }
-            if depth > self.config.max_depth_m {
-                stats.beyond_range += 1;
-                continue;
-            }
-            let u = (m[(0, 0)] * x + m[(0, 1)] * y + m[(0, 2)] * z + m[(0, 3)]) / depth;
-            let v = (m[(1, 0)] * x + m[(1, 1)] * y + m[(1, 2)] * z + m[(1, 3)]) / depth;
-            let (col, row) = ((u + 0.5).floor(), (v + 0.5).floor());
-            // Compared as floats: a far-off u must not wrap when cast.
-            if !(col >= 0.0 && col < w && row >= 0.0 && row < h) {
-                stats.outside_image += 1;
-                continue;
-            }
-            let pixel = row as usize * self.width + col as usize;
-            let projected = ProjectedPoint {
-                u: u as f32,
-                v: v as f32,
-                depth: depth as f32,
-                disparity: (self.focal_baseline / depth) as f32,
-                pixel: pixel as u32,
-                index: index as u32,
-            };
-            let slot = out.owner[pixel];
-            if slot == NO_POINT {
-                out.owner[pixel] = out.points.len() as u32;
-                out.points.push(projected);
-            } else {
-                stats.occluded += 1;
-                let held = &mut out.points[slot as usize];
-                if projected.depth < held.depth {
-                    *held = projected;
-                } else {
+        let prefilter = Prefilter::new(m, self.width, self.height, &self.config);
+        let mut candidates = [false; CHUNK];
+        for (first, chunk) in points.chunks(CHUNK).enumerate().map(|(c, p)| (c * CHUNK, p)) {
+            prefilter.classify(chunk, &mut candidates, &mut stats);
+            for (i, (point, &candidate)) in chunk.iter().zip(&candidates).enumerate() {
+                if !candidate {
                     continue;
                 }
+                // The exact test, in f64, for what the pre-filter could not decide.
+                if !point.is_finite() {
+                    stats.non_finite += 1;
+                    continue;
+                }
+                let (x, y, z) = (point.x as f64, point.y as f64, point.z as f64);
+                let depth = m[(2, 0)] * x + m[(2, 1)] * y + m[(2, 2)] * z + m[(2, 3)];
+                if depth <= self.config.min_depth_m {
+                    stats.behind += 1;
+                    continue;
+                }
+                if depth > self.config.max_depth_m {
+                    stats.beyond_range += 1;
+                    continue;
+                }
+                let nu = m[(0, 0)] * x + m[(0, 1)] * y + m[(0, 2)] * z + m[(0, 3)];
+                let nv = m[(1, 0)] * x + m[(1, 1)] * y + m[(1, 2)] * z + m[(1, 3)];
+                let (u, v) = (nu / depth, nv / depth);
+                let (col, row) = ((u + 0.5).floor(), (v + 0.5).floor());
+                // Compared as floats: a far-off u must not wrap when cast.
+                if !(col >= 0.0 && col < w && row >= 0.0 && row < h) {
+                    stats.outside_image += 1;
+                    continue;
+                }
+                let pixel = row as usize * self.width + col as usize;
+                let projected = ProjectedPoint {
+                    u: u as f32,
+                    v: v as f32,
+                    depth: depth as f32,
+                    disparity: (self.focal_baseline / depth) as f32,
+                    pixel: pixel as u32,
+                    index: (first + i) as u32,
+                };
+                let slot = out.owner[pixel];
+                if slot == NO_POINT {
+                    out.owner[pixel] = out.points.len() as u32;
+                    out.points.push(projected);
+                } else {
+                    stats.occluded += 1;
+                    let held = &mut out.points[slot as usize];
+                    if projected.depth < held.depth {
+                        *held = projected;
+                    } else {
+                        continue;
+                    }
+                }
+                out.depth[pixel] = projected.depth;
+                out.disparity[pixel] = projected.disparity;
             }
-            out.depth[pixel] = projected.depth;
-            out.disparity[pixel] = projected.disparity;
         }
         stats.kept = out.points.len();
         Ok(stats)
@@ -218,6 +235,87 @@ impl Projector {
 }
 
 const NO_POINT: u32 = u32::MAX;
+
+/// Points classified per pre-filter pass.
+const CHUNK: usize = 64;
+
+/// A branch-free f32 pass that settles most points of a scan (behind the camera or outside
+/// its field of view) so that only the ~1/6 near or in the image take the exact f64 path.
+/// Each decision holds with a margin larger than the f32 rounding error, bounded per row
+/// by `ROUNDING · max|m_j| · (|x| + |y| + |z| + 1)`: the pre-filter never changes a
+/// result, it only skips work.
+struct Prefilter {
+    rows: [[f32; 4]; 3],
+    /// Per row, `ROUNDING · max_j |m_j|`.
+    bound: [f32; 3],
+    /// `(min, max)` depth and `(width + 1, height + 1)` as f32.
+    depth: (f32, f32),
+    size: (f32, f32),
+}
+
+/// Relative bound of the f32 evaluation's error (a few roundings of 2^-24 each, with a wide margin).
+const ROUNDING: f32 = 1e-5;
+
+impl Prefilter {
+    fn new(m: &Matrix3x4<f64>, width: usize, height: usize, config: &ProjectionConfig) -> Self {
+        let row = |r: usize| [0, 1, 2, 3].map(|c| m[(r, c)] as f32);
+        let bound = |r: usize| ROUNDING * (0..4).map(|c| m[(r, c)].abs() as f32).fold(0.0, f32::max);
+        Self {
+            rows: [row(0), row(1), row(2)],
+            bound: [bound(0), bound(1), bound(2)],
+            depth: (config.min_depth_m as f32, config.max_depth_m as f32),
+            size: ((width + 1) as f32, (height + 1) as f32),
+        }
+    }
+
+    /// Classifies up to [`CHUNK`] points into `candidate` (true: the exact test decides) and
+    /// counts the others into `stats`. Branch-free over fixed-size arrays, so it vectorises.
+    fn classify(&self, points: &[LidarPoint], candidate: &mut [bool; CHUNK], stats: &mut ProjectionStats) {
+        classify(self, points, candidate, stats);
+    }
+}
+
+/// [`Prefilter::classify`], for AVX2 and AVX-512 as well as the baseline (`multiversion`).
+#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
+fn classify(
+    prefilter: &Prefilter,
+    points: &[LidarPoint],
+    candidate: &mut [bool; CHUNK],
+    stats: &mut ProjectionStats,
+) {
+    {
+        let (mut xs, mut ys, mut zs) = ([0.0f32; CHUNK], [0.0f32; CHUNK], [0.0f32; CHUNK]);
+        for (i, p) in points.iter().enumerate() {
+            (xs[i], ys[i], zs[i]) = (p.x, p.y, p.z);
+        }
+        let [r0, r1, r2] = &prefilter.rows;
+        let bound = prefilter.bound;
+        let (min, max) = prefilter.depth;
+        let (w1, h1) = prefilter.size;
+        let (mut behind, mut beyond, mut outside) = ([false; CHUNK], [false; CHUNK], [false; CHUNK]);
+        for i in 0..CHUNK {
+            let (x, y, z) = (xs[i], ys[i], zs[i]);
+            // |Σ m_j x_j| error <= ROUNDING · max|m_j| · (|x| + |y| + |z| + 1), per row.
+            let magnitude = x.abs() + y.abs() + z.abs() + 1.0;
+            let eval = |r: &[f32; 4]| r[0] * x + r[1] * y + r[2] * z + r[3];
+            let (d, nu, nv) = (eval(r2), eval(r0), eval(r1));
+            let (ed, eu, ev) = (bound[2] * magnitude, bound[0] * magnitude, bound[1] * magnitude);
+            let (lo, hi) = (d - ed, d + ed);
+            // In pixels: u < -1 is nu < -depth; u > width + 1 is nu > (width + 1) depth.
+            let off = (nu + eu < -hi) | (nu - eu > w1 * hi) | (nv + ev < -hi) | (nv - ev > h1 * hi);
+            // NaN and infinities fail every comparison and stay candidates.
+            behind[i] = hi <= min;
+            beyond[i] = lo > max;
+            outside[i] = (lo > min) & (hi <= max) & off;
+            candidate[i] = !(behind[i] | beyond[i] | outside[i]);
+        }
+        let n = points.len();
+        let count = |flags: &[bool; CHUNK]| flags[..n].iter().map(|&f| usize::from(f)).sum::<usize>();
+        stats.behind += count(&behind);
+        stats.beyond_range += count(&beyond);
+        stats.outside_image += count(&outside);
+    }
+}
 
 /// The projection of one scan: kept points and full-resolution sparse maps (0 = no point).
 #[derive(Debug, Clone)]

@@ -75,7 +75,7 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
     // With IP-Basic initialisation the XYZ inputs are the same (the model was trained so)...
     engine.set_guidance(Guidance::IpBasic).unwrap();
     let load = load_with_lidar(&mut engine, &frame, &points);
-    assert!(load.prefill.is_some());
+    assert!(load.grid.is_some(), "the loop starts from the feature-grid pre-fill");
     assert_eq!(load.fusion.map(|f| (f.lidar_points, f.top_k_points)), Some((kept, 50)));
     // ... and without LiDAR guidance they stay empty.
     engine.set_guidance(Guidance::None).unwrap();

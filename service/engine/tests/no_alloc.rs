@@ -69,7 +69,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     let mut out = vec![0.0; (w * h) as usize]; // the caller's answer buffer (graftd: the loaned sample)
     let load = engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
     assert!(load.projection.is_some_and(|p| p.kept > 250), "{:?}", load.projection);
-    assert!(load.prefill.is_some(), "the IP-Basic pre-fill ran");
+    assert!(load.grid.is_some(), "the feature-grid pre-fill ran");
     engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
     let n_load = allocations_during(|| {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
@@ -80,6 +80,17 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     });
     assert_eq!(iterations, 6);
     assert_eq!((n_load, n_refine), (0, 0), "a warmed-up frame allocated (load, refine) times");
+    // No room for the network: the deferred full-resolution pre-fill runs inside refine and
+    // is the answer; it allocates nothing either.
+    engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib)).unwrap();
+    let mut fallback = None;
+    let n_fallback = allocations_during(|| {
+        fallback = Some(engine.refine(Instant::now(), &mut out).unwrap());
+    });
+    let fallback = fallback.unwrap();
+    assert_eq!((fallback.iterations, n_fallback), (0, 0), "{fallback:?}");
+    assert!(fallback.deferred_prefill > Duration::ZERO, "{fallback:?}");
+    assert!(out.iter().all(|&d| d > 0.0), "the dense pre-fill is the answer");
     drop(engine);
 
     // The same frame pre-filled by the neural network.

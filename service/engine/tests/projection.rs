@@ -207,3 +207,94 @@ fn bad_setups_are_rejected() {
     let err = projector().project(&[], &mut wrong).unwrap_err();
     assert!(err.to_string().contains("scan buffer is 10x10"), "{err}");
 }
+
+/// The projector's f32 pre-filter only skips work: on points packed around every edge of the
+/// image and both depth limits (and hostile ones), it classifies and places every point as a
+/// plain per-point f64 projection does.
+#[test]
+fn the_prefilter_never_changes_a_result() {
+    let calib = StereoCalibration::kitti_default();
+    let config = ProjectionConfig::default();
+    let p = projector();
+    let m = calib.velo_to_left_image();
+    let mut state = 0x1234_5678_9abc_def0u64;
+    let mut uniform = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut points = Vec::new();
+    for i in 0..200_000 {
+        // u, v within a pixel or two of an edge (or anywhere), depth near a limit (or anywhere).
+        let near = |x: f64, span: f64, r: f64| x + (r - 0.5) * span;
+        let u = match i % 4 {
+            0 => near(-0.5, 4.0, uniform()),
+            1 => near(W as f64 - 0.5, 4.0, uniform()),
+            _ => near(W as f64 / 2.0, 3.0 * W as f64, uniform()),
+        };
+        let v = match i % 3 {
+            0 => near(-0.5, 4.0, uniform()),
+            1 => near(H as f64 - 0.5, 4.0, uniform()),
+            _ => near(H as f64 / 2.0, 3.0 * H as f64, uniform()),
+        };
+        let z = match i % 5 {
+            0 => near(config.min_depth_m, 1e-3, uniform()),
+            1 => near(config.max_depth_m, 1e-3, uniform()),
+            2 => -near(10.0, 10.0, uniform()),
+            _ => near(40.0, 80.0, uniform()),
+        };
+        points.push(unproject(u, v, z));
+    }
+    points.extend([
+        point(f32::NAN, 1.0, 1.0),
+        point(f32::INFINITY, 0.0, 0.0),
+        point(1e38, 1e38, -1e38),
+        point(f32::MAX, f32::MIN_POSITIVE, 0.0),
+    ]);
+    let (scan, stats) = {
+        let mut scan = p.scan_buffer(points.len());
+        let stats = p.project(&points, &mut scan).unwrap();
+        (scan, stats)
+    };
+    // The reference: every point on its own, as the module documentation states the rules.
+    let mut want = ProjectionStats { input: points.len(), ..Default::default() };
+    let mut best: std::collections::HashMap<usize, (f64, usize)> = Default::default();
+    for (index, pt) in points.iter().enumerate() {
+        if !pt.is_finite() {
+            want.non_finite += 1;
+            continue;
+        }
+        let q = m * nalgebra::Vector4::new(pt.x as f64, pt.y as f64, pt.z as f64, 1.0);
+        if q.z <= config.min_depth_m {
+            want.behind += 1;
+        } else if q.z > config.max_depth_m {
+            want.beyond_range += 1;
+        } else {
+            let (col, row) = ((q.x / q.z + 0.5).floor(), (q.y / q.z + 0.5).floor());
+            if !(col >= 0.0 && col < W as f64 && row >= 0.0 && row < H as f64) {
+                want.outside_image += 1;
+                continue;
+            }
+            let pixel = row as usize * W + col as usize;
+            match best.get(&pixel) {
+                Some(&(held, _)) => {
+                    want.occluded += 1;
+                    if q.z < held {
+                        best.insert(pixel, (q.z, index));
+                    }
+                }
+                None => {
+                    best.insert(pixel, (q.z, index));
+                }
+            }
+        }
+    }
+    want.kept = best.len();
+    assert_eq!(stats, want);
+    assert!(want.outside_image > 10_000 && want.kept > 5_000 && want.occluded > 5_000, "{want:?}");
+    for kept in scan.points() {
+        let (_, index) = best[&(kept.pixel as usize)];
+        assert_eq!(kept.index as usize, index);
+    }
+}

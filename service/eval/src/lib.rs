@@ -22,7 +22,7 @@ pub mod plot;
 pub mod report;
 
 use dataset::{Dataset, DatasetError, Format, Sparsity};
-use graft_engine::engine::{Engine, EngineConfig, EngineError, SparseGuidance};
+use graft_engine::engine::{Engine, EngineConfig, EngineError, NetworkInit, SparseGuidance};
 use graft_schemas::{CameraId, FrameLayout, Guidance, PixelEncoding};
 use metrics::MeanScores;
 use report::{EvalReport, Record};
@@ -92,6 +92,8 @@ pub struct EvalConfig {
     pub threads: usize,
     /// Draw a progress bar on stderr.
     pub progress: bool,
+    /// Where the loop starts from under `ipbasic` guidance.
+    pub network_init: NetworkInit,
 }
 
 impl Default for EvalConfig {
@@ -112,6 +114,7 @@ impl Default for EvalConfig {
             frames: None,
             threads: 2,
             progress: false,
+            network_init: NetworkInit::default(),
         }
     }
 }
@@ -247,6 +250,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
         model_dir: config.model_dir.clone(),
         prefill_model: config.prefill_model.clone(),
         intra_threads: config.threads,
+        network_init: config.network_init,
         warm_up_size: [0, 0],
         ..Default::default()
     };

@@ -141,7 +141,11 @@ fn sim_sweep_records_json_png_and_the_prefill_row() {
                     frame.calib.as_ref(),
                 )
                 .unwrap();
-            mean.add(&metrics::score(engine.prefill_disparity(), &sample.truth, frame.focal_baseline));
+            mean.add(&metrics::score(
+                engine.prefill_disparity().expect("pre-fill"),
+                &sample.truth,
+                frame.focal_baseline,
+            ));
         }
         let want = mean.finish();
         let got = report.records.iter().find(|r| r.label == label && r.iters == Some(0)).unwrap();

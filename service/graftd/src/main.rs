@@ -239,7 +239,7 @@ fn infer(args: InferArgs) -> Result<()> {
         let stages = [
             load.preprocess,
             load.projection_time,
-            load.prefill_time,
+            load.prefill_time + refined.deferred_prefill,
             refined.encoder,
             refined.iterations_time,
             refined.upsample,
@@ -258,7 +258,7 @@ fn infer(args: InferArgs) -> Result<()> {
                 refined.stop,
                 ms(load.preprocess),
                 ms(load.projection_time),
-                ms(load.prefill_time),
+                ms(load.prefill_time + refined.deferred_prefill),
                 ms(refined.encoder),
                 ms(refined.iterations_time),
                 ms(refined.upsample),
@@ -366,6 +366,9 @@ struct EvalArgs {
     /// Write the anytime curves here (PNG); budget sweeps add NAME.budget.png beside it.
     #[arg(long)]
     plot: Option<PathBuf>,
+    /// Where the loop starts under ipbasic guidance: feature_grid or frame_prefill.
+    #[arg(long, default_value = "feature_grid")]
+    network_init: graft_engine::engine::NetworkInit,
 }
 
 fn eval(args: EvalArgs) -> Result<()> {
@@ -384,6 +387,7 @@ fn eval(args: EvalArgs) -> Result<()> {
         frames: args.frames,
         threads: args.threads,
         progress: true,
+        network_init: args.network_init,
         ..Default::default()
     };
     if let Some(model) = args.model {

@@ -26,7 +26,8 @@ pub mod neural;
 
 use crate::fusion::{FusionError, FusionStats, XyzChannels};
 use crate::prefill::{
-    depth_to_disparity, PrefillConfig, PrefillError, PrefillMethod, PrefillStats, Prefiller,
+    depth_to_disparity, GridPrefill, GridPrefillStats, PrefillConfig, PrefillError, PrefillMethod,
+    PrefillStats, Prefiller,
 };
 use crate::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
 use crate::runtime::SessionOptions;
@@ -44,6 +45,42 @@ use std::time::{Duration, Instant};
 /// 192 px range, with room.
 const NEURAL_MAX_DISPARITY: f32 = 256.0;
 
+/// Where the loop's initial disparity (one value per feature block) comes from under
+/// `ipbasic` guidance. Either way the published t = 0 answer is the configured full-resolution
+/// pre-fill; [`NetworkInit::FeatureGrid`] only computes it when it is published.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NetworkInit {
+    /// Nearest-neighbour fill of the points at 1/4 of the frame, averaged per block
+    /// ([`GridPrefill`]): ~0.3 ms instead of the 8-19 ms full-resolution pre-fill.
+    #[default]
+    FeatureGrid,
+    /// Block means of the full-resolution pre-fill, as training computes the start.
+    FramePrefill,
+}
+
+impl NetworkInit {
+    pub const ALL: [NetworkInit; 2] = [NetworkInit::FeatureGrid, NetworkInit::FramePrefill];
+
+    /// Its name in `graftd.toml` and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            NetworkInit::FeatureGrid => "feature_grid",
+            NetworkInit::FramePrefill => "frame_prefill",
+        }
+    }
+}
+
+impl std::str::FromStr for NetworkInit {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|i| i.name() == s)
+            .ok_or_else(|| format!("network init `{s}` is not one of feature_grid, frame_prefill"))
+    }
+}
+
 /// Engine settings (the `[engine]` table of `graftd.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -60,6 +97,8 @@ pub struct EngineConfig {
     pub prefill_model: PathBuf,
     /// Pre-fill pipeline: `fast`, `multiscale`, `nearest`, `fast_nearest`, `multiscale_nearest`.
     pub prefill: String,
+    /// Where the loop starts from under `ipbasic` guidance.
+    pub network_init: NetworkInit,
     /// LiDAR points farther than this are ignored (metres).
     pub max_depth_m: f64,
     /// Early fusion (models with extra input channels): how many of the neural pre-fill's
@@ -84,6 +123,7 @@ impl Default for EngineConfig {
             guidance: "ipbasic".into(),
             prefill_model: neural::default_dir(),
             prefill: PrefillMethod::default().name().into(),
+            network_init: NetworkInit::default(),
             max_depth_m: ProjectionConfig::default().max_depth_m,
             top_k: 1000,
             policy: StopPolicy::default(),
@@ -173,7 +213,10 @@ pub struct FrameLoad {
     pub guidance: Option<Guidance>,
     /// Projection counters (None without a scan or calibration).
     pub projection: Option<ProjectionStats>,
+    /// The full-resolution pre-fill, when it ran at load ([`NetworkInit::FramePrefill`]).
     pub prefill: Option<PrefillStats>,
+    /// The feature-grid start, when it ran instead ([`NetworkInit::FeatureGrid`]).
+    pub grid: Option<GridPrefillStats>,
     /// What the early-fusion inputs hold (None for late-fusion models or without points).
     pub fusion: Option<FusionStats>,
     pub preprocess: Duration,
@@ -182,7 +225,7 @@ pub struct FrameLoad {
 }
 
 /// What [`Engine::refine`] did.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Refinement {
     pub iterations: u32,
     /// Why the loop stopped; `None` when not even the encoder fitted (pre-fill published).
@@ -190,6 +233,9 @@ pub struct Refinement {
     pub encoder: Duration,
     pub iterations_time: Duration,
     pub upsample: Duration,
+    /// The full-resolution pre-fill run at the end because it was the answer (only with
+    /// [`NetworkInit::FeatureGrid`]; zero otherwise).
+    pub deferred_prefill: Duration,
 }
 
 /// The engine, owning every buffer for the current frame size.
@@ -222,8 +268,14 @@ struct FrameBuffers {
     /// The neural pre-fill's depth and confidence at frame resolution (when it ran).
     neural_depth: Vec<f32>,
     confidence: Vec<f32>,
-    /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity.
+    /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity;
+    /// stale while `deferred` says it is still to be computed.
     prefill_disparity: Vec<f32>,
+    /// The feature-grid start ([`NetworkInit::FeatureGrid`]).
+    grid: GridPrefill,
+    /// The full-resolution pre-fill not run yet: from the scan (`true`) or `sparse_depth`,
+    /// with this `f·b`.
+    deferred: Option<(bool, f32)>,
     padded_scratch: Vec<f32>,
     loaded: bool,
 }
@@ -441,7 +493,11 @@ impl Engine {
     ) -> Result<(), EngineError> {
         let t = Instant::now();
         let frame = self.frame.as_mut().expect("sized by load_images");
+        frame.deferred = None;
+        let feature_grid =
+            guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
         match guidance {
+            Guidance::IpBasic if feature_grid => frame.deferred = Some((from_scan, focal_baseline)),
             Guidance::None => frame.prefill_disparity.fill(0.0),
             Guidance::Neural => {
                 let neural = self.neural.as_mut().ok_or_else(|| {
@@ -478,15 +534,30 @@ impl Engine {
         }
         let frame = self.frame.as_mut().expect("sized by load_images");
         // ... and at feature resolution, as the loop's starting point.
-        frame.padding.pad_plane(&frame.prefill_disparity, &mut frame.padded_scratch);
-        let block = self.network.spec().network.feature_stride;
-        image::init_disparity_to_features(
-            &frame.padded_scratch,
-            frame.padding.padded_width(),
-            frame.padding.padded_height(),
-            block,
-            self.network.disparity_mut(),
-        );
+        if feature_grid {
+            let (left, top) = (frame.padding.left, frame.padding.top);
+            frame.grid.clear();
+            if from_scan {
+                let width = frame.padding.width;
+                for p in frame.scan.points() {
+                    let pixel = p.pixel as usize;
+                    frame.grid.add(pixel % width + left, pixel / width + top, p.depth);
+                }
+            } else {
+                frame.grid.add_map(&frame.sparse_depth, frame.padding.width, left, top);
+            }
+            load.grid = Some(frame.grid.finish(focal_baseline, self.network.disparity_mut()));
+        } else {
+            frame.padding.pad_plane(&frame.prefill_disparity, &mut frame.padded_scratch);
+            let block = self.network.spec().network.feature_stride;
+            image::init_disparity_to_features(
+                &frame.padded_scratch,
+                frame.padding.padded_width(),
+                frame.padding.padded_height(),
+                block,
+                self.network.disparity_mut(),
+            );
+        }
         load.prefill_time = t.elapsed();
         frame.loaded = true;
         Ok(())
@@ -552,23 +623,35 @@ impl Engine {
         }
         frame.loaded = false;
         let result = self.refine_into(deadline, out);
-        if !matches!(&result, Ok(r) if r.iterations > 0) {
-            let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
-            out.copy_from_slice(&frame.prefill_disparity);
+        if matches!(&result, Ok(r) if r.iterations > 0) {
+            return result;
         }
-        result
+        // The pre-fill is the answer: compute it now if it was deferred.
+        let t = Instant::now();
+        if let Err(e) = self.settle_prefill() {
+            out.fill(0.0); // 0 = no disparity: nothing stale goes out
+            return Err(e);
+        }
+        let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
+        out.copy_from_slice(&frame.prefill_disparity);
+        result.map(|r| Refinement { deferred_prefill: t.elapsed(), ..r })
+    }
+
+    /// Runs the deferred full-resolution pre-fill of the loaded frame, if any, into
+    /// `prefill_disparity`.
+    fn settle_prefill(&mut self) -> Result<(), EngineError> {
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
+        let Some((from_scan, focal_baseline)) = frame.deferred.take() else { return Ok(()) };
+        let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+        frame.prefiller.prefill(&self.prefill_config, depth, &mut frame.dense_depth)?;
+        depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
+        Ok(())
     }
 
     /// [`Self::refine`]'s loop; writes `out` only when a step ran and upsampling succeeded.
     fn refine_into(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        let mut report = Refinement {
-            iterations: 0,
-            stop: None,
-            encoder: Duration::ZERO,
-            iterations_time: Duration::ZERO,
-            upsample: Duration::ZERO,
-        };
+        let mut report = Refinement::default();
         let start = Instant::now();
         // The network runs only if the encoder, one step and the upsampling fit together:
         // an encoder whose answer cannot be published in time is wasted work.
@@ -636,14 +719,19 @@ impl Engine {
             return Err(EngineError::OutputSize { found: out.len(), width, height });
         }
         frame.loaded = false;
-        out.copy_from_slice(&frame.prefill_disparity);
-        if checkpoints.contains(&0) {
-            report(0, out);
-        }
         let last = checkpoints.iter().copied().max().unwrap_or(0);
+        if last == 0 || checkpoints.contains(&0) {
+            self.settle_prefill()?;
+            let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
+            out.copy_from_slice(&frame.prefill_disparity);
+            if checkpoints.contains(&0) {
+                report(0, out);
+            }
+        }
         if last == 0 {
             return Ok(());
         }
+        let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
         let t = Instant::now();
         self.network.encode()?;
         self.encoder_cost.observe(t.elapsed());
@@ -699,9 +787,11 @@ impl Engine {
         self.frame.as_ref().map_or(0, |f| f.prefill_disparity.len())
     }
 
-    /// The pre-filled initial disparity of the loaded frame at frame resolution (t = 0).
-    pub fn prefill_disparity(&self) -> &[f32] {
-        self.frame.as_ref().map(|f| f.prefill_disparity.as_slice()).unwrap_or(&[])
+    /// The pre-filled initial disparity of the loaded frame at frame resolution (t = 0),
+    /// computed now if it was deferred.
+    pub fn prefill_disparity(&mut self) -> Result<&[f32], EngineError> {
+        self.settle_prefill()?;
+        Ok(self.frame.as_ref().map(|f| f.prefill_disparity.as_slice()).unwrap_or(&[]))
     }
 
     /// The projected sparse scan of the loaded frame.
@@ -742,6 +832,12 @@ impl Engine {
             neural_depth: vec![0.0; n],
             confidence: vec![0.0; n],
             prefill_disparity: vec![0.0; n],
+            grid: GridPrefill::new(
+                padding.padded_width(),
+                padding.padded_height(),
+                self.network.spec().network.feature_stride,
+            ),
+            deferred: None,
             padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],
             loaded: false,
         });

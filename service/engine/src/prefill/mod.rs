@@ -79,10 +79,12 @@
 //! their neighbours dominate.
 
 mod filters;
+mod grid;
 mod ip_basic;
 mod morphology;
 mod nearest;
 
+pub use grid::{GridPrefill, GridPrefillStats};
 pub use ip_basic::{Blur, IpBasicOptions};
 
 use ip_basic::IpBasicScratch;

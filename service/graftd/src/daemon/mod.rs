@@ -325,13 +325,7 @@ impl Core {
                 tracing::warn!(error = %e, "refinement failed; publishing the pre-fill");
                 self.stats.engine_errors += 1;
                 status.insert(ResultStatus::DEGRADED_INPUT);
-                graft_engine::engine::Refinement {
-                    iterations: 0,
-                    stop: None,
-                    encoder: Duration::ZERO,
-                    iterations_time: Duration::ZERO,
-                    upsample: Duration::ZERO,
-                }
+                graft_engine::engine::Refinement::default()
             }
         };
         match refined.stop {
@@ -356,7 +350,7 @@ impl Core {
         header.timings = StageTimings {
             preprocess_us: micros(load.preprocess),
             projection_us: micros(load.projection_time),
-            prefill_us: micros(load.prefill_time),
+            prefill_us: micros(load.prefill_time + refined.deferred_prefill),
             encoder_us: micros(refined.encoder),
             iterations_us: micros(refined.iterations_time),
             upsample_us: micros(refined.upsample),
