@@ -53,7 +53,9 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// Load ONNX Runtime (and optionally one model) and report where it came from.
+    /// Load ONNX Runtime (and optionally one model) and report where it came from; with
+    /// --fit, also load the engine as `graftd run` would, measure the network on this
+    /// machine and say whether it fits the budget.
     CheckRuntime {
         /// An ONNX file to load and describe.
         #[arg(long)]
@@ -61,6 +63,15 @@ enum Command {
         /// Intra-op threads for the session.
         #[arg(long, default_value_t = 2)]
         threads: usize,
+        /// Measure the configured engine and report whether the network fits the budget.
+        #[arg(long)]
+        fit: bool,
+        /// graftd.toml for --fit (defaults otherwise).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Budget for --fit (default: the config's deadline.budget_ms).
+        #[arg(long)]
+        budget_ms: Option<f64>,
     },
 }
 
@@ -73,7 +84,13 @@ fn main() -> Result<()> {
         .with_ansi(std::io::stderr().is_terminal())
         .init();
     match Cli::parse().command {
-        Command::CheckRuntime { model, threads } => check_runtime(model, threads),
+        Command::CheckRuntime { model, threads, fit, config, budget_ms } => {
+            check_runtime(model, threads)?;
+            if fit {
+                check_fit(config, budget_ms)?;
+            }
+            Ok(())
+        }
         Command::Run { config, prefix, shm_prefix, model, budget_ms, guidance, max_frames } => {
             let mut config = load_config(config)?;
             if let Some(prefix) = prefix {
@@ -125,6 +142,23 @@ fn check_runtime(model: Option<PathBuf>, threads: usize) -> Result<()> {
             println!("output {}: {:?}", output.name(), output.dtype());
         }
     }
+    Ok(())
+}
+
+/// `check-runtime --fit`: the engine as `graftd run` loads it, warmed up at its warm-up size
+/// (KITTI size when that is 0x0), and the planner's verdict for the budget.
+fn check_fit(config: Option<PathBuf>, budget_ms: Option<f64>) -> Result<()> {
+    let config = load_config(config)?;
+    let budget_ms = budget_ms.unwrap_or(config.deadline.budget_ms);
+    let mut engine = graft_engine::engine::Engine::new(config.engine.clone()).context("engine")?;
+    let [w, h] = match config.engine.warm_up_size {
+        [0, _] | [_, 0] => [1242, 375],
+        size => size,
+    };
+    engine.warm_up_for(w, h).context("warm-up")?;
+    let budget = std::time::Duration::from_secs_f64(budget_ms.max(0.0) / 1e3);
+    let fit = engine.network_fit(budget, daemon::BEFORE_NETWORK).context("nothing was measured")?;
+    println!("network {} at {w}x{h}: {fit}", engine.spec().name);
     Ok(())
 }
 

@@ -36,3 +36,22 @@ fn graftd_reports_the_loaded_library_and_model_io() {
     assert!(stdout.contains("onnxruntime: loaded from"), "{stdout}");
     assert!(stdout.contains("input  x") && stdout.contains("output y"), "{stdout}");
 }
+
+/// `--fit` measures the default engine and gives a verdict both ways: a generous budget
+/// fits, a budget below the encoder's cost does not and names one that would.
+#[test]
+fn fit_reports_whether_the_network_fits_the_budget() {
+    let run = |budget: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_graftd"))
+            .args(["check-runtime", "--fit", "--budget-ms", budget])
+            .env("RUST_BACKTRACE", "0")
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let generous = run("10000");
+    assert!(generous.contains("measured encoder") && generous.contains(": fits, about"), "{generous}");
+    let tiny = run("1");
+    assert!(tiny.contains("does not fit") && tiny.contains("a budget of"), "{tiny}");
+}

@@ -238,6 +238,58 @@ pub struct Refinement {
     pub deferred_prefill: Duration,
 }
 
+/// What [`Engine::network_fit`] found: the measured means and the plan.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NetworkFit {
+    pub encoder: Duration,
+    pub step: Duration,
+    pub upsample: Duration,
+    /// Encoder + one step + upsampling with the policy's margin (spread counted once) and
+    /// its reserve: what the planner needs before it starts the encoder.
+    pub planned: Duration,
+    pub before_network: Duration,
+    pub budget: Duration,
+    /// Iterations an idle frame should get (0: the pre-fill alone is published).
+    pub expected_iterations: u32,
+}
+
+impl NetworkFit {
+    pub fn fits(&self) -> bool {
+        self.expected_iterations > 0
+    }
+
+    /// The smallest budget the network fits in (whole milliseconds).
+    pub fn budget_that_fits_ms(&self) -> f64 {
+        ((self.planned + self.before_network).as_secs_f64() * 1e3).ceil()
+    }
+}
+
+impl std::fmt::Display for NetworkFit {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        write!(
+            f,
+            "measured encoder {:.1} ms, step {:.1} ms, upsampling {:.1} ms; planned with margin {:.1} ms \
+             + {:.1} ms before the network, budget {:.1} ms: ",
+            ms(self.encoder),
+            ms(self.step),
+            ms(self.upsample),
+            ms(self.planned),
+            ms(self.before_network),
+            ms(self.budget)
+        )?;
+        if self.fits() {
+            write!(f, "fits, about {} iterations per idle frame", self.expected_iterations)
+        } else {
+            write!(
+                f,
+                "does not fit (results will be the pre-fill alone); a budget of {} ms would",
+                self.budget_that_fits_ms()
+            )
+        }
+    }
+}
+
 /// The engine, owning every buffer for the current frame size.
 pub struct Engine {
     config: EngineConfig,
@@ -340,13 +392,26 @@ impl Engine {
         self.guidance
     }
 
-    /// What running the network at all needs on this machine, as measured at warm-up: the
-    /// encoder, one step and the upsampling, planned with the policy's margin (None before
-    /// a warm-up). The daemon compares it with its budget at start.
-    pub fn idle_network_cost(&self) -> Option<(Duration, [Duration; 3])> {
+    /// Whether the network fits a `budget` on this machine, from the costs measured at
+    /// warm-up (idle), leaving `before_network` for what runs before it (ingest, camera
+    /// input, projection, the network's start). None before a warm-up.
+    pub fn network_fit(&self, budget: Duration, before_network: Duration) -> Option<NetworkFit> {
         let [e, s, f] = self.idle_costs.as_ref()?;
-        let planned = CostEstimate::upper_of_sum(&[e, s, f], self.config.policy.margin_sigmas);
-        Some((planned + self.config.policy.reserve(), [e.mean(), s.mean(), f.mean()]))
+        let policy = &self.config.policy;
+        let planned = CostEstimate::upper_of_sum(&[e, s, f], policy.margin_sigmas) + policy.reserve();
+        let needed = planned + before_network;
+        // Steps beyond the first that the rest of the budget pays for at their mean cost.
+        let left = budget.saturating_sub(needed).as_secs_f64();
+        let more = if s.mean() > Duration::ZERO { (left / s.mean().as_secs_f64()).floor() as u32 } else { 0 };
+        Some(NetworkFit {
+            encoder: e.mean(),
+            step: s.mean(),
+            upsample: f.mean(),
+            planned,
+            before_network,
+            budget,
+            expected_iterations: if needed <= budget { (1 + more).min(policy.max_iters.max(1)) } else { 0 },
+        })
     }
 
     /// Running estimates of encoder, step and finishing costs.

@@ -107,7 +107,7 @@ impl Daemon {
         let mut engine = Engine::new(config.engine.clone())?;
         let [w, h] = config.engine.warm_up_size;
         engine.warm_up_for(w, h)?;
-        warn_if_the_network_cannot_fit(&engine, config.deadline.budget_ms);
+        let network_fits = report_network_fit(&engine, config.deadline.budget_ms);
         let calibration = config.calibration.load()?;
         let sync =
             FrameSync::new(config.sync.match_by, Duration::from_secs_f64(config.sync.lidar_wait_ms / 1e3));
@@ -119,7 +119,7 @@ impl Daemon {
             calibration = if calibration.is_some() { "config" } else { "service" },
             "graftd ready"
         );
-        let core = Core {
+        let mut core = Core {
             config,
             node,
             publisher,
@@ -129,6 +129,7 @@ impl Daemon {
             stats: Stats::default(),
             max_frames: None,
         };
+        core.stats.network_fits = network_fits;
         Ok(Self { ingest, core })
     }
 
@@ -237,6 +238,7 @@ impl Core {
             deadline_misses = s.deadline_misses,
             missing_lidar = s.missing_lidar,
             engine_errors = s.engine_errors,
+            network_fits = s.network_fits,
             dropped = s.dropped,
             rejected = s.rejected,
             detail = %s.drop_detail,
@@ -394,25 +396,25 @@ impl Core {
     }
 }
 
+/// Room for what runs before the network starts: ingest, camera bytes to the network input,
+/// projection and the feature-grid start, measured at 2-3 ms together on the developers'
+/// 2-vCPU VM (`cargo bench --bench micro`), with room for a machine 2-3x slower.
+pub const BEFORE_NETWORK: Duration = Duration::from_millis(6);
+
 /// Degrade by design: when the encoder, one step and the upsampling measured at warm-up do
 /// not fit the budget on this machine, say so once, with the numbers and the budget that
-/// would fit (the pre-fill alone, flagged, is what subscribers will get).
-fn warn_if_the_network_cannot_fit(engine: &Engine, budget_ms: f64) {
-    let Some((planned, [encoder, step, upsample])) = engine.idle_network_cost() else { return };
-    let ms = |d: Duration| d.as_secs_f64() * 1e3;
-    // Rough room for ingest, pre-processing and the pre-fill before the network starts.
-    let before_network_ms = 15.0;
-    if ms(planned) + before_network_ms > budget_ms {
-        tracing::warn!(
-            encoder_ms = ms(encoder),
-            step_ms = ms(step),
-            upsample_ms = ms(upsample),
-            planned_ms = ms(planned),
-            budget_ms,
-            budget_that_fits_ms = (ms(planned) + before_network_ms).ceil(),
-            "the network does not fit the budget on this machine: results will be the pre-fill alone"
-        );
+/// would fit (the pre-fill alone, flagged, is what subscribers will get). Returns whether
+/// it fits (true when nothing was measured).
+fn report_network_fit(engine: &Engine, budget_ms: f64) -> bool {
+    let budget = Duration::from_secs_f64(budget_ms.max(0.0) / 1e3);
+    let Some(fit) = engine.network_fit(budget, BEFORE_NETWORK) else { return true };
+    if fit.fits() {
+        tracing::info!(expected_iterations = fit.expected_iterations, "{fit}");
     } else {
-        tracing::info!(planned_ms = ms(planned), budget_ms, "network cost measured at warm-up");
+        tracing::warn!(
+            budget_that_fits_ms = fit.budget_that_fits_ms(),
+            "the network does not fit the budget on this machine: {fit}"
+        );
     }
+    fit.fits()
 }

@@ -28,6 +28,9 @@ pub struct Stats {
     pub missing_lidar: u64,
     /// Frames whose engine run failed (published flagged, or not at all).
     pub engine_errors: u64,
+    /// Whether the network fits the budget on this machine, as measured at start (false:
+    /// results are the pre-fill alone, see `Engine::network_fit`).
+    pub network_fits: bool,
     /// Dropped parts by stream and reason.
     drops: [[u64; DropReason::ALL.len()]; Stream::ALL.len()],
     /// Rejected inputs by stream and reason.
@@ -52,6 +55,7 @@ impl Default for Stats {
             deadline_misses: 0,
             missing_lidar: 0,
             engine_errors: 0,
+            network_fits: true,
             drops: Default::default(),
             rejected: Default::default(),
             gaps: Default::default(),
@@ -75,6 +79,7 @@ pub struct Summary {
     pub deadline_misses: u64,
     pub missing_lidar: u64,
     pub engine_errors: u64,
+    pub network_fits: bool,
     pub dropped: u64,
     pub rejected: u64,
     /// Frame ids skipped, all streams.
@@ -162,6 +167,7 @@ impl Stats {
             deadline_misses: self.deadline_misses,
             missing_lidar: self.missing_lidar,
             engine_errors: self.engine_errors,
+            network_fits: self.network_fits,
             dropped: self.drops.iter().flatten().sum(),
             rejected: self.rejected.iter().flatten().sum(),
             gaps: self.gaps.iter().sum(),
