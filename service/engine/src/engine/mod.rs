@@ -51,8 +51,8 @@ const NEURAL_MAX_DISPARITY: f32 = 256.0;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NetworkInit {
-    /// Nearest-neighbour fill of the points at 1/4 of the frame, averaged per block
-    /// ([`GridPrefill`]): ~0.3 ms instead of the 8-19 ms full-resolution pre-fill.
+    /// Nearest-neighbour fill of the points at 1/2 of the frame, averaged per block
+    /// ([`GridPrefill`]): ~0.6 ms instead of the 7-19 ms full-resolution pre-fill.
     #[default]
     FeatureGrid,
     /// Block means of the full-resolution pre-fill, as training computes the start.

@@ -7,16 +7,20 @@
 //! takes its nearest valid cell's depth (the exact Euclidean fill of [`super::nearest`]), and
 //! each feature block averages the disparities of its cells: the contract's
 //! `known_block_mean` of a nearest-neighbour pre-fill, with cells in place of pixels. At
-//! KITTI size that is 312x96 cells instead of 1242x375 pixels, about 1/16 of the work.
+//! KITTI size that is 624x192 cells instead of 1242x375 pixels, about 1/4 of the pixels of
+//! the nearest fill alone and none of IP-Basic's filters.
 //! `cargo run --release -p graft-engine --example prefill_timing` times it beside the
 //! full-resolution pre-fills; `graftd eval --network-init` scores both starts.
 
 use super::nearest::NearestFill;
 use super::VALID_DEPTH;
 
-/// The cell side this module prefers (pixels): the largest of 4, 2, 1 dividing the block.
+/// The cell side (pixels): 2 when it divides the block. Cells of 4 px cost a third as much
+/// (0.18 vs 0.6 ms) but started the network measurably worse on the two real KITTI frames
+/// (t = 8 Bad1 59.0 vs 58.2 %); 2 px matches the full-resolution start there and beats it on
+/// the held-out sim set (`graftd eval --network-init`, model card).
 fn cell_for(block: usize) -> usize {
-    [4, 2, 1].into_iter().find(|c| block % c == 0).unwrap_or(1)
+    [2, 1].into_iter().find(|c| block % c == 0).unwrap_or(1)
 }
 
 /// What one grid pre-fill did.
@@ -158,7 +162,7 @@ mod tests {
         grid.add(10, 20, 20.0);
         let mut out = vec![9.0; 4 * 2];
         let stats = grid.finish(400.0, &mut out);
-        assert_eq!((stats.points, stats.cells_with_points, stats.cells), (1, 1, 16 * 8));
+        assert_eq!((stats.points, stats.cells_with_points, stats.cells), (1, 1, 32 * 16));
         // 400 / 20 = 20 px in the frame, 20 / 16 at the feature grid.
         assert!(out.iter().all(|&v| (v - 1.25).abs() < 1e-6), "{out:?}");
     }
@@ -166,9 +170,9 @@ mod tests {
     #[test]
     fn the_nearest_point_of_a_cell_wins_and_blocks_average_their_cells() {
         let mut grid = GridPrefill::new(32, 16, 16);
-        // Two points in the same cell: the nearer (10 m) wins over 40 m.
+        // Two points in the same 2x2 cell: the nearer (10 m) wins over 40 m.
         grid.add(1, 1, 40.0);
-        grid.add(2, 2, 10.0);
+        grid.add(0, 0, 10.0);
         // A far point in the right block's last cell column.
         grid.add(31, 1, 40.0);
         let mut out = vec![0.0; 2];
@@ -176,7 +180,7 @@ mod tests {
         assert_eq!((stats.points, stats.cells_with_points), (3, 2));
         // Left block: every cell nearest to the 10 m cell (16 px / 16 = 1.0).
         assert!((out[0] - 1.0).abs() < 1e-6, "{out:?}");
-        // Right block (cell columns 4..8): each is nearer the 40 m cell (column 7) than
+        // Right block (cell columns 8..16): each is nearer the 40 m cell (column 15) than
         // the 10 m one (column 0), so all of it takes 40 m: 4 px / 16 = 0.25.
         assert!((out[1] - 0.25).abs() < 1e-6, "{out:?}");
     }
