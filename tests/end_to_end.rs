@@ -235,3 +235,69 @@ fn malformed_input_is_rejected_and_counted_without_stopping_graftd() {
     assert!(status.success(), "{log}");
     finish(domain);
 }
+
+/// Issue 17 item 1: a left frame stamped at `u64::MAX` is rejected as from the future; one
+/// stamped a little ahead (within the tolerance) holds its stream back only until time passes
+/// it; and a frame that never gets partners expires instead of pinning its shared-memory
+/// sample: results keep coming, each case counted by reason in the stats line.
+#[test]
+fn stamps_from_the_future_and_partnerless_frames_cannot_wedge_the_sync() {
+    use graft_client::schemas::{time::monotonic_ns, CameraFrameHeader, CameraId, PixelEncoding};
+    use graft_client::transport;
+
+    let domain = ShmDomain::new("e2e_future_stamp");
+    let mut graftd = start_graftd(&domain, "\n[sync]\nmax_age_ms = 300.0\nfuture_tolerance_ms = 100.0\n");
+    let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
+    let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+    let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(9);
+    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
+    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    rig.publish_calibration(&frames[0].frame).unwrap();
+    // A raw left publisher beside the rig's, as a buggy driver would be. Kept to the end: a
+    // gone publisher's samples are gone.
+    let names = node.names().clone();
+    let left_service = transport::open_camera(node.iceoryx2(), &names.left_camera()).unwrap();
+    let left = left_service
+        .publisher_builder()
+        .initial_max_slice_len((WIDTH * HEIGHT * 3) as usize)
+        .create()
+        .unwrap();
+    let left_events = transport::open_event(node.iceoryx2(), &names.left_camera())
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let send_left = |frame_id: u64, stamp_ns: u64| {
+        let header =
+            CameraFrameHeader::packed(CameraId::Left, PixelEncoding::Rgb8, WIDTH, HEIGHT, frame_id, stamp_ns);
+        let sample = left.loan_slice_uninit((WIDTH * HEIGHT * 3) as usize).unwrap();
+        let mut sample = sample.write_from_fn(|i| (i % 251) as u8);
+        *sample.user_header_mut() = header;
+        sample.send().unwrap();
+        left_events.notify_with_custom_event_id(transport::EVENT_SAMPLE).unwrap();
+    };
+    send_left(1, u64::MAX);
+    send_left(2, monotonic_ns() + 60_000_000); // 60 ms ahead: accepted, never paired
+    let mut results = Vec::new();
+    for id in 10..40 {
+        rig.publish(&frames[0], id, 0).unwrap();
+        if let Some(r) = subscriber.wait(Duration::from_millis(50)).unwrap() {
+            results.push(r.header().frame_id);
+        }
+    }
+    results.extend(collect(&subscriber, 100, Duration::from_secs(3)).iter().map(|h| h.frame_id));
+    assert!(results.len() >= 10, "results keep coming: {results:?}\n{}", graftd.log());
+    assert!(results.contains(&39), "the newest frame is served: {results:?}");
+    graftd.wait_for("left:future_stamp=1", Duration::from_secs(10));
+    assert!(graftd.log().contains("frame stamped in the future rejected"), "{}", graftd.log());
+    // A left frame whose partners never come: dropped once older than max_age_ms.
+    send_left(100, monotonic_ns());
+    graftd.wait_for("left:expired=1", Duration::from_secs(10));
+    drop((left, left_events, left_service));
+    drop(rig);
+    drop(subscriber);
+    drop(node);
+    let (status, log) = graftd.stop();
+    assert!(status.success(), "{log}");
+    finish(domain);
+}

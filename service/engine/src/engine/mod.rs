@@ -163,6 +163,23 @@ impl EngineConfig {
         if !self.max_depth_m.is_finite() || self.max_depth_m <= 0.0 {
             return Err("engine.max_depth_m must be positive".into());
         }
+        // Each becomes a Duration or scales one: finite and bounded, or a hostile config
+        // would overflow the planner's arithmetic.
+        let p = &self.policy;
+        let bounded = |name: &str, v: f64, max: f64| {
+            if v.is_finite() && (0.0..=max).contains(&v) {
+                Ok(())
+            } else {
+                Err(format!("engine.{name} must be within 0..={max}, got {v}"))
+            }
+        };
+        bounded("policy.margin_sigmas", f64::from(p.margin_sigmas), 100.0)?;
+        bounded("policy.reserve_ms", f64::from(p.reserve_ms), 60_000.0)?;
+        bounded("policy.relax_rate", f64::from(p.relax_rate), 1.0)?;
+        bounded("policy.converge_threshold", f64::from(p.converge_threshold), 1e6)?;
+        bounded("encoder_prior_ms", self.encoder_prior_ms, 60_000.0)?;
+        bounded("step_prior_ms", self.step_prior_ms, 60_000.0)?;
+        bounded("finish_prior_ms", self.finish_prior_ms, 60_000.0)?;
         Ok(())
     }
 }

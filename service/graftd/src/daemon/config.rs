@@ -22,6 +22,9 @@ pub enum ConfigError {
     Invalid(String),
 }
 
+/// Largest duration setting (ms): one hour.
+const MAX_MS: f64 = 3_600_000.0;
+
 /// The whole file.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -76,11 +79,21 @@ pub struct SyncConfig {
     pub match_by: MatchBy,
     /// How long a complete image pair waits for its scan before running unguided.
     pub lidar_wait_ms: f64,
+    /// A part waiting longer than this after its capture stamp is dropped as `expired`.
+    pub max_age_ms: f64,
+    /// Stamps are `CLOCK_MONOTONIC` on this host: one later than now + this is rejected
+    /// (`future_stamp`), as it would block the stream until time caught up with it.
+    pub future_tolerance_ms: f64,
 }
 
 impl Default for SyncConfig {
     fn default() -> Self {
-        Self { match_by: MatchBy::FrameId, lidar_wait_ms: 20.0 }
+        Self {
+            match_by: MatchBy::FrameId,
+            lidar_wait_ms: 20.0,
+            max_age_ms: 1000.0,
+            future_tolerance_ms: 100.0,
+        }
     }
 }
 
@@ -170,21 +183,69 @@ impl GraftdConfig {
         Ok(config)
     }
 
-    fn check(&self) -> Result<(), ConfigError> {
-        if !self.deadline.budget_ms.is_finite() || self.deadline.budget_ms <= 0.0 {
-            return Err(ConfigError::Invalid(format!(
-                "deadline.budget_ms must be positive, got {}",
-                self.deadline.budget_ms
-            )));
-        }
-        if !self.sync.lidar_wait_ms.is_finite() || self.sync.lidar_wait_ms < 0.0 {
-            return Err(ConfigError::Invalid("sync.lidar_wait_ms must be >= 0".into()));
-        }
+    /// Checks every value against its range (also after command-line overrides).
+    pub fn check(&self) -> Result<(), ConfigError> {
+        // Durations in ms: finite, and within an hour, so that no deadline or age sum can
+        // overflow a u64 of nanoseconds.
+        let in_range = |name: &str, v: f64, min_exclusive: bool| {
+            let low_ok = if min_exclusive { v > 0.0 } else { v >= 0.0 };
+            if v.is_finite() && low_ok && v <= MAX_MS {
+                Ok(())
+            } else {
+                let low = if min_exclusive { "> 0" } else { ">= 0" };
+                Err(ConfigError::Invalid(format!("{name} must be {low} and <= {MAX_MS} ms, got {v}")))
+            }
+        };
+        in_range("deadline.budget_ms", self.deadline.budget_ms, true)?;
+        in_range("sync.lidar_wait_ms", self.sync.lidar_wait_ms, false)?;
+        in_range("sync.max_age_ms", self.sync.max_age_ms, true)?;
+        in_range("sync.future_tolerance_ms", self.sync.future_tolerance_ms, false)?;
+        in_range("stats.interval_s (as ms)", self.stats.interval_s * 1e3, false)?;
         if let MatchBy::Stamp { tolerance_ms } = self.sync.match_by {
             if !tolerance_ms.is_finite() || tolerance_ms < 0.0 {
                 return Err(ConfigError::Invalid("sync.match_by.tolerance_ms must be >= 0".into()));
             }
         }
         self.engine.check().map_err(ConfigError::Invalid)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_defaults_pass_their_own_checks() {
+        GraftdConfig::default().check().unwrap();
+        assert_eq!(GraftdConfig::from_toml("").unwrap(), GraftdConfig::default());
+    }
+
+    /// Values that used to overflow the deadline sum or panic in `Duration::from_secs_f*`
+    /// are one clear `ConfigError` naming the setting.
+    #[test]
+    fn hostile_numbers_are_rejected_by_name() {
+        for (toml, name) in [
+            ("[deadline]\nbudget_ms = 1e300", "deadline.budget_ms"),
+            ("[deadline]\nbudget_ms = -1.0", "deadline.budget_ms"),
+            ("[deadline]\nbudget_ms = nan", "deadline.budget_ms"),
+            ("[sync]\nmax_age_ms = 0.0", "sync.max_age_ms"),
+            ("[sync]\nfuture_tolerance_ms = inf", "sync.future_tolerance_ms"),
+            ("[sync]\nlidar_wait_ms = 1e30", "sync.lidar_wait_ms"),
+            ("[engine.policy]\nreserve_ms = inf", "policy.reserve_ms"),
+            ("[engine.policy]\nmargin_sigmas = 1e30", "policy.margin_sigmas"),
+            ("[engine]\nencoder_prior_ms = -5.0", "encoder_prior_ms"),
+        ] {
+            let err = GraftdConfig::from_toml(toml).unwrap_err();
+            assert!(matches!(err, ConfigError::Invalid(_)), "{toml}: {err}");
+            assert!(err.to_string().contains(name), "{toml}: {err}");
+        }
+    }
+
+    /// A command-line override is checked too (`Daemon::new` calls `check`).
+    #[test]
+    fn an_override_is_checked_like_the_file() {
+        let mut config = GraftdConfig::default();
+        config.deadline.budget_ms = f64::INFINITY;
+        assert!(config.check().is_err());
     }
 }

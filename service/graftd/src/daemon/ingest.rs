@@ -6,6 +6,7 @@
 
 use super::stats::{Rejection, Stats};
 use super::sync::{DropReason, FrameSync, Part, Stream};
+use graft_schemas::time::monotonic_ns;
 use graft_schemas::{
     CalibrationWire, CameraFrameHeader, CameraId, FrameLayout, LidarPoint, LidarScanHeader, Limits,
     ServiceNames, StereoCalibration,
@@ -17,6 +18,16 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use std::cell::Cell;
+use std::time::Duration;
+
+/// Ids skipped between the `last` id seen and `id` (0 on the first, a repeat, or a restart);
+/// safe for any pair of u64 (a peer may send `u64::MAX`).
+fn ids_skipped(last: Option<u64>, id: u64) -> u64 {
+    match last {
+        Some(last) if id > last => id - last - 1,
+        _ => 0,
+    }
+}
 
 pub type CameraSample = Sample<ipc::Service, [u8], CameraFrameHeader>;
 pub type LidarSample = Sample<ipc::Service, [LidarPoint], LidarScanHeader>;
@@ -67,6 +78,7 @@ struct Port<
 struct Counts {
     malformed: [u64; 3],
     receive: [u64; 3],
+    future: [u64; 3],
     gaps: [u64; 3],
 }
 
@@ -77,6 +89,8 @@ pub struct Ingest {
     lidar: Port<[LidarPoint], LidarScanHeader>,
     calibration: Port<CalibrationWire, ()>,
     limits: Limits,
+    /// Capture stamps later than now + this are rejected (ns).
+    future_tolerance_ns: u64,
     /// Last frame id seen per stream, to count ids skipped (frames lost upstream of the sync).
     last_ids: [Cell<Option<u64>>; 3],
 }
@@ -102,6 +116,7 @@ impl Ingest {
         node: &Node<ipc::Service>,
         names: &ServiceNames,
         limits: Limits,
+        future_tolerance: Duration,
     ) -> Result<Self, ConnectError> {
         Ok(Self {
             left: open_port!(node, names.left_camera(), transport::open_camera),
@@ -109,6 +124,7 @@ impl Ingest {
             lidar: open_port!(node, names.lidar(), transport::open_lidar),
             calibration: open_port!(node, names.calibration(), transport::open_calibration),
             limits,
+            future_tolerance_ns: u64::try_from(future_tolerance.as_nanos()).unwrap_or(u64::MAX),
             last_ids: Default::default(),
         })
     }
@@ -144,9 +160,11 @@ impl Ingest {
         self.drain_lidar(sync, &mut on_drop, &mut counts);
         for stream in Stream::ALL {
             let i = stream as usize;
-            for (reason, n) in
-                [(Rejection::Malformed, counts.malformed[i]), (Rejection::Receive, counts.receive[i])]
-            {
+            for (reason, n) in [
+                (Rejection::Malformed, counts.malformed[i]),
+                (Rejection::Receive, counts.receive[i]),
+                (Rejection::FutureStamp, counts.future[i]),
+            ] {
                 for _ in 0..n {
                     stats.record_rejection(stream, reason);
                 }
@@ -192,6 +210,11 @@ impl Ingest {
                     continue;
                 }
             };
+            if self.from_the_future(header.stamp_ns) {
+                tracing::warn!(service = %port.service, frame_id = header.frame_id, stamp_ns = header.stamp_ns, "frame stamped in the future rejected (stamps are CLOCK_MONOTONIC)");
+                counts.future[stream as usize] += 1;
+                continue;
+            }
             counts.gaps[stream as usize] += self.skipped(stream, header.frame_id);
             let part = Part {
                 frame_id: header.frame_id,
@@ -227,6 +250,11 @@ impl Ingest {
                 counts.malformed[Stream::Lidar as usize] += 1;
                 continue;
             }
+            if self.from_the_future(header.stamp_ns) {
+                tracing::warn!(service = %port.service, frame_id = header.frame_id, stamp_ns = header.stamp_ns, "scan stamped in the future rejected (stamps are CLOCK_MONOTONIC)");
+                counts.future[Stream::Lidar as usize] += 1;
+                continue;
+            }
             counts.gaps[Stream::Lidar as usize] += self.skipped(Stream::Lidar, header.frame_id);
             let part =
                 Part { frame_id: header.frame_id, stamp_ns: header.stamp_ns, value: Input::Lidar { sample } };
@@ -236,13 +264,14 @@ impl Ingest {
         }
     }
 
+    /// Whether a capture stamp lies beyond now + the tolerance.
+    fn from_the_future(&self, stamp_ns: u64) -> bool {
+        stamp_ns > monotonic_ns().saturating_add(self.future_tolerance_ns)
+    }
+
     /// Ids skipped since the last frame of `stream` (0 on the first frame or a restart).
     fn skipped(&self, stream: Stream, id: u64) -> u64 {
-        let last = self.last_ids[stream as usize].replace(Some(id));
-        match last {
-            Some(last) if id > last + 1 => id - last - 1,
-            _ => 0,
-        }
+        ids_skipped(self.last_ids[stream as usize].replace(Some(id)), id)
     }
 
     fn drain_calibration(&self) -> Option<Result<StereoCalibration, String>> {
@@ -251,5 +280,21 @@ impl Ingest {
             newest = Some(sample.payload().to_calibration().map_err(|e| e.to_string()));
         }
         newest
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ids_skipped;
+
+    #[test]
+    fn skipped_ids_are_counted_without_overflow() {
+        assert_eq!(ids_skipped(None, 5), 0);
+        assert_eq!(ids_skipped(Some(5), 6), 0);
+        assert_eq!(ids_skipped(Some(5), 9), 3);
+        assert_eq!(ids_skipped(Some(9), 5), 0); // a restart
+        assert_eq!(ids_skipped(Some(u64::MAX), u64::MAX), 0);
+        assert_eq!(ids_skipped(Some(u64::MAX), 0), 0);
+        assert_eq!(ids_skipped(Some(0), u64::MAX), u64::MAX - 1);
     }
 }

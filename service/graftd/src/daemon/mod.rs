@@ -85,6 +85,7 @@ fn micros(d: Duration) -> u32 {
 impl Daemon {
     /// Opens every service and loads the model.
     pub fn new(config: GraftdConfig) -> Result<Self, DaemonError> {
+        config.check()?; // command-line overrides bypass the file's checks
         let mut ice = iceoryx2::config::Config::default();
         if let Some(prefix) = &config.service.shm_prefix {
             ice.global.prefix = FileName::new(prefix.as_bytes())
@@ -102,15 +103,19 @@ impl Daemon {
             .map_err(|e| ConnectError::Node(format!("{e:?}")))?;
         let names = ServiceNames::new(config.service.prefix.clone());
         let limits = config.limits.limits();
-        let ingest = Ingest::open(&node, &names, limits)?;
+        let future_tolerance = Duration::from_secs_f64(config.sync.future_tolerance_ms / 1e3);
+        let ingest = Ingest::open(&node, &names, limits, future_tolerance)?;
         let publisher = ResultPublisher::open(&node, &names, &limits)?;
         let mut engine = Engine::new(config.engine.clone())?;
         let [w, h] = config.engine.warm_up_size;
         engine.warm_up_for(w, h)?;
         let network_fits = report_network_fit(&engine, config.deadline.budget_ms);
         let calibration = config.calibration.load()?;
-        let sync =
-            FrameSync::new(config.sync.match_by, Duration::from_secs_f64(config.sync.lidar_wait_ms / 1e3));
+        let sync = FrameSync::new(
+            config.sync.match_by,
+            Duration::from_secs_f64(config.sync.lidar_wait_ms / 1e3),
+            Duration::from_secs_f64(config.sync.max_age_ms / 1e3),
+        );
         tracing::info!(
             prefix = %names.prefix(),
             model = %engine.spec().name,
@@ -259,8 +264,11 @@ impl Core {
             Input::Lidar { .. } => 0,
         };
         let budget_ns = (self.config.deadline.budget_ms * 1e6) as u64;
-        let deadline_ns =
-            if left_header_deadline != 0 { left_header_deadline } else { complete_ns + budget_ns };
+        let deadline_ns = if left_header_deadline != 0 {
+            left_header_deadline
+        } else {
+            complete_ns.saturating_add(budget_ns)
+        };
         let deadline = ns_to_instant(deadline_ns, now_ns, now);
         let lidar_points = set.lidar.as_ref().and_then(|p| p.value.lidar());
         let mut status = ResultStatus::empty();

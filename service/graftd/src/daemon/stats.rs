@@ -13,6 +13,20 @@ pub enum Rejection {
     Malformed,
     /// Receiving from iceoryx2 failed.
     Receive,
+    /// A capture stamp later than now + `sync.future_tolerance_ms` (another clock, or hostile).
+    FutureStamp,
+}
+
+impl Rejection {
+    pub const ALL: [Rejection; 3] = [Rejection::Malformed, Rejection::Receive, Rejection::FutureStamp];
+
+    pub const fn name(self) -> &'static str {
+        match self {
+            Rejection::Malformed => "malformed",
+            Rejection::Receive => "receive",
+            Rejection::FutureStamp => "future_stamp",
+        }
+    }
 }
 
 /// Counters since start plus a window of recent frames.
@@ -34,7 +48,7 @@ pub struct Stats {
     /// Dropped parts by stream and reason.
     drops: [[u64; DropReason::ALL.len()]; Stream::ALL.len()],
     /// Rejected inputs by stream and reason.
-    rejected: [[u64; 2]; Stream::ALL.len()],
+    rejected: [[u64; Rejection::ALL.len()]; Stream::ALL.len()],
     /// Frame ids skipped per stream: frames lost before reaching graftd (a subscriber buffer
     /// overflowed while graftd was busy) or never sent by the producer.
     gaps: [u64; Stream::ALL.len()],
@@ -151,10 +165,10 @@ impl Stats {
             if self.gaps(stream) > 0 {
                 detail.push(format!("{}:gap={}", stream.name(), self.gaps(stream)));
             }
-            for (reason, name) in [(Rejection::Malformed, "malformed"), (Rejection::Receive, "receive")] {
+            for reason in Rejection::ALL {
                 let c = self.rejections(stream, reason);
                 if c > 0 {
-                    detail.push(format!("{}:{name}={c}", stream.name()));
+                    detail.push(format!("{}:{}={c}", stream.name(), reason.name()));
                 }
             }
         }

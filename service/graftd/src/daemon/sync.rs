@@ -48,16 +48,20 @@ pub enum DropReason {
     Stale,
     /// More parts of this stream were waiting than the sync holds.
     Overflow,
+    /// Waited longer than `sync.max_age_ms` (from its capture stamp) without a partner.
+    Expired,
 }
 
 impl DropReason {
-    pub const ALL: [DropReason; 3] = [DropReason::Superseded, DropReason::Stale, DropReason::Overflow];
+    pub const ALL: [DropReason; 4] =
+        [DropReason::Superseded, DropReason::Stale, DropReason::Overflow, DropReason::Expired];
 
     pub const fn name(self) -> &'static str {
         match self {
             DropReason::Superseded => "superseded",
             DropReason::Stale => "stale",
             DropReason::Overflow => "overflow",
+            DropReason::Expired => "expired",
         }
     }
 }
@@ -97,6 +101,9 @@ pub enum Poll<T> {
 pub struct FrameSync<T> {
     match_by: MatchBy,
     lidar_wait_ns: u64,
+    /// Parts whose capture stamp is older than this when polled are dropped as expired, so a
+    /// part that never finds partners cannot block its stream.
+    max_age_ns: u64,
     pending: [VecDeque<Part<T>>; 3],
     /// Key of the newest set handed out: anything at or before it is stale.
     last_processed: Option<(u64, u64)>,
@@ -108,11 +115,13 @@ impl<T> FrameSync<T> {
     /// Parts held per stream at most. Matches the iceoryx2 subscribers' borrow limit.
     pub const MAX_PENDING: usize = 2;
 
-    /// `lidar_wait`: how long a complete image pair waits for its scan before running unguided.
-    pub fn new(match_by: MatchBy, lidar_wait: Duration) -> Self {
+    /// `lidar_wait`: how long a complete image pair waits for its scan before running
+    /// unguided; `max_age`: how old (since capture) a waiting part may get.
+    pub fn new(match_by: MatchBy, lidar_wait: Duration, max_age: Duration) -> Self {
         Self {
             match_by,
-            lidar_wait_ns: lidar_wait.as_nanos() as u64,
+            lidar_wait_ns: u64::try_from(lidar_wait.as_nanos()).unwrap_or(u64::MAX),
+            max_age_ns: u64::try_from(max_age.as_nanos()).unwrap_or(u64::MAX),
             pending: Default::default(),
             last_processed: None,
             pair_since: None,
@@ -161,8 +170,15 @@ impl<T> FrameSync<T> {
         }
     }
 
-    /// Takes the newest complete set, if any, handing every older part to `dropped`.
+    /// Takes the newest complete set, if any, handing every older part to `dropped`, and
+    /// every part older than the maximum age first.
     pub fn poll(&mut self, now_ns: u64, dropped: &mut impl FnMut(Stream, DropReason, Part<T>)) -> Poll<T> {
+        for stream in Stream::ALL {
+            let queue = &mut self.pending[stream as usize];
+            while queue.front().is_some_and(|p| now_ns.saturating_sub(p.stamp_ns) > self.max_age_ns) {
+                dropped(stream, DropReason::Expired, queue.pop_front().expect("non-empty"));
+            }
+        }
         let Some((li, ri)) = self.newest_pair() else { return Poll::Idle };
         let pair_key = self.key(&self.pending[Stream::Left as usize][li]);
         let lidar_index = self.matching_index(Stream::Lidar, li);
@@ -263,7 +279,7 @@ mod tests {
     type Drops = Vec<(Stream, DropReason, u64)>;
 
     fn sync(match_by: MatchBy) -> FrameSync<&'static str> {
-        FrameSync::new(match_by, Duration::from_millis(20))
+        FrameSync::new(match_by, Duration::from_millis(20), Duration::from_secs(3600))
     }
 
     fn push(
@@ -394,5 +410,38 @@ mod tests {
         push(&mut s, Stream::Lidar, part(3, 1097), &mut drops);
         let Poll::Ready(set) = poll(&mut s, 1103, &mut drops) else { panic!() };
         assert_eq!((set.left.frame_id, set.right.frame_id, set.lidar.unwrap().frame_id), (11, 79, 3));
+    }
+
+    /// A part that never finds partners (here a left image stamped far ahead, as a driver
+    /// on another clock would send) blocks every later part of its stream as stale only until
+    /// it expires; then frames flow again.
+    #[test]
+    fn a_part_without_partners_expires_instead_of_wedging_its_stream() {
+        let mut s = FrameSync::new(MatchBy::FrameId, Duration::from_millis(20), Duration::from_millis(500));
+        let mut drops = Drops::new();
+        push(&mut s, Stream::Left, part(1, 900), &mut drops);
+        push(&mut s, Stream::Left, part(2, 100), &mut drops);
+        assert_eq!(drops, vec![(Stream::Left, DropReason::Stale, 2)]);
+        assert!(matches!(poll(&mut s, 1000, &mut drops), Poll::Idle));
+        // Past its age (capture 900 ms + 500 ms) it is dropped, and the stream is unblocked.
+        assert!(matches!(poll(&mut s, 1401, &mut drops), Poll::Idle));
+        assert_eq!(drops.last(), Some(&(Stream::Left, DropReason::Expired, 1)));
+        assert_eq!(s.pending(Stream::Left), 0);
+        push(&mut s, Stream::Left, part(3, 1390), &mut drops);
+        push(&mut s, Stream::Right, part(3, 1390), &mut drops);
+        push(&mut s, Stream::Lidar, part(3, 1390), &mut drops);
+        assert!(matches!(poll(&mut s, 1402, &mut drops), Poll::Ready(set) if set.left.frame_id == 3));
+    }
+
+    #[test]
+    fn parts_older_than_the_maximum_age_are_expired_on_every_stream() {
+        let mut s = FrameSync::new(MatchBy::FrameId, Duration::from_millis(20), Duration::from_millis(100));
+        let mut drops = Drops::new();
+        push(&mut s, Stream::Right, part(7, 10), &mut drops);
+        push(&mut s, Stream::Lidar, part(8, 50), &mut drops);
+        assert!(matches!(poll(&mut s, 111, &mut drops), Poll::Idle));
+        assert_eq!(drops, vec![(Stream::Right, DropReason::Expired, 7)]);
+        assert!(matches!(poll(&mut s, 151, &mut drops), Poll::Idle));
+        assert_eq!(drops.last(), Some(&(Stream::Lidar, DropReason::Expired, 8)));
     }
 }
