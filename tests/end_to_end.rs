@@ -301,3 +301,53 @@ fn stamps_from_the_future_and_partnerless_frames_cannot_wedge_the_sync() {
     assert!(status.success(), "{log}");
     finish(domain);
 }
+
+/// Issue 17 item 3: a calibration whose numbers are finite but no rig's (here P3[0,3] =
+/// -1e300: f·b overflows f32, which used to put NaN in every result) sent over the wire by a
+/// peer that bypasses graft-client's check is refused and counted; results keep the previous
+/// calibration and stay finite.
+#[test]
+fn an_implausible_calibration_over_the_wire_is_refused_and_the_old_one_kept() {
+    use graft_client::transport;
+
+    let domain = ShmDomain::new("e2e_bad_calib");
+    let mut graftd = start_graftd(&domain, "");
+    let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
+    let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+    let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(4);
+    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
+    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    rig.publish_calibration(&frames[0].frame).unwrap();
+    rig.publish(&frames[0], 1, 0).unwrap();
+    let first = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!(first.len(), 1, "{}", graftd.log());
+    let good = (first[0].focal_px, first[0].baseline_m);
+
+    let mut bad = frames[0].frame.calib.clone();
+    bad.p_right[(0, 3)] = -1e300;
+    let mut wire = bad.to_wire();
+    wire.stamp_ns = graft_client::schemas::time::monotonic_ns();
+    let names = node.names().clone();
+    let service = transport::open_calibration(node.iceoryx2(), &names.calibration()).unwrap();
+    let publisher = service.publisher_builder().create().unwrap();
+    let events = transport::open_event(node.iceoryx2(), &names.calibration())
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    publisher.send_copy(wire).unwrap();
+    events.notify_with_custom_event_id(transport::EVENT_SAMPLE).unwrap();
+    graftd.wait_for("invalid calibration rejected", Duration::from_secs(10));
+    assert!(graftd.log().contains("baseline"), "the reason is logged:\n{}", graftd.log());
+
+    rig.publish(&frames[0], 2, 0).unwrap();
+    let after = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!(after.len(), 1, "{}", graftd.log());
+    assert_eq!((after[0].frame_id, after[0].focal_px, after[0].baseline_m), (2, good.0, good.1));
+    assert!(!after[0].status.contains(ResultStatus::NON_FINITE_OUTPUT), "{:?}", after[0]);
+    graftd.wait_for("calibrations_rejected=1", Duration::from_secs(10));
+    drop((publisher, events, service, rig, subscriber, node));
+    let (status, log) = graftd.stop();
+    assert!(status.success(), "{log}");
+    finish(domain);
+}

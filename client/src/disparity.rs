@@ -70,12 +70,29 @@ impl DisparitySubscriber {
     }
 
     /// Waits for the newest result, dropping older ones that are already queued.
+    ///
+    /// A subscriber may borrow one result at a time, so each older one is released before
+    /// the next is received (receiving first would fail with `ExceedsMaxBorrows`).
     pub fn wait_latest(&self, timeout: Duration) -> Result<Option<DisparityResult>, ReceiveError> {
+        let deadline = Instant::now() + timeout;
         let Some(mut latest) = self.wait(timeout)? else { return Ok(None) };
-        while let Some(newer) = self.try_receive()? {
-            latest = newer;
+        while self.has_queued()? {
+            drop(latest);
+            match self.try_receive()? {
+                Some(newer) => latest = newer,
+                // Only this subscriber takes from its queue, so this does not happen; if it
+                // did, wait out the rest of the timeout rather than report nothing.
+                None => return self.wait(deadline.saturating_duration_since(Instant::now())),
+            }
         }
         Ok(Some(latest))
+    }
+
+    /// Whether results are queued for this subscriber.
+    fn has_queued(&self) -> Result<bool, ReceiveError> {
+        self.subscriber
+            .has_samples()
+            .map_err(|e| ReceiveError::Receive { service: self.service.clone(), reason: format!("{e:?}") })
     }
 }
 

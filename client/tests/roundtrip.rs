@@ -104,6 +104,36 @@ fn the_subscriber_times_out_quietly_and_reads_results_in_place() {
     assert!(left.is_empty(), "{left:?}");
 }
 
+/// Issue 17 item 7: with several results queued, `wait_latest` returns the newest (it used to
+/// fail with `ExceedsMaxBorrows`, receiving the next result while still holding one).
+#[test]
+fn wait_latest_skips_to_the_newest_of_several_queued_results() {
+    let domain = ShmDomain::new("client_latest");
+    let prefix = domain.prefix().to_string();
+    {
+        let node = GraftNode::builder().shm_prefix(&prefix).create().unwrap();
+        let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+        let service = transport::open_disparity(node.iceoryx2(), &node.names().disparity()).unwrap();
+        let events = transport::open_event(node.iceoryx2(), &node.names().disparity()).unwrap();
+        let publisher = service.publisher_builder().initial_max_slice_len(2).create().unwrap();
+        let notifier = events.notifier_builder().create().unwrap();
+        for frame_id in 1..=3 {
+            let mut sample = publisher.loan_slice_uninit(2).unwrap();
+            *sample.user_header_mut() =
+                DisparityHeader { frame_id, width: 2, height: 1, ..Default::default() };
+            sample.write_from_slice(&[frame_id as f32, 0.0]).send().unwrap();
+        }
+        notifier.notify_with_custom_event_id(transport::EVENT_SAMPLE).unwrap();
+        let latest = subscriber.wait_latest(Duration::from_secs(2)).unwrap().expect("a result");
+        assert_eq!(latest.header().frame_id, 3);
+        assert_eq!(latest.disparity(), &[3.0, 0.0]);
+        drop(latest);
+        assert!(subscriber.wait_latest(Duration::from_millis(20)).unwrap().is_none());
+    }
+    let left = domain.finish();
+    assert!(left.is_empty(), "{left:?}");
+}
+
 /// A peer whose header type carries another schema version cannot connect.
 #[test]
 fn a_peer_with_another_schema_version_gets_a_clear_error() {

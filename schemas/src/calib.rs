@@ -39,7 +39,13 @@ pub enum KittiCalibError {
     Missing(&'static str),
     #[error("the calibration is degenerate: {0}")]
     Degenerate(&'static str),
+    /// Finite, but not a rectified stereo rig (or one no camera has).
+    #[error("the calibration is implausible: {0}")]
+    Implausible(String),
 }
+
+/// Baselines a rig may have (metres).
+pub const BASELINE_RANGE_M: std::ops::RangeInclusive<f64> = 0.01..=10.0;
 
 impl StereoCalibration {
     /// The KITTI object-benchmark calibration of sequence 2011_09_26 (used by `graft-sim` and as
@@ -165,6 +171,72 @@ impl StereoCalibration {
         }
         if self.baseline_m() <= 0.0 {
             return Err(KittiCalibError::Degenerate("baseline must be positive (is P3 left of P2?)"));
+        }
+        self.check_plausible()
+    }
+
+    /// What a rectified stereo rig must satisfy beyond finiteness: projections of the form
+    /// `K [I | t]` sharing one `K` (fx, fy > 0, no skew, third row `[0 0 1 *]`), rotations
+    /// (`R0_rect`, the rotation of `Tr_velo_to_cam`) orthonormal, a baseline within
+    /// [`BASELINE_RANGE_M`], and `f·b` finite in f32 (the engine's disparity arithmetic).
+    fn check_plausible(&self) -> Result<(), KittiCalibError> {
+        let bad = |what: String| Err(KittiCalibError::Implausible(what));
+        let (p2, p3) = (&self.p_left, &self.p_right);
+        let (fx, fy) = (p2[(0, 0)], p2[(1, 1)]);
+        if fy <= 0.0 {
+            return bad(format!("fy = {fy} must be positive"));
+        }
+        let close = |a: f64, b: f64| (a - b).abs() <= 1e-6 * a.abs().max(b.abs()).max(1.0);
+        for (name, p) in [("P2", p2), ("P3", p3)] {
+            let row = [p[(2, 0)], p[(2, 1)], p[(2, 2)]];
+            if !(close(row[0], 0.0) && close(row[1], 0.0) && close(row[2], 1.0)) {
+                return bad(format!("{name}'s third row starts {row:?}, not [0, 0, 1] (not rectified)"));
+            }
+            if !(close(p[(1, 0)], 0.0) && close(p[(0, 1)], 0.0)) {
+                return bad(format!("{name} has skew or rotation terms ({}, {})", p[(0, 1)], p[(1, 0)]));
+            }
+        }
+        for (r, c) in [(0, 0), (1, 1), (0, 2), (1, 2)] {
+            if !close(p2[(r, c)], p3[(r, c)]) {
+                return bad(format!(
+                    "P3's intrinsics differ from P2's at ({r}, {c}): {} vs {}",
+                    p3[(r, c)],
+                    p2[(r, c)]
+                ));
+            }
+        }
+        let rotation = self.velo_to_cam.fixed_view::<3, 3>(0, 0).into_owned();
+        for (name, r) in [("R0_rect", self.r0_rect), ("the rotation of Tr_velo_to_cam", rotation)] {
+            let error = (r * r.transpose() - nalgebra::Matrix3::identity()).abs().max();
+            if !(error <= 1e-3) {
+                return bad(format!("{name} is not orthonormal (|R Rᵀ - I| = {error:.2e})"));
+            }
+        }
+        let baseline = self.baseline_m();
+        if !BASELINE_RANGE_M.contains(&baseline) {
+            return bad(format!(
+                "baseline {baseline:.4e} m is outside {}..={} m",
+                BASELINE_RANGE_M.start(),
+                BASELINE_RANGE_M.end()
+            ));
+        }
+        let fb = (fx * baseline) as f32;
+        if !fb.is_finite() {
+            return bad(format!("f·b = {:.4e} overflows f32", fx * baseline));
+        }
+        Ok(())
+    }
+
+    /// [`Self::check`], and the principal point inside a `width` x `height` image: for a rig
+    /// that captures whole frames (a crop of one may hold it outside, so the projector does
+    /// not require this).
+    pub fn check_for_image(&self, width: usize, height: usize) -> Result<(), KittiCalibError> {
+        self.check()?;
+        let (cx, cy) = self.principal_point();
+        if !((0.0..=width as f64).contains(&cx) && (0.0..=height as f64).contains(&cy)) {
+            return Err(KittiCalibError::Implausible(format!(
+                "principal point ({cx}, {cy}) lies outside the {width}x{height} image"
+            )));
         }
         Ok(())
     }
@@ -425,5 +497,48 @@ delta_f: 0.000000e+00 0.000000e+00
         let mut wire = StereoCalibration::kitti_default().to_wire();
         wire.p_right[3] = 100.0;
         assert!(matches!(wire.to_calibration(), Err(KittiCalibError::Degenerate(_))));
+    }
+}
+
+#[cfg(test)]
+mod plausibility_tests {
+    use super::*;
+
+    #[test]
+    fn the_kitti_rig_is_plausible() {
+        StereoCalibration::kitti_default().check_for_image(1242, 375).unwrap();
+    }
+
+    /// Finite values that are not a stereo rig are refused, each with what is wrong.
+    #[test]
+    fn implausible_rigs_are_refused_by_reason() {
+        let k = StereoCalibration::kitti_default;
+        let mut far = k();
+        far.p_right[(0, 3)] = -1e300; // the case: f·b overflows f32
+        let mut tilted = k();
+        tilted.p_left[(2, 0)] = 0.2;
+        let mut other_focal = k();
+        other_focal.p_right[(0, 0)] = 700.0;
+        let mut not_rotation = k();
+        not_rotation.r0_rect[(0, 0)] = 2.0;
+        let mut tiny = k();
+        tiny.p_right[(0, 3)] = tiny.p_left[(0, 3)] - 0.001 * tiny.focal_px();
+        let mut negative_fy = k();
+        negative_fy.p_left[(1, 1)] = -721.0;
+        negative_fy.p_right[(1, 1)] = -721.0;
+        for (rig, needle) in [
+            (far, "baseline"),
+            (tilted, "third row"),
+            (other_focal, "intrinsics differ"),
+            (not_rotation, "R0_rect is not orthonormal"),
+            (tiny, "outside 0.01..=10 m"),
+            (negative_fy, "fy = -721"),
+        ] {
+            let err = rig.check().unwrap_err();
+            assert!(matches!(err, KittiCalibError::Implausible(_)), "{err}");
+            assert!(err.to_string().contains(needle), "{needle}: {err}");
+        }
+        let err = k().check_for_image(320, 100).unwrap_err();
+        assert!(err.to_string().contains("principal point"), "{err}");
     }
 }

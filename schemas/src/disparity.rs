@@ -70,6 +70,8 @@ impl ResultStatus {
     pub const MAX_ITERATIONS: u32 = 1 << 6;
     /// No calibration was known: LiDAR could not be projected.
     pub const MISSING_CALIBRATION: u32 = 1 << 7;
+    /// The engine produced non-finite values; they were published as 0 (no disparity).
+    pub const NON_FINITE_OUTPUT: u32 = 1 << 8;
 
     pub const fn empty() -> Self {
         Self { bits: 0 }
@@ -85,7 +87,7 @@ impl ResultStatus {
 
     /// Names of the set flags, for logs.
     pub fn names(self) -> impl Iterator<Item = &'static str> {
-        const NAMES: [(u32, &str); 8] = [
+        const NAMES: [(u32, &str); 9] = [
             (ResultStatus::DEADLINE_REACHED, "deadline_reached"),
             (ResultStatus::CONVERGED_EARLY, "converged_early"),
             (ResultStatus::PREFILL_ONLY, "prefill_only"),
@@ -94,6 +96,7 @@ impl ResultStatus {
             (ResultStatus::DEADLINE_MISSED, "deadline_missed"),
             (ResultStatus::MAX_ITERATIONS, "max_iterations"),
             (ResultStatus::MISSING_CALIBRATION, "missing_calibration"),
+            (ResultStatus::NON_FINITE_OUTPUT, "non_finite_output"),
         ];
         NAMES.into_iter().filter(move |(bit, _)| self.bits & bit != 0).map(|(_, name)| name)
     }

@@ -116,6 +116,8 @@ impl Projector {
         height: usize,
         config: ProjectionConfig,
     ) -> Result<Self, ProjectionError> {
+        // Not `check_for_image`: a crop of a rig's image may hold its principal point outside,
+        // and nothing here breaks if so (points just land outside).
         calib.check()?;
         if width == 0 || height == 0 || width.checked_mul(height).is_none_or(|n| n > u32::MAX as usize) {
             return Err(ProjectionError::BadImageSize { width, height });

@@ -32,24 +32,38 @@ fn ids_skipped(last: Option<u64>, id: u64) -> u64 {
 pub type CameraSample = Sample<ipc::Service, [u8], CameraFrameHeader>;
 pub type LidarSample = Sample<ipc::Service, [LidarPoint], LidarScanHeader>;
 
-/// A validated input waiting in the sync.
+/// A validated input waiting in the sync. The header was copied and the payload's length
+/// checked once, at validation; the sample stays in shared memory that its publisher can
+/// still write, so every later read uses the validated layout and length only.
 #[derive(Debug)]
 pub enum Input {
-    Camera { layout: FrameLayout, sample: CameraSample },
-    Lidar { sample: LidarSample },
+    /// `deadline_ns` as the validated header gave it.
+    Camera {
+        layout: FrameLayout,
+        len: usize,
+        deadline_ns: u64,
+        sample: CameraSample,
+    },
+    Lidar {
+        count: usize,
+        sample: LidarSample,
+    },
 }
 
 impl Input {
+    /// The validated layout and exactly the validated bytes; `None` for a scan, or when the
+    /// payload no longer holds them (its publisher changed it after validation).
     pub fn camera(&self) -> Option<(&FrameLayout, &[u8])> {
         match self {
-            Input::Camera { layout, sample } => Some((layout, sample.payload())),
+            Input::Camera { layout, len, sample, .. } => sample.payload().get(..*len).map(|p| (layout, p)),
             Input::Lidar { .. } => None,
         }
     }
 
+    /// Exactly the validated points; `None` as for [`Self::camera`].
     pub fn lidar(&self) -> Option<&[LidarPoint]> {
         match self {
-            Input::Lidar { sample } => Some(sample.payload()),
+            Input::Lidar { count, sample } => sample.payload().get(..*count),
             Input::Camera { .. } => None,
         }
     }
@@ -197,7 +211,8 @@ impl Ingest {
                 }
             };
             let header = *sample.user_header();
-            let layout = match header.validate(sample.payload().len(), &self.limits) {
+            let len = sample.payload().len(); // read once: validated and kept
+            let layout = match header.validate(len, &self.limits) {
                 Ok(layout) if layout.camera == side => layout,
                 Ok(layout) => {
                     tracing::warn!(service = %port.service, frame_id = header.frame_id, camera = ?layout.camera, "frame from the wrong camera rejected");
@@ -219,7 +234,7 @@ impl Ingest {
             let part = Part {
                 frame_id: header.frame_id,
                 stamp_ns: header.stamp_ns,
-                value: Input::Camera { layout, sample },
+                value: Input::Camera { layout, len, deadline_ns: header.deadline_ns, sample },
             };
             if sync.push(stream, part, on_drop) {
                 tracing::warn!(service = %port.service, frame_id = header.frame_id, "frame ids went backwards with a newer stamp: treating it as a restarted producer");
@@ -245,7 +260,8 @@ impl Ingest {
                 }
             };
             let header = *sample.user_header();
-            if let Err(e) = header.validate(sample.payload().len(), &self.limits) {
+            let count = sample.payload().len(); // read once: validated and kept
+            if let Err(e) = header.validate(count, &self.limits) {
                 tracing::warn!(service = %port.service, frame_id = header.frame_id, error = %e, "malformed scan rejected");
                 counts.malformed[Stream::Lidar as usize] += 1;
                 continue;
@@ -256,8 +272,11 @@ impl Ingest {
                 continue;
             }
             counts.gaps[Stream::Lidar as usize] += self.skipped(Stream::Lidar, header.frame_id);
-            let part =
-                Part { frame_id: header.frame_id, stamp_ns: header.stamp_ns, value: Input::Lidar { sample } };
+            let part = Part {
+                frame_id: header.frame_id,
+                stamp_ns: header.stamp_ns,
+                value: Input::Lidar { count, sample },
+            };
             if sync.push(Stream::Lidar, part, on_drop) {
                 tracing::warn!(service = %port.service, frame_id = header.frame_id, "scan ids went backwards with a newer stamp: treating it as a restarted producer");
             }

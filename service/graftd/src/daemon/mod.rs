@@ -189,6 +189,7 @@ impl Core {
                         self.calibration = Some(c);
                     }
                     Err(e) => {
+                        self.stats.calibrations_rejected += 1;
                         tracing::warn!(error = %e, "invalid calibration rejected; keeping the previous one")
                     }
                 }
@@ -243,6 +244,8 @@ impl Core {
             deadline_misses = s.deadline_misses,
             missing_lidar = s.missing_lidar,
             engine_errors = s.engine_errors,
+            non_finite_outputs = s.non_finite_outputs,
+            calibrations_rejected = s.calibrations_rejected,
             network_fits = s.network_fits,
             dropped = s.dropped,
             rejected = s.rejected,
@@ -256,11 +259,20 @@ impl Core {
         let now_ns = monotonic_ns();
         let now = Instant::now();
         let complete_ns = set.complete_ns;
-        let (left_layout, left_pixels) = set.left.value.camera().expect("left stream holds camera frames");
-        let (right_layout, right_pixels) =
-            set.right.value.camera().expect("right stream holds camera frames");
+        // The sync pairs camera parts only; None here means a publisher shrank its sample
+        // after validation.
+        let (Some((left_layout, left_pixels)), Some((right_layout, right_pixels))) =
+            (set.left.value.camera(), set.right.value.camera())
+        else {
+            tracing::warn!(
+                frame_id = set.left.frame_id,
+                "a camera sample changed after validation; frame rejected"
+            );
+            self.stats.record_rejection(sync::Stream::Left, stats::Rejection::Malformed);
+            return;
+        };
         let left_header_deadline = match &set.left.value {
-            Input::Camera { sample, .. } => sample.user_header().deadline_ns,
+            Input::Camera { deadline_ns, .. } => *deadline_ns,
             Input::Lidar { .. } => 0,
         };
         let budget_ns = (self.config.deadline.budget_ms * 1e6) as u64;
@@ -352,6 +364,12 @@ impl Core {
         }
         if refined.iterations == 0 {
             status.insert(ResultStatus::PREFILL_ONLY);
+        }
+        let non_finite = loan.zero_non_finite();
+        if non_finite > 0 {
+            tracing::warn!(values = non_finite, "non-finite disparities published as 0 (no disparity)");
+            status.insert(ResultStatus::NON_FINITE_OUTPUT);
+            self.stats.non_finite_outputs += 1;
         }
         let mut header = header_base;
         header.iterations = refined.iterations;

@@ -33,6 +33,21 @@ impl ResultLoan {
     pub fn disparity_mut(&mut self) -> &mut [f32] {
         self.0.payload_mut()
     }
+
+    /// Replaces every non-finite value by 0 (no disparity) and says how many there were:
+    /// a NaN or infinity is never published as a valid disparity.
+    pub fn zero_non_finite(&mut self) -> usize {
+        zero_non_finite(self.0.payload_mut())
+    }
+}
+
+fn zero_non_finite(values: &mut [f32]) -> usize {
+    let mut count = 0;
+    for v in values.iter_mut().filter(|v| !v.is_finite()) {
+        *v = 0.0;
+        count += 1;
+    }
+    count
 }
 
 /// The disparity publisher and its event notifier.
@@ -89,5 +104,16 @@ impl ResultPublisher {
         // A lost wake-up only delays subscribers to their next timeout; the result is sent.
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
         Ok(sent_ns)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn non_finite_values_become_zero_and_are_counted() {
+        let mut values = [1.0, f32::NAN, 2.5, f32::INFINITY, f32::NEG_INFINITY, 0.0];
+        assert_eq!(super::zero_non_finite(&mut values), 3);
+        assert_eq!(values, [1.0, 0.0, 2.5, 0.0, 0.0, 0.0]);
+        assert_eq!(super::zero_non_finite(&mut values), 0);
     }
 }

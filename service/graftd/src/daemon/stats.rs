@@ -42,6 +42,10 @@ pub struct Stats {
     pub missing_lidar: u64,
     /// Frames whose engine run failed (published flagged, or not at all).
     pub engine_errors: u64,
+    /// Results in which non-finite values were replaced by 0 (flagged `NON_FINITE_OUTPUT`).
+    pub non_finite_outputs: u64,
+    /// Calibration samples refused (invalid or implausible); the previous one stays.
+    pub calibrations_rejected: u64,
     /// Whether the network fits the budget on this machine, as measured at start (false:
     /// results are the pre-fill alone, see `Engine::network_fit`).
     pub network_fits: bool,
@@ -70,6 +74,8 @@ impl Default for Stats {
             missing_lidar: 0,
             engine_errors: 0,
             network_fits: true,
+            non_finite_outputs: 0,
+            calibrations_rejected: 0,
             drops: Default::default(),
             rejected: Default::default(),
             gaps: Default::default(),
@@ -94,6 +100,8 @@ pub struct Summary {
     pub missing_lidar: u64,
     pub engine_errors: u64,
     pub network_fits: bool,
+    pub non_finite_outputs: u64,
+    pub calibrations_rejected: u64,
     pub dropped: u64,
     pub rejected: u64,
     /// Frame ids skipped, all streams.
@@ -182,6 +190,8 @@ impl Stats {
             missing_lidar: self.missing_lidar,
             engine_errors: self.engine_errors,
             network_fits: self.network_fits,
+            non_finite_outputs: self.non_finite_outputs,
+            calibrations_rejected: self.calibrations_rejected,
             dropped: self.drops.iter().flatten().sum(),
             rejected: self.rejected.iter().flatten().sum(),
             gaps: self.gaps.iter().sum(),
