@@ -351,3 +351,38 @@ fn an_implausible_calibration_over_the_wire_is_refused_and_the_old_one_kept() {
     assert!(status.success(), "{log}");
     finish(domain);
 }
+
+/// Issue 17 item 5: a second graftd on the same prefix refuses to start ("already
+/// running", non-zero exit) instead of publishing beside the first, which keeps serving;
+/// every result carries its publisher's origin.
+#[test]
+fn a_second_graftd_on_the_same_prefix_refuses_to_start() {
+    let domain = ShmDomain::new("e2e_second_graftd");
+    let graftd = start_graftd(&domain, "");
+    let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
+    let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+    let rig = start_rig(&domain, 0, 10.0, 1);
+    let first = subscriber.wait(Duration::from_secs(60)).unwrap().expect("a result");
+    let origin = first.origin();
+    drop(first);
+
+    let (status, log) = common::spawn_graftd(&domain, "").wait_exit(Duration::from_secs(60));
+    assert!(!status.success(), "the second graftd must fail:\n{log}");
+    assert!(log.contains("already running"), "{log}");
+
+    let after = collect(&subscriber, 5, Duration::from_secs(60));
+    assert_eq!(after.len(), 5, "the first graftd keeps serving:\n{}", graftd.log());
+    let mut origins = Vec::new();
+    for _ in 0..3 {
+        if let Some(r) = subscriber.wait(Duration::from_secs(10)).unwrap() {
+            origins.push(r.origin());
+        }
+    }
+    assert!(!origins.is_empty() && origins.iter().all(|&o| o == origin), "one publisher: {origins:?}");
+    drop(rig);
+    drop(subscriber);
+    drop(node);
+    let (status, log) = graftd.stop();
+    assert!(status.success(), "{log}");
+    finish(domain);
+}

@@ -129,6 +129,13 @@ impl DisparityResult {
         self.sample.user_header()
     }
 
+    /// The publisher this result came from (iceoryx2's unique publisher id, as a value that
+    /// compares and prints): a subscriber can tell apart results of two graftd instances,
+    /// e.g. across a restart.
+    pub fn origin(&self) -> u128 {
+        self.sample.origin().value()
+    }
+
     /// Disparity in pixels, row-major, `width × height`, 0 = invalid.
     pub fn disparity(&self) -> &[f32] {
         self.sample.payload()

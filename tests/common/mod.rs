@@ -144,6 +144,13 @@ impl Drop for Proc {
 
 /// Writes a graftd.toml for this test and starts graftd on the domain.
 pub fn start_graftd(domain: &ShmDomain, extra_toml: &str) -> Proc {
+    let mut proc = spawn_graftd(domain, extra_toml);
+    proc.wait_for("graftd ready", Duration::from_secs(60));
+    proc
+}
+
+/// [`start_graftd`] without waiting for it to be ready.
+pub fn spawn_graftd(domain: &ShmDomain, extra_toml: &str) -> Proc {
     let dir = std::env::temp_dir().join(format!("graft-test-{}", domain.prefix()));
     std::fs::create_dir_all(&dir).unwrap();
     let config = dir.join("graftd.toml");
@@ -156,9 +163,7 @@ pub fn start_graftd(domain: &ShmDomain, extra_toml: &str) -> Proc {
     std::fs::write(&config, toml).unwrap();
     let mut cmd = Command::new(graftd_exe());
     cmd.arg("run").arg("--config").arg(&config);
-    let mut proc = Proc::spawn("graftd", cmd);
-    proc.wait_for("graftd ready", Duration::from_secs(60));
-    proc
+    Proc::spawn("graftd", cmd)
 }
 
 /// Starts a simulated rig publishing `frames` frames (0 = until stopped) at `rate_hz`.

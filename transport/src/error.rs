@@ -16,4 +16,7 @@ pub enum ConnectError {
     Service { service: String, reason: String },
     #[error("cannot create a {port} on `{service}`: {reason}")]
     Port { service: String, port: &'static str, reason: String },
+    /// Another live graftd already publishes results on this prefix.
+    #[error("graftd is already running on `{service}` (one result publisher per prefix): stop it, or use another prefix")]
+    AlreadyRunning { service: String },
 }

@@ -47,6 +47,9 @@ pub const INPUT_BORROWED: usize = 3;
 pub const RESULT_MAX_SUBSCRIBERS: usize = 8;
 /// Samples a result subscriber buffers.
 pub const RESULT_BUFFER: usize = 2;
+/// Publishers allowed on the disparity service: one graftd per prefix, so that a second one
+/// cannot publish beside it (subscribers could not tell their results apart).
+pub const RESULT_MAX_PUBLISHERS: usize = 1;
 /// Event id a publisher sends after each sample.
 pub const EVENT_SAMPLE: EventId = EventId::new(1);
 /// Event id iceoryx2 sends when a notifier's process died.
@@ -126,7 +129,7 @@ pub fn open_disparity(node: &Node<ipc::Service>, name: &str) -> Result<Disparity
     node.service_builder(&service_name(name)?)
         .publish_subscribe::<[f32]>()
         .user_header::<DisparityHeader>()
-        .max_publishers(2)
+        .max_publishers(RESULT_MAX_PUBLISHERS)
         .max_subscribers(RESULT_MAX_SUBSCRIBERS)
         .subscriber_max_buffer_size(RESULT_BUFFER)
         .subscriber_max_borrowed_samples(1)

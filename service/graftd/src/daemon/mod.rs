@@ -101,6 +101,11 @@ impl Daemon {
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
             .map_err(|e| ConnectError::Node(format!("{e:?}")))?;
+        // A crashed graftd's ports would otherwise count against the one result publisher.
+        let cleaned = node.try_cleanup_dead_nodes();
+        if cleaned.cleanups > 0 {
+            tracing::info!(cleaned = cleaned.cleanups, "cleaned up the resources of dead nodes");
+        }
         let names = ServiceNames::new(config.service.prefix.clone());
         let limits = config.limits.limits();
         let future_tolerance = Duration::from_secs_f64(config.sync.future_tolerance_ms / 1e3);

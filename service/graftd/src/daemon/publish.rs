@@ -9,7 +9,7 @@ use graft_schemas::{DisparityHeader, Limits, ServiceNames};
 use graft_transport::ConnectError;
 use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::{LoanError, SendError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut::SampleMut;
@@ -73,7 +73,12 @@ impl ResultPublisher {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(1)
             .create()
-            .map_err(|e| port("publisher", format!("{e:?}")))?;
+            .map_err(|e| match e {
+                PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                    ConnectError::AlreadyRunning { service: service.clone() }
+                }
+                e => port("publisher", format!("{e:?}")),
+            })?;
         let notifier = events.notifier_builder().create().map_err(|e| port("notifier", format!("{e:?}")))?;
         Ok(Self { publisher, notifier })
     }
