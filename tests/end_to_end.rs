@@ -386,3 +386,38 @@ fn a_second_graftd_on_the_same_prefix_refuses_to_start() {
     assert!(status.success(), "{log}");
     finish(domain);
 }
+
+/// Issue 17 item 8: when shared memory cannot hold graftd's result segment, graftd refuses to
+/// start with the numbers and the fix, instead of dying of SIGBUS at the first large frame.
+/// The frame size is chosen from this machine's free `/dev/shm`, so that it never fits.
+#[test]
+fn too_little_shared_memory_is_a_clear_refusal_at_start() {
+    let domain = ShmDomain::new("e2e_shm_small");
+    let free = {
+        let out =
+            std::process::Command::new("df").args(["-B1", "--output=avail", "/dev/shm"]).output().unwrap();
+        String::from_utf8_lossy(&out.stdout).lines().nth(1).unwrap().trim().parse::<f64>().unwrap()
+    };
+    // graftd keeps ~25 results of 4 bytes per pixel: twice the free space.
+    let side = ((2.0 * free / 100.0).sqrt().ceil() as u64).max(4096);
+    let dir = std::env::temp_dir().join(format!("graft-test-{}", domain.prefix()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("graftd.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[service]\nshm_prefix = \"{}\"\n\n[engine]\nmodel_dir = \"{}\"\nintra_threads = 1\nwarm_up_size = [{side}, {side}]\n\n\
+             [limits]\nmax_width = {side}\nmax_height = {side}\n",
+            domain.prefix(),
+            common::test_model().display()
+        ),
+    )
+    .unwrap();
+    let mut cmd = std::process::Command::new(common::graftd_exe());
+    cmd.arg("run").arg("--config").arg(&config);
+    let (status, log) = common::Proc::spawn("graftd", cmd).wait_exit(Duration::from_secs(60));
+    assert!(!status.success(), "{log}");
+    assert!(log.contains("MiB free but graftd's results at") && log.contains("--shm-size"), "{log}");
+    assert!(!log.contains("graftd ready"), "{log}");
+    finish(domain);
+}

@@ -9,6 +9,7 @@
 pub mod config;
 pub mod ingest;
 pub mod publish;
+pub mod shm;
 pub mod stats;
 pub mod sync;
 
@@ -36,6 +37,8 @@ pub enum DaemonError {
     Engine(#[from] EngineError),
     #[error("config: {0}")]
     Config(#[from] config::ConfigError),
+    #[error("shared memory: {0}")]
+    SharedMemory(#[from] shm::ShmTooSmall),
     #[error("wait set: {0}")]
     WaitSet(String),
 }
@@ -86,6 +89,7 @@ impl Daemon {
     /// Opens every service and loads the model.
     pub fn new(config: GraftdConfig) -> Result<Self, DaemonError> {
         config.check()?; // command-line overrides bypass the file's checks
+        check_shared_memory(&config)?;
         let mut ice = iceoryx2::config::Config::default();
         if let Some(prefix) = &config.service.shm_prefix {
             ice.global.prefix = FileName::new(prefix.as_bytes())
@@ -110,7 +114,8 @@ impl Daemon {
         let limits = config.limits.limits();
         let future_tolerance = Duration::from_secs_f64(config.sync.future_tolerance_ms / 1e3);
         let ingest = Ingest::open(&node, &names, limits, future_tolerance)?;
-        let publisher = ResultPublisher::open(&node, &names, &limits)?;
+        let [w, h] = warm_up_or_kitti(config.engine.warm_up_size);
+        let publisher = ResultPublisher::open(&node, &names, &limits, w as usize * h as usize)?;
         let mut engine = Engine::new(config.engine.clone())?;
         let [w, h] = config.engine.warm_up_size;
         engine.warm_up_for(w, h)?;
@@ -425,6 +430,33 @@ impl Core {
             }
         }
     }
+}
+
+/// The frame size graftd prepares for: the warm-up size, or KITTI's without one.
+fn warm_up_or_kitti(size: [u32; 2]) -> [u32; 2] {
+    match size {
+        [0, _] | [_, 0] => [1242, 375],
+        size => size,
+    }
+}
+
+/// Refuses to start when shared memory cannot hold graftd's results at the warm-up size (KITTI
+/// size when that is 0x0); warns when it cannot hold the producers' frames as well.
+fn check_shared_memory(config: &GraftdConfig) -> Result<(), shm::ShmTooSmall> {
+    let [w, h] = warm_up_or_kitti(config.engine.warm_up_size);
+    let plan = shm::ShmPlan::new(w, h, config.limits.max_points);
+    let mount = std::path::Path::new(shm::SHM_MOUNT);
+    match shm::check(plan, shm::free_bytes(mount), mount, w, h)? {
+        shm::ShmVerdict::Fits => {}
+        shm::ShmVerdict::InputsMayNotFit { free } => tracing::warn!(
+            free_mib = free >> 20,
+            results_mib = plan.results >> 20,
+            inputs_mib = plan.inputs >> 20,
+            "shared memory may not hold the producers' frames beside graftd's results"
+        ),
+        shm::ShmVerdict::Unknown => tracing::debug!("shared memory free space unknown; not checked"),
+    }
+    Ok(())
 }
 
 /// Room for what runs before the network starts: ingest, camera bytes to the network input,

@@ -57,19 +57,21 @@ pub struct ResultPublisher {
 }
 
 impl ResultPublisher {
+    /// `initial_len`: values per result to size the segment for up front (larger frames grow
+    /// it, power of two).
     pub fn open(
         node: &Node<ipc::Service>,
         names: &ServiceNames,
         limits: &Limits,
+        initial_len: usize,
     ) -> Result<Self, ConnectError> {
         let service = names.disparity();
         let pubsub = transport::open_disparity(node, &service)?;
         let events = transport::open_event(node, &service)?;
         let port = |port, e: String| ConnectError::Port { service: service.clone(), port, reason: e };
-        // Sized for KITTI frames up front; larger frames grow the segment (power of two).
         let publisher = pubsub
             .publisher_builder()
-            .initial_max_slice_len((1242 * 375).min(limits.max_disparity_len()))
+            .initial_max_slice_len(initial_len.clamp(1, limits.max_disparity_len().max(1)))
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(1)
             .create()
