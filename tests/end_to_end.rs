@@ -421,3 +421,85 @@ fn too_little_shared_memory_is_a_clear_refusal_at_start() {
     assert!(!log.contains("graftd ready"), "{log}");
     finish(domain);
 }
+
+/// KITTI object-format text of a rig (what `[calibration] kitti_file` reads).
+fn kitti_calib_text(c: &graft_client::schemas::StereoCalibration) -> String {
+    let row_major = |m: &dyn Fn(usize, usize) -> f64, rows: usize, cols: usize| {
+        (0..rows)
+            .flat_map(|r| (0..cols).map(move |c| (r, c)))
+            .map(|(r, col)| format!("{:e}", m(r, col)))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    format!(
+        "P2: {}\nP3: {}\nR0_rect: {}\nTr_velo_to_cam: {}\n",
+        row_major(&|r, col| c.p_left[(r, col)], 3, 4),
+        row_major(&|r, col| c.p_right[(r, col)], 3, 4),
+        row_major(&|r, col| c.r0_rect[(r, col)], 3, 3),
+        row_major(&|r, col| c.velo_to_cam[(r, col)], 3, 4),
+    )
+}
+
+/// Issue 17 item 4: the calibration's provenance. Without one in graftd.toml, the first
+/// publisher owns it while connected (another publisher's sample is ignored and counted),
+/// and a change is logged with old and new f, b; with one in graftd.toml, wire samples are
+/// ignored for good.
+#[test]
+fn the_calibration_belongs_to_its_first_publisher_or_to_the_config() {
+    use graft_client::CalibrationPublisher;
+
+    let domain = ShmDomain::new("e2e_calib_owner");
+    let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(6);
+    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
+    let rig_calib = frames[0].frame.calib.clone();
+    let mut other = rig_calib.clone();
+    other.p_right[(0, 3)] = other.p_left[(0, 3)] - 0.6 * other.focal_px(); // baseline 0.6 m
+    let baseline = |h: &graft_client::schemas::DisparityHeader| (h.baseline_m * 1000.0).round() / 1000.0;
+
+    let mut graftd = start_graftd(&domain, "");
+    let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
+    let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    rig.publish_calibration(&frames[0].frame).unwrap();
+    rig.publish(&frames[0], 1, 0).unwrap();
+    let r = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!(r.len(), 1, "{}", graftd.log());
+    assert_eq!(baseline(&r[0]), 0.533);
+    // Another publisher, while the rig's is connected: ignored.
+    let intruder = CalibrationPublisher::create(&node).unwrap();
+    intruder.publish(&other).unwrap();
+    graftd.wait_for("another publisher set the calibration and is still connected", Duration::from_secs(10));
+    rig.publish(&frames[0], 2, 0).unwrap();
+    let r = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!((r[0].frame_id, baseline(&r[0])), (2, 0.533));
+    graftd.wait_for("calibrations_ignored=1", Duration::from_secs(10));
+    // The owner gone, the next publisher's calibration is taken, and the change logged.
+    drop(rig);
+    intruder.publish(&other).unwrap();
+    graftd.wait_for("calibration changed", Duration::from_secs(10));
+    assert!(graftd.log().contains("old_baseline_m=0.53"), "{}", graftd.log());
+    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    rig.publish(&frames[0], 3, 0).unwrap();
+    let r = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!((r[0].frame_id, baseline(&r[0])), (3, 0.6));
+    drop((rig, intruder));
+    let (status, log) = graftd.stop();
+    assert!(status.success(), "{log}");
+
+    // Pinned by graftd.toml: the rig's calibration on the wire is ignored.
+    let file = std::env::temp_dir().join(format!("graft-test-{}-calib.txt", domain.prefix()));
+    std::fs::write(&file, kitti_calib_text(&other)).unwrap();
+    let mut graftd =
+        start_graftd(&domain, &format!("\n[calibration]\nkitti_file = \"{}\"\n", file.display()));
+    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    rig.publish_calibration(&frames[0].frame).unwrap();
+    graftd.wait_for("graftd.toml pins the calibration", Duration::from_secs(10));
+    rig.publish(&frames[0], 4, 0).unwrap();
+    let r = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!(r.len(), 1, "{}", graftd.log());
+    assert_eq!((r[0].frame_id, baseline(&r[0])), (4, 0.6));
+    drop((rig, subscriber, node));
+    let (status, log) = graftd.stop();
+    assert!(status.success(), "{log}");
+    finish(domain);
+}

@@ -72,8 +72,8 @@ impl Input {
 /// What draining the inputs found, beyond the samples pushed into the sync.
 #[derive(Debug, Default)]
 pub struct Drained {
-    /// A newer calibration, if one arrived.
-    pub calibration: Option<Result<StereoCalibration, String>>,
+    /// The newest calibration sample, if one arrived.
+    pub calibration: Option<ReceivedCalibration>,
     /// A producer's process died (its node should be cleaned up).
     pub producer_died: bool,
 }
@@ -83,8 +83,18 @@ struct Port<
     H: core::fmt::Debug + ZeroCopySend + 'static,
 > {
     service: String,
+    /// Kept for the service's dynamic state (which publishers are alive).
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, P, H>,
     subscriber: Subscriber<ipc::Service, P, H>,
     listener: Listener<ipc::Service>,
+}
+
+/// A calibration sample as received: its contents (checked) and the publisher it came from.
+#[derive(Debug)]
+pub struct ReceivedCalibration {
+    pub calibration: Result<StereoCalibration, String>,
+    /// iceoryx2's unique id of the publisher that sent it.
+    pub origin: u128,
 }
 
 /// Per-drain counters, folded into [`Stats`] once the sync no longer borrows them.
@@ -121,7 +131,7 @@ macro_rules! open_port {
         let subscriber =
             pubsub.subscriber_builder().create().map_err(|e| port_error(&service, "subscriber", e))?;
         let listener = events.listener_builder().create().map_err(|e| port_error(&service, "listener", e))?;
-        Port { service, subscriber, listener }
+        Port { service, factory: pubsub, subscriber, listener }
     }};
 }
 
@@ -293,12 +303,25 @@ impl Ingest {
         ids_skipped(self.last_ids[stream as usize].replace(Some(id)), id)
     }
 
-    fn drain_calibration(&self) -> Option<Result<StereoCalibration, String>> {
+    fn drain_calibration(&self) -> Option<ReceivedCalibration> {
         let mut newest = None;
         while let Ok(Some(sample)) = self.calibration.subscriber.receive() {
-            newest = Some(sample.payload().to_calibration().map_err(|e| e.to_string()));
+            newest = Some(ReceivedCalibration {
+                calibration: sample.payload().to_calibration().map_err(|e| e.to_string()),
+                origin: sample.origin().value(),
+            });
         }
         newest
+    }
+
+    /// Whether the calibration publisher `origin` is still connected to the service.
+    pub fn calibration_publisher_alive(&self, origin: u128) -> bool {
+        let mut alive = false;
+        self.calibration.factory.dynamic_config().list_publishers(|p| {
+            alive |= p.publisher_id.value() == origin;
+            CallbackProgression::Continue
+        });
+        alive
     }
 }
 

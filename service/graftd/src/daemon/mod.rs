@@ -22,7 +22,7 @@ use graft_schemas::{
 use graft_transport::ConnectError;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use ingest::{Ingest, Input};
+use ingest::{Ingest, Input, ReceivedCalibration};
 use publish::ResultPublisher;
 use stats::Stats;
 use std::time::{Duration, Instant};
@@ -68,9 +68,24 @@ struct Core {
     engine: Engine,
     sync: FrameSync<Input>,
     calibration: Option<StereoCalibration>,
+    /// Who may set the calibration.
+    calibration_owner: CalibrationOwner,
     stats: Stats,
     /// Stop after this many published results (tests, benches); `None` = run until a signal.
     max_frames: Option<u64>,
+}
+
+/// Who may set the calibration (issue 17 item 4): any same-user process can publish on the
+/// calibration service, so the first one to do so owns it while it stays connected, and a
+/// calibration in graftd.toml pins it for good.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum CalibrationOwner {
+    /// Nothing set yet: the first valid sample wins.
+    Unset,
+    /// graftd.toml's: samples from the wire are ignored (and counted).
+    Config,
+    /// This publisher's (iceoryx2 unique id): others are ignored while it is connected.
+    Publisher(u128),
 }
 
 fn ns_to_instant(ns: u64, now_ns: u64, now: Instant) -> Instant {
@@ -140,6 +155,11 @@ impl Daemon {
             publisher,
             engine,
             sync,
+            calibration_owner: if calibration.is_some() {
+                CalibrationOwner::Config
+            } else {
+                CalibrationOwner::Unset
+            },
             calibration,
             stats: Stats::default(),
             max_frames: None,
@@ -188,25 +208,13 @@ impl Core {
             }
             timeout = idle_timeout;
             let drained = ingest.drain(&mut self.sync, &mut self.stats);
-            if let Some(calibration) = drained.calibration {
-                match calibration {
-                    Ok(c) => {
-                        tracing::info!(
-                            focal_px = c.focal_px(),
-                            baseline_m = c.baseline_m(),
-                            "calibration received"
-                        );
-                        self.calibration = Some(c);
-                    }
-                    Err(e) => {
-                        self.stats.calibrations_rejected += 1;
-                        tracing::warn!(error = %e, "invalid calibration rejected; keeping the previous one")
-                    }
-                }
-            }
+            // Before the calibration: a dead owner must not look connected.
             if drained.producer_died {
                 let cleaned = self.node.try_cleanup_dead_nodes();
                 tracing::warn!(cleaned = cleaned.cleanups, "a producer died; cleaned up its resources");
+            }
+            if let Some(received) = drained.calibration {
+                self.receive_calibration(received, ingest);
             }
             loop {
                 let mut on_drop =
@@ -235,6 +243,59 @@ impl Core {
         }
     }
 
+    /// Applies a calibration sample if its publisher may set it (see [`CalibrationOwner`]).
+    fn receive_calibration(&mut self, received: ReceivedCalibration, ingest: &Ingest) {
+        match self.calibration_owner {
+            CalibrationOwner::Config => {
+                self.stats.calibrations_ignored += 1;
+                tracing::warn!(
+                    publisher = received.origin,
+                    "calibration sample ignored: graftd.toml pins the calibration"
+                );
+                return;
+            }
+            CalibrationOwner::Publisher(owner)
+                if owner != received.origin && ingest.calibration_publisher_alive(owner) =>
+            {
+                self.stats.calibrations_ignored += 1;
+                tracing::warn!(
+                    publisher = received.origin,
+                    owner,
+                    "calibration sample ignored: another publisher set the calibration and is still connected"
+                );
+                return;
+            }
+            _ => {}
+        }
+        match received.calibration {
+            Ok(new) => {
+                match &self.calibration {
+                    Some(old) if *old != new => tracing::warn!(
+                        old_focal_px = old.focal_px(),
+                        old_baseline_m = old.baseline_m(),
+                        focal_px = new.focal_px(),
+                        baseline_m = new.baseline_m(),
+                        publisher = received.origin,
+                        "calibration changed"
+                    ),
+                    Some(_) => tracing::debug!(publisher = received.origin, "same calibration received"),
+                    None => tracing::info!(
+                        focal_px = new.focal_px(),
+                        baseline_m = new.baseline_m(),
+                        publisher = received.origin,
+                        "calibration received"
+                    ),
+                }
+                self.calibration = Some(new);
+                self.calibration_owner = CalibrationOwner::Publisher(received.origin);
+            }
+            Err(e) => {
+                self.stats.calibrations_rejected += 1;
+                tracing::warn!(error = %e, "invalid calibration rejected; keeping the previous one")
+            }
+        }
+    }
+
     fn shutdown(&mut self, exit: Exit) -> Exit {
         let stats = &mut self.stats;
         self.sync.clear(&mut |stream, reason, _| stats.record_drop(stream, reason));
@@ -256,6 +317,7 @@ impl Core {
             engine_errors = s.engine_errors,
             non_finite_outputs = s.non_finite_outputs,
             calibrations_rejected = s.calibrations_rejected,
+            calibrations_ignored = s.calibrations_ignored,
             network_fits = s.network_fits,
             dropped = s.dropped,
             rejected = s.rejected,

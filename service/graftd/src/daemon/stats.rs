@@ -46,6 +46,9 @@ pub struct Stats {
     pub non_finite_outputs: u64,
     /// Calibration samples refused (invalid or implausible); the previous one stays.
     pub calibrations_rejected: u64,
+    /// Calibration samples ignored: pinned by the config, or sent by another publisher while
+    /// the one that set it is connected.
+    pub calibrations_ignored: u64,
     /// Whether the network fits the budget on this machine, as measured at start (false:
     /// results are the pre-fill alone, see `Engine::network_fit`).
     pub network_fits: bool,
@@ -76,6 +79,7 @@ impl Default for Stats {
             network_fits: true,
             non_finite_outputs: 0,
             calibrations_rejected: 0,
+            calibrations_ignored: 0,
             drops: Default::default(),
             rejected: Default::default(),
             gaps: Default::default(),
@@ -102,6 +106,7 @@ pub struct Summary {
     pub network_fits: bool,
     pub non_finite_outputs: u64,
     pub calibrations_rejected: u64,
+    pub calibrations_ignored: u64,
     pub dropped: u64,
     pub rejected: u64,
     /// Frame ids skipped, all streams.
@@ -192,6 +197,7 @@ impl Stats {
             network_fits: self.network_fits,
             non_finite_outputs: self.non_finite_outputs,
             calibrations_rejected: self.calibrations_rejected,
+            calibrations_ignored: self.calibrations_ignored,
             dropped: self.drops.iter().flatten().sum(),
             rejected: self.rejected.iter().flatten().sum(),
             gaps: self.gaps.iter().sum(),
