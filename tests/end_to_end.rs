@@ -316,17 +316,8 @@ fn an_implausible_calibration_over_the_wire_is_refused_and_the_old_one_kept() {
     let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
     let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(4);
     let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
-    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
-    rig.publish_calibration(&frames[0].frame).unwrap();
-    rig.publish(&frames[0], 1, 0).unwrap();
-    let first = collect(&subscriber, 1, Duration::from_secs(60));
-    assert_eq!(first.len(), 1, "{}", graftd.log());
-    let good = (first[0].focal_px, first[0].baseline_m);
-
-    let mut bad = frames[0].frame.calib.clone();
-    bad.p_right[(0, 3)] = -1e300;
-    let mut wire = bad.to_wire();
-    wire.stamp_ns = graft_client::schemas::time::monotonic_ns();
+    // A raw calibration publisher (no graft-client check), which owns the calibration: it
+    // sends the rig's first, then the implausible one.
     let names = node.names().clone();
     let service = transport::open_calibration(node.iceoryx2(), &names.calibration()).unwrap();
     let publisher = service.publisher_builder().create().unwrap();
@@ -335,18 +326,35 @@ fn an_implausible_calibration_over_the_wire_is_refused_and_the_old_one_kept() {
         .notifier_builder()
         .create()
         .unwrap();
-    publisher.send_copy(wire).unwrap();
-    events.notify_with_custom_event_id(transport::EVENT_SAMPLE).unwrap();
+    let send = |calib: &graft_client::schemas::StereoCalibration| {
+        let mut wire = calib.to_wire();
+        wire.stamp_ns = graft_client::schemas::time::monotonic_ns();
+        publisher.send_copy(wire).unwrap();
+        events.notify_with_custom_event_id(transport::EVENT_SAMPLE).unwrap();
+    };
+    send(&frames[0].frame.calib);
+    graftd.wait_for("calibration received", Duration::from_secs(10));
+    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    rig.publish(&frames[0], 1, 0).unwrap();
+    let first = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!(first.len(), 1, "{}", graftd.log());
+    let good = (first[0].focal_px, first[0].baseline_m);
+
+    let mut bad = frames[0].frame.calib.clone();
+    bad.p_right[(0, 3)] = -1e300;
+    // Sent while graftd may still be busy with frame 1 (a calibration that arrived during
+    // inference used to be drained and dropped unseen).
+    send(&bad);
+    rig.publish(&frames[0], 2, 0).unwrap();
     graftd.wait_for("invalid calibration rejected", Duration::from_secs(10));
     assert!(graftd.log().contains("baseline"), "the reason is logged:\n{}", graftd.log());
 
-    rig.publish(&frames[0], 2, 0).unwrap();
     let after = collect(&subscriber, 1, Duration::from_secs(60));
     assert_eq!(after.len(), 1, "{}", graftd.log());
     assert_eq!((after[0].frame_id, after[0].focal_px, after[0].baseline_m), (2, good.0, good.1));
     assert!(!after[0].status.contains(ResultStatus::NON_FINITE_OUTPUT), "{:?}", after[0]);
     graftd.wait_for("calibrations_rejected=1", Duration::from_secs(10));
-    drop((publisher, events, service, rig, subscriber, node));
+    drop((events, publisher, service, rig, subscriber, node));
     let (status, log) = graftd.stop();
     assert!(status.success(), "{log}");
     finish(domain);

@@ -207,15 +207,7 @@ impl Core {
                 _ => {}
             }
             timeout = idle_timeout;
-            let drained = ingest.drain(&mut self.sync, &mut self.stats);
-            // Before the calibration: a dead owner must not look connected.
-            if drained.producer_died {
-                let cleaned = self.node.try_cleanup_dead_nodes();
-                tracing::warn!(cleaned = cleaned.cleanups, "a producer died; cleaned up its resources");
-            }
-            if let Some(received) = drained.calibration {
-                self.receive_calibration(received, ingest);
-            }
+            self.drain(ingest);
             loop {
                 let mut on_drop =
                     |stream: sync::Stream, reason: sync::DropReason, _part: sync::Part<Input>| {
@@ -227,8 +219,9 @@ impl Core {
                         if self.max_frames.is_some_and(|n| self.stats.published >= n) {
                             return Ok(self.shutdown(Exit::FrameLimit));
                         }
-                        // Frames may have arrived during inference: take the newest.
-                        let _ = ingest.drain(&mut self.sync, &mut self.stats);
+                        // Frames (and calibrations, and deaths) may have arrived during
+                        // inference: their events are consumed here, so handle all of it.
+                        self.drain(ingest);
                     }
                     Poll::WaitingForLidar(left) => {
                         timeout = left.min(idle_timeout);
@@ -240,6 +233,19 @@ impl Core {
             if !stats_interval.is_zero() && self.stats.due(stats_interval) {
                 self.log_stats();
             }
+        }
+    }
+
+    /// Takes every pending input: parts into the sync, then a dead producer's cleanup, then
+    /// a calibration (after the cleanup: a dead owner must not look connected).
+    fn drain(&mut self, ingest: &Ingest) {
+        let drained = ingest.drain(&mut self.sync, &mut self.stats);
+        if drained.producer_died {
+            let cleaned = self.node.try_cleanup_dead_nodes();
+            tracing::warn!(cleaned = cleaned.cleanups, "a producer died; cleaned up its resources");
+        }
+        if let Some(received) = drained.calibration {
+            self.receive_calibration(received, ingest);
         }
     }
 
