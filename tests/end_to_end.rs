@@ -511,3 +511,119 @@ fn the_calibration_belongs_to_its_first_publisher_or_to_the_config() {
     assert!(status.success(), "{log}");
     finish(domain);
 }
+
+/// Issue 17, also covered: cameras without LiDAR are served unguided and flagged
+/// `MISSING_LIDAR` within the deadline; a frame sent on the wrong camera's stream (here a
+/// left-labelled frame on the right stream, by a raw publisher) is rejected and counted, and
+/// the next good pair is still served.
+#[test]
+fn missing_lidar_is_flagged_and_a_frame_on_the_wrong_stream_is_rejected() {
+    use graft_client::schemas::{time::monotonic_ns, CameraFrameHeader, CameraId, PixelEncoding};
+    use graft_client::{transport, CameraPublisher};
+
+    let domain = ShmDomain::new("e2e_no_lidar");
+    let mut graftd = start_graftd(&domain, "\n[sync]\nlidar_wait_ms = 20.0\n");
+    let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
+    let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+    let left = CameraPublisher::builder(CameraId::Left).create(&node).unwrap();
+    let right = CameraPublisher::builder(CameraId::Right).create(&node).unwrap();
+    let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(8);
+    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
+    let (left_pixels, right_pixels) = (frames[0].frame.left.as_raw(), frames[0].frame.right.as_raw());
+    let header = |camera, frame_id| {
+        let mut h =
+            CameraFrameHeader::packed(camera, PixelEncoding::Rgb8, WIDTH, HEIGHT, frame_id, monotonic_ns());
+        h.deadline_ns = h.stamp_ns + 2_000_000_000;
+        h
+    };
+
+    // The wrong camera on the right stream, sent raw (graft-client refuses it at the source).
+    let names = node.names().clone();
+    let right_service = transport::open_camera(node.iceoryx2(), &names.right_camera()).unwrap();
+    let raw = right_service.publisher_builder().initial_max_slice_len(left_pixels.len()).create().unwrap();
+    let raw_events = transport::open_event(node.iceoryx2(), &names.right_camera())
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let sample = raw.loan_slice_uninit(left_pixels.len()).unwrap();
+    let mut sample = sample.write_from_slice(left_pixels);
+    *sample.user_header_mut() = header(CameraId::Left, 1);
+    sample.send().unwrap();
+    raw_events.notify_with_custom_event_id(transport::EVENT_SAMPLE).unwrap();
+    graftd.wait_for("frame from the wrong camera rejected", Duration::from_secs(10));
+    assert!(right.publish(header(CameraId::Left, 1), left_pixels).is_err(), "graft-client refuses it");
+
+    for id in 2..=4 {
+        left.publish(header(CameraId::Left, id), left_pixels).unwrap();
+        right.publish(header(CameraId::Right, id), right_pixels).unwrap();
+        let r = collect(&subscriber, 1, Duration::from_secs(60));
+        assert_eq!(r.len(), 1, "{}", graftd.log());
+        let h = r[0];
+        assert_eq!(h.frame_id, id);
+        assert!(h.status.contains(ResultStatus::MISSING_LIDAR), "{h:?}");
+        assert!(!h.status.contains(ResultStatus::DEADLINE_MISSED), "{h:?}");
+        assert_eq!(h.lidar_points_used, 0, "{h:?}");
+    }
+    graftd.wait_for("missing_lidar=3", Duration::from_secs(10));
+    graftd.wait_for("right:malformed=1", Duration::from_secs(10));
+    drop((raw, raw_events, right_service, left, right, subscriber, node));
+    let (status, log) = graftd.stop();
+    assert!(status.success(), "{log}");
+    finish(domain);
+}
+
+/// Issue 17, also covered: a corrupt ONNX file at start is one clear error and a non-zero
+/// exit, not a crash or a daemon that runs without a network.
+#[test]
+fn a_corrupt_model_is_a_clear_error_at_start() {
+    let domain = ShmDomain::new("e2e_corrupt_model");
+    let model = std::env::temp_dir().join(format!("graft-test-{}-model", domain.prefix()));
+    std::fs::create_dir_all(&model).unwrap();
+    for entry in std::fs::read_dir(common::test_model()).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_file() {
+            std::fs::copy(&path, model.join(path.file_name().unwrap())).unwrap();
+        }
+    }
+    std::fs::write(model.join("encoder.onnx"), b"this is not an ONNX model").unwrap();
+    let dir = std::env::temp_dir().join(format!("graft-test-{}", domain.prefix()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("graftd.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[service]\nshm_prefix = \"{}\"\n\n[engine]\nmodel_dir = \"{}\"\nintra_threads = 1\nwarm_up_size = [{WIDTH}, {HEIGHT}]\n",
+            domain.prefix(),
+            model.display()
+        ),
+    )
+    .unwrap();
+    let mut cmd = std::process::Command::new(common::graftd_exe());
+    cmd.arg("run").arg("--config").arg(&config).env("RUST_BACKTRACE", "0");
+    let (status, log) = common::Proc::spawn("graftd", cmd).wait_exit(Duration::from_secs(60));
+    assert!(!status.success(), "{log}");
+    assert_eq!(status.code(), Some(1), "an error exit, not a signal: {log}");
+    assert!(log.contains("graftd cannot start") && log.contains("encoder.onnx"), "{log}");
+    assert!(!log.contains("graftd ready") && !log.contains("panicked"), "{log}");
+    finish(domain);
+}
+
+/// Issue 17, also covered: SIGTERM while frames are being processed ends graftd cleanly:
+/// exit 0, `Terminated` logged, nothing left in shared memory.
+#[test]
+fn sigterm_mid_stream_exits_cleanly() {
+    let domain = ShmDomain::new("e2e_sigterm");
+    let mut graftd = start_graftd(&domain, "");
+    let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
+    let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+    let rig = start_rig(&domain, 0, 30.0, 1);
+    assert!(collect(&subscriber, 3, Duration::from_secs(60)).len() >= 3, "{}", graftd.log());
+    graftd.signal(libc::SIGTERM);
+    let (status, log) = graftd.wait_exit(Duration::from_secs(30));
+    assert!(status.success(), "exit {status}:\n{log}");
+    assert!(log.contains("exit=Terminated"), "{log}");
+    rig.kill();
+    drop((subscriber, node));
+    finish(domain);
+}
