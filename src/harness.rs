@@ -88,6 +88,7 @@ impl Graftd {
 
     /// SIGINT, then waits for graftd's clean exit; returns its status and whole log
     /// (including the final stats line).
+    #[allow(unsafe_code)] // libc::kill on our own child
     pub fn stop(mut self) -> std::io::Result<(std::process::ExitStatus, Vec<String>)> {
         // SAFETY: kill(2) on our own child.
         unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };

@@ -614,7 +614,7 @@ fn a_corrupt_model_is_a_clear_error_at_start() {
 #[test]
 fn sigterm_mid_stream_exits_cleanly() {
     let domain = ShmDomain::new("e2e_sigterm");
-    let mut graftd = start_graftd(&domain, "");
+    let graftd = start_graftd(&domain, "");
     let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
     let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
     let rig = start_rig(&domain, 0, 30.0, 1);

@@ -28,6 +28,7 @@ impl ShmDomain {
 
     /// Removes the domain's management segment and returns every other file it left behind.
     /// Call only when no process using the domain is alive.
+    #[allow(unsafe_code)] // iceoryx2's test-only segment removal
     pub fn finish(self) -> Vec<String> {
         if let Ok(config) = crate::node::iceoryx2_config(Some(&self.prefix)) {
             // SAFETY: the caller guarantees no process of this domain is still running.

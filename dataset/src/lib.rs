@@ -12,6 +12,8 @@
 //! `graft-sim` renders into these types; `graftd` and `graft-eval` read real and synthetic
 //! data through them without linking the renderer.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub mod error;
 pub mod frame;
 pub mod kitti;

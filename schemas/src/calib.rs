@@ -208,7 +208,7 @@ impl StereoCalibration {
         let rotation = self.velo_to_cam.fixed_view::<3, 3>(0, 0).into_owned();
         for (name, r) in [("R0_rect", self.r0_rect), ("the rotation of Tr_velo_to_cam", rotation)] {
             let error = (r * r.transpose() - nalgebra::Matrix3::identity()).abs().max();
-            if !(error <= 1e-3) {
+            if error.is_nan() || error > 1e-3 {
                 return bad(format!("{name} is not orthonormal (|R Rᵀ - I| = {error:.2e})"));
             }
         }
@@ -257,15 +257,6 @@ impl StereoCalibration {
         };
         calib.check()?;
         Ok(calib)
-    }
-
-    /// Reads KITTI raw-data calibration: `calib_cam_to_cam.txt` (P_rect_02, P_rect_03,
-    /// R_rect_00) and `calib_velo_to_cam.txt` (R, T).
-    pub fn from_kitti_raw_files(
-        cam_to_cam: impl AsRef<std::path::Path>,
-        velo_to_cam: impl AsRef<std::path::Path>,
-    ) -> Result<Self, KittiCalibError> {
-        Self::from_kitti_raw_str(&read(cam_to_cam.as_ref())?, &read(velo_to_cam.as_ref())?)
     }
 
     /// Parses the texts of KITTI raw-data `calib_cam_to_cam.txt` and `calib_velo_to_cam.txt`.

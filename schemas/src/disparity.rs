@@ -8,8 +8,10 @@
 #[cfg(feature = "shm")]
 use iceoryx2::prelude::ZeroCopySend;
 
-/// Which LiDAR guidance produced the initial disparity the iterations started from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Which LiDAR guidance produced the initial disparity the iterations started from. In
+/// config files and on command lines it is its [`Guidance::name`] (serde, `FromStr`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
 #[repr(u32)]
 pub enum Guidance {
     /// Zero initial disparity: plain stereo.
@@ -34,6 +36,9 @@ impl Guidance {
         }
     }
 
+    /// Every guidance, in raw-value order.
+    pub const ALL: [Guidance; 4] = [Self::None, Self::Naive, Self::IpBasic, Self::Neural];
+
     /// Lower-case name used in config files and logs.
     pub const fn name(self) -> &'static str {
         match self {
@@ -42,6 +47,18 @@ impl Guidance {
             Self::IpBasic => "ipbasic",
             Self::Neural => "neural",
         }
+    }
+}
+
+/// A name that is not a [`Guidance`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("`{0}` is not a guidance (none, naive, ipbasic, neural)")]
+pub struct UnknownGuidance(pub String);
+
+impl std::str::FromStr for Guidance {
+    type Err = UnknownGuidance;
+    fn from_str(s: &str) -> Result<Self, UnknownGuidance> {
+        Self::ALL.into_iter().find(|g| g.name() == s).ok_or_else(|| UnknownGuidance(s.to_string()))
     }
 }
 

@@ -13,6 +13,8 @@
 //! - [`services`]: service names under a prefix.
 //! - [`limits`]: hard size limits both sides validate before touching a payload.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub mod calib;
 pub mod camera;
 pub mod disparity;
@@ -43,6 +45,7 @@ mod tests {
     /// Every wire type's iceoryx2 name must carry the schema version, so that peers built
     /// against different layouts refuse to connect.
     #[test]
+    #[allow(unsafe_code)] // iceoryx2's ZeroCopySend::type_name is unsafe
     fn type_names_carry_the_schema_version() {
         let suffix = format!(".v{SCHEMA_VERSION}");
         // SAFETY: type_name only returns the string given in #[type_name].

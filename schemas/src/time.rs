@@ -4,6 +4,7 @@
 ///
 /// Monotonic time is shared by all processes on one machine, so a producer's capture stamp
 /// and the daemon's deadline can be compared directly.
+#[allow(unsafe_code)] // libc::clock_gettime
 pub fn monotonic_ns() -> u64 {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: clock_gettime writes one timespec into the valid pointer we pass.

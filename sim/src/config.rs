@@ -95,12 +95,6 @@ impl SceneConfig {
         self
     }
 
-    /// Replaces the calibration (no rescaling: it must fit the current size).
-    pub fn with_calibration(mut self, calibration: StereoCalibration) -> Self {
-        self.calibration = calibration;
-        self
-    }
-
     /// Replaces the camera effects.
     pub fn with_camera(mut self, camera: CameraConfig) -> Self {
         self.camera = camera;
@@ -110,13 +104,6 @@ impl SceneConfig {
     /// Sets the lens blur σ (pixels).
     pub fn with_blur(mut self, sigma: f32) -> Self {
         self.camera.blur_sigma = sigma;
-        self
-    }
-
-    /// Sets the sensor noise: read noise σ (DN) and shot-noise gain (DN² per DN).
-    pub fn with_noise(mut self, read_noise_dn: f32, shot_noise: f32) -> Self {
-        self.camera.read_noise_dn = read_noise_dn;
-        self.camera.shot_noise = shot_noise;
         self
     }
 

@@ -23,6 +23,8 @@
 //! live in `graft-dataset`, which graftd and the eval tool read data with, without the
 //! renderer.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub mod config;
 pub mod error;
 mod geometry;

@@ -92,7 +92,7 @@ impl Texture {
         let mut levels = vec![base];
         let mut size = n;
         while size > 1 {
-            let prev = levels.last().unwrap();
+            let prev = levels.last().expect("starts with one level");
             let half = size / 2;
             let mut next = vec![0f32; half * half];
             for y in 0..half {
@@ -104,7 +104,7 @@ impl Texture {
             levels.push(next);
             size = half;
         }
-        let mean = levels.last().unwrap()[0];
+        let mean = levels.last().expect("starts with one level")[0];
         Self { levels, mean }
     }
 

@@ -85,6 +85,7 @@ impl Proc {
         self.child.try_wait().unwrap().is_none()
     }
 
+    #[allow(unsafe_code)] // libc::kill on our own child
     pub fn signal(&self, signal: i32) {
         // SAFETY: kill(2) on our own child.
         unsafe { libc::kill(self.child.id() as i32, signal) };

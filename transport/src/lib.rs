@@ -24,6 +24,8 @@
 //! predecessor is not yet cleaned up. Every service overflows safely: a full subscriber
 //! buffer drops its oldest sample, so a slow consumer never blocks a producer (newest wins).
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 mod error;
 pub use error::ConnectError;
 
@@ -75,6 +77,7 @@ fn open_error(service: &str, type_name: &str, e: PublishSubscribeOpenOrCreateErr
     }
 }
 
+#[allow(unsafe_code)] // iceoryx2's ZeroCopySend::type_name is unsafe
 fn header_type_name<T: ZeroCopySend>() -> &'static str {
     // SAFETY: returns the literal given in #[type_name].
     unsafe { <T as ZeroCopySend>::type_name() }

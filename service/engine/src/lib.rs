@@ -6,6 +6,8 @@
 //! correlation lookup, the anytime policy). It knows nothing of iceoryx2, the daemon or the
 //! eval tool: see `ARCHITECTURE.md` for the layering rule.
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub mod engine;
 pub mod fusion;
 pub mod prefill;

@@ -17,7 +17,7 @@ fn engine(guidance: &str, top_k: usize, size: (u32, u32)) -> Engine {
     Engine::new(EngineConfig {
         model_dir: repo("models/golden-fusion"),
         prefill_model: repo("models/golden-prefill"),
-        guidance: guidance.into(),
+        guidance: guidance.parse().unwrap(),
         top_k,
         intra_threads: 1,
         warm_up_size: [size.0, size.1],

@@ -20,7 +20,7 @@ fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
     let config = EngineConfig {
         model_dir: repo("models/golden"),
         prefill_model: repo("models/golden-prefill"),
-        guidance: "neural".into(),
+        guidance: graft_schemas::Guidance::Neural,
         intra_threads: 1,
         warm_up_size: [w, h],
         ..Default::default()
@@ -72,7 +72,7 @@ fn a_missing_neural_prefill_is_a_clear_config_error() {
     let config = EngineConfig {
         model_dir: repo("models/golden"),
         prefill_model: repo("models/no-such-prefill"),
-        guidance: "neural".into(),
+        guidance: graft_schemas::Guidance::Neural,
         warm_up_size: [0, 0],
         ..Default::default()
     };

@@ -97,7 +97,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     let config = EngineConfig {
         model_dir: golden_dir(),
         prefill_model: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden-prefill"),
-        guidance: "neural".into(),
+        guidance: graft_schemas::Guidance::Neural,
         intra_threads: 1,
         warm_up_size: [251, 59],
         policy: StopPolicy { max_iters: 2, ..Default::default() },
@@ -116,7 +116,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     let config = EngineConfig {
         model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden-fusion"),
         prefill_model: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden-prefill"),
-        guidance: "neural".into(),
+        guidance: graft_schemas::Guidance::Neural,
         top_k: 100,
         intra_threads: 1,
         warm_up_size: [251, 59],

@@ -16,6 +16,8 @@
 //! | [`report`] | the records, as Markdown and JSON |
 //! | [`plot`] | anytime curves as PNG |
 
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
 pub mod dataset;
 pub mod metrics;
 pub mod plot;

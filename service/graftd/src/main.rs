@@ -38,7 +38,7 @@ enum Command {
         budget_ms: Option<f64>,
         /// Override `engine.guidance` (none, naive, ipbasic, neural).
         #[arg(long)]
-        guidance: Option<String>,
+        guidance: Option<graft_schemas::Guidance>,
         /// Exit after publishing this many results.
         #[arg(long)]
         max_frames: Option<u64>,
@@ -187,7 +187,7 @@ struct InferArgs {
     iters: Option<u32>,
     /// Guidance: none, naive, ipbasic or neural.
     #[arg(long, default_value = "ipbasic")]
-    guidance: String,
+    guidance: graft_schemas::Guidance,
     #[arg(long)]
     model: Option<PathBuf>,
     /// Neural pre-fill directory, for `--guidance neural` (default: models/prefill).
@@ -234,7 +234,7 @@ fn infer(args: InferArgs) -> Result<()> {
     };
     let mut config = EngineConfig {
         intra_threads: args.threads,
-        guidance: args.guidance.clone(),
+        guidance: args.guidance,
         warm_up_size: [w, h],
         ..Default::default()
     };

@@ -91,12 +91,12 @@ pub struct EngineConfig {
     pub intra_threads: usize,
     /// Initial disparity: `"none"`, `"naive"` (sparse points), `"ipbasic"` (pre-filled) or
     /// `"neural"` (the neural pre-fill in `prefill_model`).
-    pub guidance: String,
+    pub guidance: Guidance,
     /// Directory holding the neural pre-fill (`prefill.json`, `prefill.onnx`); loaded only
     /// for `guidance = "neural"`.
     pub prefill_model: PathBuf,
     /// Pre-fill pipeline: `fast`, `multiscale`, `nearest`, `fast_nearest`, `multiscale_nearest`.
-    pub prefill: String,
+    pub prefill: PrefillMethod,
     /// Where the loop starts from under `ipbasic` guidance.
     pub network_init: NetworkInit,
     /// LiDAR points farther than this are ignored (metres).
@@ -120,9 +120,9 @@ impl Default for EngineConfig {
         Self {
             model_dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/default")),
             intra_threads: 2,
-            guidance: "ipbasic".into(),
+            guidance: Guidance::IpBasic,
             prefill_model: neural::default_dir(),
-            prefill: PrefillMethod::default().name().into(),
+            prefill: PrefillMethod::default(),
             network_init: NetworkInit::default(),
             max_depth_m: ProjectionConfig::default().max_depth_m,
             top_k: 1000,
@@ -136,27 +136,7 @@ impl Default for EngineConfig {
 }
 
 impl EngineConfig {
-    /// The guidance as an enum.
-    pub fn guidance(&self) -> Result<Guidance, String> {
-        match self.guidance.as_str() {
-            "none" => Ok(Guidance::None),
-            "naive" => Ok(Guidance::Naive),
-            "ipbasic" => Ok(Guidance::IpBasic),
-            "neural" => Ok(Guidance::Neural),
-            other => Err(format!("engine.guidance `{other}` is not one of none, naive, ipbasic, neural")),
-        }
-    }
-
-    pub fn prefill_method(&self) -> Result<PrefillMethod, String> {
-        PrefillMethod::ALL.into_iter().find(|m| m.name() == self.prefill).ok_or_else(|| {
-            let names: Vec<&str> = PrefillMethod::ALL.iter().map(|m| m.name()).collect();
-            format!("engine.prefill `{}` is not one of {}", self.prefill, names.join(", "))
-        })
-    }
-
     pub fn check(&self) -> Result<(), String> {
-        self.guidance()?;
-        self.prefill_method()?;
         if self.intra_threads == 0 {
             return Err("engine.intra_threads must be at least 1".into());
         }
@@ -365,7 +345,7 @@ impl Engine {
         let spec = ModelSpec::load(&config.model_dir).map_err(NetworkError::from)?;
         let network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
         let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
-        let guidance = config.guidance().map_err(EngineError::Config)?;
+        let guidance = config.guidance;
         // Neural guidance needs the pre-fill; an early-fusion model uses it for its top-K
         // points when it is there (and the LiDAR points alone when not).
         let neural = match guidance {
@@ -380,10 +360,7 @@ impl Engine {
         Ok(Self {
             guidance,
             neural,
-            prefill_config: PrefillConfig {
-                method: config.prefill_method().map_err(EngineError::Config)?,
-                ..Default::default()
-            },
+            prefill_config: PrefillConfig { method: config.prefill, ..Default::default() },
             encoder_cost: CostEstimate::with_prior(ms(config.encoder_prior_ms)),
             step_cost: CostEstimate::with_prior(ms(config.step_prior_ms)),
             finish_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
@@ -429,11 +406,6 @@ impl Engine {
             budget,
             expected_iterations: if needed <= budget { (1 + more).min(policy.max_iters.max(1)) } else { 0 },
         })
-    }
-
-    /// Running estimates of encoder, step and finishing costs.
-    pub fn costs(&self) -> (CostEstimate, CostEstimate, CostEstimate) {
-        (self.encoder_cost, self.step_cost, self.finish_cost)
     }
 
     /// Loads one frame: images into the network inputs, scan projected and pre-filled into the
@@ -874,11 +846,6 @@ impl Engine {
     pub fn prefill_disparity(&mut self) -> Result<&[f32], EngineError> {
         self.settle_prefill()?;
         Ok(self.frame.as_ref().map(|f| f.prefill_disparity.as_slice()).unwrap_or(&[]))
-    }
-
-    /// The projected sparse scan of the loaded frame.
-    pub fn sparse_scan(&self) -> Option<&SparseScan> {
-        self.frame.as_ref().map(|f| &f.scan)
     }
 
     /// Direct access to the network (tests, benches).

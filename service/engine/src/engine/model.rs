@@ -2,7 +2,6 @@
 //! so the engine drives any member of the family without hard-coded tensor names or shapes.
 
 use serde::Deserialize;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// The format this engine reads.
@@ -209,13 +208,4 @@ impl ModelSpec {
         }
         Ok(())
     }
-}
-
-/// Tensor names by role, in graph order, for quick lookups.
-pub fn names_by_role(tensors: &[TensorSpec]) -> BTreeMap<&str, Vec<&str>> {
-    let mut map: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
-    for t in tensors {
-        map.entry(t.role.as_str()).or_default().push(t.name.as_str());
-    }
-    map
 }

@@ -89,6 +89,7 @@ struct MaskBuffers {
 }
 
 /// Runs a bound graph without ort's output bookkeeping, which allocates on every run.
+#[allow(unsafe_code)] // ort's raw RunWithBinding: run with the I/O binding, no allocation
 pub(crate) fn run_bound(
     session: &mut Session,
     binding: &IoBinding,

@@ -196,7 +196,8 @@ impl Padded {
                 .zip(&mut self.nonzero_hi[summaries])
                 .enumerate()
             {
-                let seg: &[f32; LANES + 4] = p[g * LANES..g * LANES + LANES + 4].try_into().unwrap();
+                let seg: &[f32; LANES + 4] =
+                    p[g * LANES..g * LANES + LANES + 4].try_into().expect("a window of LANES + 4");
                 if seg.iter().fold(0, |bits, v| bits | v.to_bits()) == 0 {
                     // All +0.0, the common case: empty space.
                     (*f, *lo, *hi) = (0.0, f32::INFINITY, f32::NEG_INFINITY);
@@ -327,8 +328,9 @@ fn column_zeros(rows: &[&[f32]; 5], zeros: &mut [f32]) {
 /// The 5 x 5 medians of the [`LANES`] pixels from padded column `x` on.
 #[inline(always)]
 fn median_of_group(rows: &[&[f32]; 5], x: usize) -> Wire {
-    let mut w: [Wire; 25] =
-        std::array::from_fn(|k| rows[k / 5][x + k % 5..x + k % 5 + LANES].try_into().unwrap());
+    let mut w: [Wire; 25] = std::array::from_fn(|k| {
+        rows[k / 5][x + k % 5..x + k % 5 + LANES].try_into().expect("a window of LANES")
+    });
     // A value that fills 13 of the 25 places is the median whatever the others are.
     // IP-Basic's windows mostly hold a plateau and empty space, so try the centre's value
     // and 0 before sorting.
@@ -491,7 +493,12 @@ impl Bilateral {
             }
             for g in (0..groups).filter(|&g| !need[g]) {
                 let x = g * LANES;
-                store(out, x, LANES.min(width - x), centre_row[x..x + LANES].try_into().unwrap());
+                store(
+                    out,
+                    x,
+                    LANES.min(width - x),
+                    centre_row[x..x + LANES].try_into().expect("a window of LANES"),
+                );
             }
             // Runs of groups that need the filter, vectorised along the row; each pixel
             // accumulates its taps in OpenCV's order.

@@ -20,7 +20,7 @@ use super::VALID_DEPTH;
 /// (t = 8 Bad1 59.0 vs 58.2 %); 2 px matches the full-resolution start there and beats it on
 /// the held-out sim set (`graftd eval --network-init`, model card).
 fn cell_for(block: usize) -> usize {
-    [2, 1].into_iter().find(|c| block % c == 0).unwrap_or(1)
+    [2, 1].into_iter().find(|&c| block.is_multiple_of(c)).unwrap_or(1)
 }
 
 /// What one grid pre-fill did.
@@ -55,7 +55,7 @@ impl GridPrefill {
     /// For a `padded_width x padded_height` frame (multiples of `block`) and feature blocks
     /// of `block x block` pixels.
     pub fn new(padded_width: usize, padded_height: usize, block: usize) -> Self {
-        assert!(block > 0 && padded_width % block == 0 && padded_height % block == 0);
+        assert!(block > 0 && padded_width.is_multiple_of(block) && padded_height.is_multiple_of(block));
         let cell = cell_for(block);
         let (cells_x, cells_y) = (padded_width / cell, padded_height / cell);
         let mut grid = Self {
@@ -93,7 +93,7 @@ impl GridPrefill {
     /// outside the padded frame are ignored.
     #[inline]
     pub fn add(&mut self, x: usize, y: usize, depth: f32) {
-        if !(depth > VALID_DEPTH) || x >= self.padded_width || y >= self.padded_height {
+        if depth.is_nan() || depth <= VALID_DEPTH || x >= self.padded_width || y >= self.padded_height {
             return;
         }
         let cell = &mut self.depth[(y / self.cell) * self.cells_x + x / self.cell];
@@ -108,7 +108,7 @@ impl GridPrefill {
     pub fn add_map(&mut self, sparse: &[f32], width: usize, left: usize, top: usize) {
         for (y, row) in sparse.chunks_exact(width).enumerate() {
             // Most rows of a LiDAR map are empty: test a whole row first.
-            if row.iter().all(|&v| !(v > VALID_DEPTH)) {
+            if row.iter().all(|&v| v.is_nan() || v <= VALID_DEPTH) {
                 continue;
             }
             for (x, &z) in row.iter().enumerate() {

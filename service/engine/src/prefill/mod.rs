@@ -98,8 +98,9 @@ pub const VALID_DEPTH: f32 = 0.1;
 /// nearest-neighbour fill within `i32`).
 pub const MAX_SIDE: usize = 16_384;
 
-/// Which pre-fill to run.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Which pre-fill to run. In config files it is its [`PrefillMethod::name`] (serde, `FromStr`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum PrefillMethod {
     /// `fill_in_fast` alone: most of the frame stays empty with few points.
     Fast,
@@ -138,6 +139,16 @@ impl PrefillMethod {
     /// Whether the result is dense whenever the input holds at least one valid depth.
     pub fn is_dense(self) -> bool {
         !matches!(self, PrefillMethod::Fast | PrefillMethod::Multiscale)
+    }
+}
+
+impl std::str::FromStr for PrefillMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
+            let names: Vec<&str> = Self::ALL.iter().map(|m| m.name()).collect();
+            format!("pre-fill `{s}` is not one of {}", names.join(", "))
+        })
     }
 }
 
@@ -325,14 +336,6 @@ impl Prefiller {
             out[..rows.start * self.width].fill(0.0);
             out[rows.end * self.width..].fill(0.0);
         }
-    }
-
-    /// In place: every pixel without depth takes the depth of the nearest pixel with one
-    /// (exact Euclidean distance; ties to the upper, then the left pixel). Returns how many
-    /// pixels were filled; a map without any depth is left unchanged.
-    pub fn fill_nearest(&mut self, depth: &mut [f32]) -> Result<usize, PrefillError> {
-        self.check("depth", depth.len())?;
-        Ok(self.nearest.fill(depth, self.width).1)
     }
 
     /// Runs `config` on `sparse` depth, writing the completed depth to `out`.

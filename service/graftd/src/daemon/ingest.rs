@@ -235,7 +235,7 @@ impl Ingest {
                     continue;
                 }
             };
-            if self.from_the_future(header.stamp_ns) {
+            if self.is_from_the_future(header.stamp_ns) {
                 tracing::warn!(service = %port.service, frame_id = header.frame_id, stamp_ns = header.stamp_ns, "frame stamped in the future rejected (stamps are CLOCK_MONOTONIC)");
                 counts.future[stream as usize] += 1;
                 continue;
@@ -276,7 +276,7 @@ impl Ingest {
                 counts.malformed[Stream::Lidar as usize] += 1;
                 continue;
             }
-            if self.from_the_future(header.stamp_ns) {
+            if self.is_from_the_future(header.stamp_ns) {
                 tracing::warn!(service = %port.service, frame_id = header.frame_id, stamp_ns = header.stamp_ns, "scan stamped in the future rejected (stamps are CLOCK_MONOTONIC)");
                 counts.future[Stream::Lidar as usize] += 1;
                 continue;
@@ -294,7 +294,7 @@ impl Ingest {
     }
 
     /// Whether a capture stamp lies beyond now + the tolerance.
-    fn from_the_future(&self, stamp_ns: u64) -> bool {
+    fn is_from_the_future(&self, stamp_ns: u64) -> bool {
         stamp_ns > monotonic_ns().saturating_add(self.future_tolerance_ns)
     }
 

@@ -92,6 +92,7 @@ pub fn check(
 }
 
 /// Free bytes on the file system holding `path` (None if it cannot be inspected).
+#[allow(unsafe_code)] // libc::statvfs
 pub fn free_bytes(path: &Path) -> Option<u64> {
     use std::os::unix::ffi::OsStrExt;
     let c_path = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
@@ -104,7 +105,7 @@ pub fn free_bytes(path: &Path) -> Option<u64> {
         }
         stats.assume_init()
     };
-    Some(u64::from(stats.f_bavail) * u64::from(stats.f_frsize))
+    Some(stats.f_bavail.saturating_mul(stats.f_frsize))
 }
 
 #[cfg(test)]
