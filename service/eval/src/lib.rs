@@ -96,6 +96,10 @@ pub struct EvalConfig {
     pub progress: bool,
     /// Where the loop starts from under `ipbasic` guidance.
     pub network_init: NetworkInit,
+    /// Reference methods (no network): `(name, folder)`, the folder holding one KITTI 16-bit
+    /// disparity PNG per frame (`<frame name>.png`), e.g. `models/tools/sgbm_reference.py`'s.
+    /// Each is scored against the held-out truth of every guided run.
+    pub references: Vec<(String, PathBuf)>,
 }
 
 impl Default for EvalConfig {
@@ -117,6 +121,7 @@ impl Default for EvalConfig {
             threads: 2,
             progress: false,
             network_init: NetworkInit::default(),
+            references: Vec::new(),
         }
     }
 }
@@ -134,6 +139,8 @@ pub enum EvalError {
     Dataset(#[from] DatasetError),
     #[error("engine: {0}")]
     Engine(#[from] EngineError),
+    #[error("reference: {0}")]
+    Reference(String),
 }
 
 /// One (guidance, sparsity) run of the sweep.
@@ -231,6 +238,8 @@ struct Cell {
     run: Run,
     iters: Option<u32>,
     budget_ms: Option<f64>,
+    /// A reference method's name: its maps scored against this run's truth.
+    reference: Option<String>,
     scores: MeanScores,
     iterations: u64,
 }
@@ -269,6 +278,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                     run,
                     iters: Some(t),
                     budget_ms: None,
+                    reference: None,
                     scores: Default::default(),
                     iterations: 0,
                 });
@@ -279,9 +289,22 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                 run,
                 iters: None,
                 budget_ms: Some(b),
+                reference: None,
                 scores: Default::default(),
                 iterations: 0,
             });
+        }
+        if run.sparsity.is_some() {
+            for (name, _) in &config.references {
+                cells.push(Cell {
+                    run,
+                    iters: None,
+                    budget_ms: None,
+                    reference: Some(name.clone()),
+                    scores: Default::default(),
+                    iterations: 0,
+                });
+            }
         }
     }
 
@@ -296,6 +319,26 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
     let mut output = Vec::new(); // the answer buffer refine writes into, sized per frame
     for index in 0..frames {
         let frame = dataset.load(index)?;
+        let references = config
+            .references
+            .iter()
+            .map(|(name, dir)| {
+                let path = dir.join(format!("{}.png", frame.name));
+                let map =
+                    graft_dataset::read_png16(&path).map_err(|e| EvalError::Reference(e.to_string()))?;
+                if (map.width(), map.height()) != (frame.width(), frame.height()) {
+                    return Err(EvalError::Reference(format!(
+                        "{} is {}x{}, the frame is {}x{}",
+                        path.display(),
+                        map.width(),
+                        map.height(),
+                        frame.width(),
+                        frame.height()
+                    )));
+                }
+                Ok((name.as_str(), map))
+            })
+            .collect::<Result<Vec<_>, EvalError>>()?;
         let (w, h) = (frame.width(), frame.height());
         let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
         let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
@@ -326,6 +369,12 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                     }
                 })?;
             }
+            for (name, map) in &references {
+                let scores = metrics::score(map.as_slice(), &sample.truth, fb);
+                if let Some(c) = cells.iter_mut().find(|c| mine(c) && c.reference.as_deref() == Some(name)) {
+                    c.scores.add(&scores);
+                }
+            }
             for cell in cells.iter_mut().filter(|c| mine(c) && c.budget_ms.is_some()) {
                 let budget = Duration::from_secs_f64(cell.budget_ms.unwrap_or(0.0).max(0.0) / 1e3);
                 engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref())?;
@@ -350,6 +399,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                 sparsity: c.run.sparsity.map(|s| s.to_string()),
                 iters: c.iters,
                 budget_ms: c.budget_ms,
+                reference: c.reference.clone(),
                 mean_iterations: c.iterations as f64 / n,
                 frames: c.scores.frames(),
                 all: s.all,

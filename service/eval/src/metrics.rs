@@ -2,7 +2,8 @@
 //! (its docstring and `metrics()`), so that `graftd eval` reproduces the model card:
 //!
 //! - valid pixels: ground-truth disparity `0 < d < 192` px ([`MAX_DISP`], RAFT-Stereo's);
-//! - Bad1 / Bad2: % of valid pixels with `|error| > 1` / `> 2` px (strictly greater);
+//! - Bad1 / Bad2 / Bad3: % of valid pixels with `|error| > 1` / `> 2` / `> 3` px (strictly
+//!   greater; Bad3 is KITTI 2015's threshold, which `models/evaluate.py` does not report);
 //! - EPE: mean `|error|` over valid pixels, px;
 //! - depth MAE / RMSE in mm of `Z = f·b / d`, over the valid pixels whose true depth is
 //!   `<= 80 m` (KITTI depth completion's cap), predicted disparity clamped to `>= 0.5` px;
@@ -32,6 +33,9 @@ pub struct Metrics {
     pub bad1: f64,
     /// % of pixels with |error| > 2 px.
     pub bad2: f64,
+    /// % of pixels with |error| > 3 px (0 in records written before it existed).
+    #[serde(default)]
+    pub bad3: f64,
     /// Mean |error|, px.
     pub epe: f64,
     /// Depth mean absolute error, mm (`None`: no pixel within the depth limit).
@@ -56,6 +60,7 @@ struct Sums {
     n: u64,
     bad1: u64,
     bad2: u64,
+    bad3: u64,
     err: f64,
     depth_n: u64,
     abs_dz: f64,
@@ -67,6 +72,7 @@ impl Sums {
         self.n += 1;
         self.bad1 += (err > 1.0) as u64;
         self.bad2 += (err > 2.0) as u64;
+        self.bad3 += (err > 3.0) as u64;
         self.err += err as f64;
     }
 
@@ -86,6 +92,7 @@ impl Sums {
         Some(Metrics {
             bad1: self.bad1 as f64 / n * 100.0,
             bad2: self.bad2 as f64 / n * 100.0,
+            bad3: self.bad3 as f64 / n * 100.0,
             epe: self.err / n,
             mae_mm: depth(self.abs_dz / dn),
             rmse_mm: depth((self.sq_dz / dn).sqrt()),
@@ -134,7 +141,7 @@ pub struct MeanScores {
 #[derive(Debug, Clone, Copy, Default)]
 struct Mean {
     n: usize,
-    sum: [f64; 4],
+    sum: [f64; 5],
     depth_n: usize,
     depth_sum: [f64; 2],
 }
@@ -143,7 +150,7 @@ impl Mean {
     fn add(&mut self, m: &Option<Metrics>) {
         let Some(m) = m else { return };
         self.n += 1;
-        for (s, v) in self.sum.iter_mut().zip([m.bad1, m.bad2, m.epe, m.pixels]) {
+        for (s, v) in self.sum.iter_mut().zip([m.bad1, m.bad2, m.epe, m.pixels, m.bad3]) {
             *s += v;
         }
         if let (Some(mae), Some(rmse)) = (m.mae_mm, m.rmse_mm) {
@@ -162,6 +169,7 @@ impl Mean {
         Some(Metrics {
             bad1: self.sum[0] / n,
             bad2: self.sum[1] / n,
+            bad3: self.sum[4] / n,
             epe: self.sum[2] / n,
             mae_mm: depth(0),
             rmse_mm: depth(1),
@@ -196,15 +204,18 @@ mod tests {
 
     #[test]
     fn thresholds_are_strict_and_invalid_pixels_ignored() {
-        // Errors 0, 1 (not bad1), 1.5 (bad1), 2 (bad1, not bad2), 3 (both); then three
-        // invalid pixels: no GT, GT at 192 (not < 192), negative GT.
+        // Errors 0, 1 (not bad1), 1.5 (bad1), 2 (bad1, not bad2), 3 (bad1 and bad2, not
+        // bad3); then three invalid pixels: no GT, GT at 192 (not < 192), negative GT.
         let truth = [10.0, 10.0, 10.0, 10.0, 10.0, 0.0, 192.0, -1.0];
         let pred = [10.0, 11.0, 8.5, 12.0, 7.0, 50.0, 1.0, 3.0];
         let m = score(&pred, &truth, FB).all.unwrap();
         assert_eq!(m.pixels, 5.0);
         assert!((m.bad1 - 60.0).abs() < 1e-9, "{m:?}");
         assert!((m.bad2 - 20.0).abs() < 1e-9, "{m:?}");
+        assert_eq!(m.bad3, 0.0, "{m:?}");
         assert!((m.epe - 7.5 / 5.0).abs() < 1e-6, "{m:?}");
+        let worse = score(&[13.5], &[10.0], FB).all.unwrap();
+        assert_eq!((worse.bad2, worse.bad3), (100.0, 100.0));
     }
 
     #[test]

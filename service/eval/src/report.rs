@@ -19,6 +19,9 @@ pub struct Record {
     pub iters: Option<u32>,
     /// Time budget of a budget sweep, ms.
     pub budget_ms: Option<f64>,
+    /// A reference method (no network, e.g. `sgbm_nearest`) scored against this run's truth.
+    #[serde(default)]
+    pub reference: Option<String>,
     /// Mean iterations run (equal to `iters` in an iteration sweep).
     pub mean_iterations: f64,
     pub frames: usize,
@@ -60,6 +63,11 @@ impl EvalReport {
         self.records.iter().filter(|r| r.iters.is_some())
     }
 
+    /// Records of the reference methods.
+    pub fn reference_records(&self) -> impl Iterator<Item = &Record> {
+        self.records.iter().filter(|r| r.reference.is_some())
+    }
+
     /// Records of the budget sweep.
     pub fn budget_records(&self) -> impl Iterator<Item = &Record> {
         self.records.iter().filter(|r| r.budget_ms.is_some())
@@ -69,7 +77,7 @@ impl EvalReport {
     /// split, then the budget sweep (if any) with the iterations it afforded.
     pub fn markdown(&self) -> String {
         let mut out = format!(
-            "{} frames of {} ({}), model {}; Bad1/Bad2 % of valid pixels (0 < GT < {} px), EPE px, \
+            "{} frames of {} ({}), model {}; Bad1/Bad2/Bad3 % of valid pixels (0 < GT < {} px), EPE px, \
              depth MAE/RMSE mm (true depth <= {} m; split columns: 0-30 m and 30-100 m).\n\n",
             self.frames, self.dataset, self.format, self.model, self.max_disp, self.depth_cap_m
         );
@@ -77,8 +85,8 @@ impl EvalReport {
         let split_rule = "---:|---:|---:|---:|---:|---:|";
         if self.iteration_records().next().is_some() {
             out += &format!(
-                "| guidance | t | Bad1 % | Bad2 % | EPE px | depth MAE mm | depth RMSE mm | {split_head}\n\
-                 |---|---:|---:|---:|---:|---:|---:|{split_rule}\n"
+                "| guidance | t | Bad1 % | Bad2 % | Bad3 % | EPE px | depth MAE mm | depth RMSE mm | {split_head}\n\
+                 |---|---:|---:|---:|---:|---:|---:|---:|{split_rule}\n"
             );
             for r in self.iteration_records() {
                 let t = r.iters.unwrap_or(0);
@@ -86,10 +94,25 @@ impl EvalReport {
                 out += &format!("| {} | {label} | {} | {} |\n", r.label, main_cells(&r.all), split_cells(r));
             }
         }
+        if self.reference_records().next().is_some() {
+            out += &format!(
+                "\n| reference (no network) | truth of | Bad1 % | Bad2 % | Bad3 % | EPE px | depth MAE mm | \
+                 depth RMSE mm | {split_head}\n|---|---|---:|---:|---:|---:|---:|---:|{split_rule}\n"
+            );
+            for r in self.reference_records() {
+                out += &format!(
+                    "| {} | {} | {} | {} |\n",
+                    r.reference.as_deref().unwrap_or("-"),
+                    r.label,
+                    main_cells(&r.all),
+                    split_cells(r)
+                );
+            }
+        }
         if self.budget_records().next().is_some() {
             out += &format!(
-                "\n| guidance | budget ms | iterations | Bad1 % | Bad2 % | EPE px | depth MAE mm | \
-                 depth RMSE mm | {split_head}\n|---|---:|---:|---:|---:|---:|---:|---:|{split_rule}\n"
+                "\n| guidance | budget ms | iterations | Bad1 % | Bad2 % | Bad3 % | EPE px | depth MAE mm | \
+                 depth RMSE mm | {split_head}\n|---|---:|---:|---:|---:|---:|---:|---:|---:|{split_rule}\n"
             );
             for r in self.budget_records() {
                 out += &format!(
@@ -113,9 +136,17 @@ fn mm(v: Option<f64>) -> String {
 fn main_cells(m: &Option<Metrics>) -> String {
     match m {
         Some(m) => {
-            format!("{:.2} | {:.2} | {:.3} | {} | {}", m.bad1, m.bad2, m.epe, mm(m.mae_mm), mm(m.rmse_mm))
+            format!(
+                "{:.2} | {:.2} | {:.2} | {:.3} | {} | {}",
+                m.bad1,
+                m.bad2,
+                m.bad3,
+                m.epe,
+                mm(m.mae_mm),
+                mm(m.rmse_mm)
+            )
         }
-        None => "- | - | - | - | -".into(),
+        None => "- | - | - | - | - | -".into(),
     }
 }
 

@@ -244,3 +244,33 @@ fn kitti_object_sample_is_scored_on_held_out_points() {
     assert!(pixels("ipbasic_300") < all_valid && pixels("ipbasic_300") >= all_valid - 300.0);
     assert!(pixels("ipbasic_beams8") < all_valid * 0.9, "8 of ~45 rings guide, the rest score");
 }
+
+/// A reference method's maps are scored against each guided run's truth: the sim set's own
+/// ground truth as the "reference" scores perfectly (up to the PNG's 1/256 px), only for
+/// guided runs, and a missing map is an error naming it.
+#[test]
+fn reference_maps_are_scored_against_the_same_truth() {
+    let dir = temp_dir("reference");
+    write_sim(&dir);
+    let mut c = config(&dir, &["none", "ipbasic_300"]);
+    c.iters = vec![1];
+    c.references = vec![("truth_itself".into(), dir.join("disp_occ_0"))];
+    let report = eval::run(&c).unwrap();
+    let refs: Vec<_> = report.reference_records().collect();
+    assert_eq!(refs.len(), 1, "guided runs only: {refs:?}");
+    assert_eq!((refs[0].reference.as_deref(), refs[0].label.as_str()), (Some("truth_itself"), "ipbasic_300"));
+    let m = refs[0].all.unwrap();
+    assert_eq!((m.bad1, m.bad2, m.bad3), (0.0, 0.0, 0.0), "{m:?}");
+    assert!(m.epe < 1.0 / 256.0, "{m:?}");
+    assert!(
+        report.markdown().contains("| truth_itself | ipbasic_300 | 0.00 | 0.00 | 0.00 |"),
+        "{}",
+        report.markdown()
+    );
+    assert_json_round_trip(&report, &serde_json::from_str(&report.to_json()).unwrap());
+
+    c.references = vec![("missing".into(), dir.join("no-such-folder"))];
+    let err = eval::run(&c).unwrap_err();
+    assert!(matches!(err, EvalError::Reference(_)) && err.to_string().contains("no-such-folder"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

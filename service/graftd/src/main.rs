@@ -403,6 +403,19 @@ struct EvalArgs {
     /// Where the loop starts under ipbasic guidance: feature_grid or frame_prefill.
     #[arg(long, default_value = "feature_grid")]
     network_init: graft_engine::engine::NetworkInit,
+    /// A reference method to score beside graftd: NAME=DIR, DIR holding one KITTI 16-bit
+    /// disparity PNG per frame (e.g. models/tools/sgbm_reference.py's); repeatable.
+    #[arg(long, value_parser = parse_reference)]
+    reference: Vec<(String, PathBuf)>,
+}
+
+fn parse_reference(s: &str) -> Result<(String, PathBuf), String> {
+    match s.split_once('=') {
+        Some((name, dir)) if !name.is_empty() && !dir.is_empty() => {
+            Ok((name.to_string(), PathBuf::from(dir)))
+        }
+        _ => Err(format!("`{s}` is not NAME=DIR")),
+    }
 }
 
 fn eval(args: EvalArgs) -> Result<()> {
@@ -422,6 +435,7 @@ fn eval(args: EvalArgs) -> Result<()> {
         threads: args.threads,
         progress: true,
         network_init: args.network_init,
+        references: args.reference,
         ..Default::default()
     };
     if let Some(model) = args.model {
