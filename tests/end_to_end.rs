@@ -627,3 +627,35 @@ fn sigterm_mid_stream_exits_cleanly() {
     drop((subscriber, node));
     finish(domain);
 }
+
+/// Issue 17, also covered: a producer killed three times, with iceoryx2's own dead-node
+/// cleanup turned off in every producer, so that only graftd can remove what each dead one
+/// left (its publishers would otherwise use up the input services' publisher slots): every
+/// restarted producer is served, and nothing is left in shared memory at the end.
+#[test]
+fn a_producer_killed_three_times_is_cleaned_up_by_graftd_itself() {
+    let domain = ShmDomain::new("e2e_kill3");
+    let mut graftd = start_graftd(&domain, "");
+    let node = GraftNode::builder()
+        .shm_prefix(domain.prefix())
+        .dead_node_cleanup(graft_client::DeadNodeCleanup::Off)
+        .create()
+        .unwrap();
+    let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
+    for round in 0..3u64 {
+        let first_id = 1000 * (round + 1);
+        let rig = common::start_rig_with(&domain, 0, 10.0, first_id, &["--dead-node-cleanup", "off"]);
+        let start = Instant::now();
+        let mut served = false;
+        while !served && start.elapsed() < Duration::from_secs(60) {
+            served = collect(&subscriber, 1, Duration::from_secs(1)).iter().any(|h| h.frame_id >= first_id);
+        }
+        assert!(served, "round {round}: the restarted producer is not served:\n{}", graftd.log());
+        rig.kill();
+        graftd.wait_for(&format!("dead_nodes_cleaned={}", round + 1), Duration::from_secs(20));
+    }
+    drop((subscriber, node));
+    let (status, log) = graftd.stop();
+    assert!(status.success(), "{log}");
+    finish(domain);
+}

@@ -36,7 +36,7 @@ pub use disparity::{
 };
 pub use error::{ConnectError, PublishError, ReceiveError, SaveError};
 pub use lidar::{LidarPublisher, LidarPublisherBuilder};
-pub use node::{GraftNode, GraftNodeBuilder};
+pub use node::{DeadNodeCleanup, GraftNode, GraftNodeBuilder};
 
 pub use graft_schemas as schemas;
 pub use graft_transport as transport;

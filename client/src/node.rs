@@ -19,6 +19,18 @@ pub struct GraftNodeBuilder {
     prefix: String,
     shm_prefix: Option<String>,
     limits: Limits,
+    dead_node_cleanup: DeadNodeCleanup,
+}
+
+/// Whether this process cleans up the resources of dead iceoryx2 nodes (crashed peers) when
+/// its node is created and dropped, as iceoryx2 does by default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum DeadNodeCleanup {
+    /// iceoryx2's default: on creation and on destruction of this node.
+    #[default]
+    OnCreationAndDrop,
+    /// Never by this process (tests use it to check that graftd cleans up by itself).
+    Off,
 }
 
 impl GraftNode {
@@ -27,6 +39,7 @@ impl GraftNode {
             name: None,
             prefix: ServiceNames::DEFAULT_PREFIX.to_string(),
             shm_prefix: None,
+            dead_node_cleanup: DeadNodeCleanup::default(),
             limits: Limits::DEFAULT,
         }
     }
@@ -73,6 +86,12 @@ impl GraftNodeBuilder {
         self
     }
 
+    /// Whether this process cleans up after dead peers (default: iceoryx2's, yes).
+    pub fn dead_node_cleanup(mut self, cleanup: DeadNodeCleanup) -> Self {
+        self.dead_node_cleanup = cleanup;
+        self
+    }
+
     /// Size limits to validate against (default [`Limits::DEFAULT`]).
     pub fn limits(mut self, limits: Limits) -> Self {
         self.limits = limits;
@@ -80,7 +99,10 @@ impl GraftNodeBuilder {
     }
 
     pub fn create(self) -> Result<GraftNode, ConnectError> {
-        let config = iceoryx2_config(self.shm_prefix.as_deref())?;
+        let mut config = iceoryx2_config(self.shm_prefix.as_deref())?;
+        let cleanup = self.dead_node_cleanup == DeadNodeCleanup::OnCreationAndDrop;
+        config.global.node.cleanup_dead_nodes_on_creation = cleanup;
+        config.global.node.cleanup_dead_nodes_on_destruction = cleanup;
         let mut builder = NodeBuilder::new().config(&config);
         if let Some(name) = &self.name {
             let node_name = NodeName::new(name)

@@ -9,6 +9,12 @@ use graft_client::GraftNode;
 use graft_sim::SceneConfig;
 use std::time::{Duration, Instant};
 
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum Cleanup {
+    On,
+    Off,
+}
+
 #[derive(Parser)]
 #[command(about = "Publish simulated stereo + LiDAR frames to graftd")]
 struct Args {
@@ -44,13 +50,21 @@ struct Args {
     /// Do not publish the calibration (graftd must have it from its config).
     #[arg(long)]
     no_calibration: bool,
+    /// Whether this process cleans up after dead iceoryx2 peers (`off`: leave it to graftd,
+    /// as the crash tests check).
+    #[arg(long, value_enum, default_value = "on")]
+    dead_node_cleanup: Cleanup,
 }
 
 fn main() -> Result<()> {
     let args = Args::parse();
     let config = SceneConfig::default().with_size(args.width, args.height).with_seed(args.seed);
     let frames = render_frames(&config, args.scenes.max(1), args.points)?;
-    let mut builder = GraftNode::builder().prefix(&args.prefix).name("graft-rig");
+    let cleanup = match args.dead_node_cleanup {
+        Cleanup::On => graft_client::DeadNodeCleanup::OnCreationAndDrop,
+        Cleanup::Off => graft_client::DeadNodeCleanup::Off,
+    };
+    let mut builder = GraftNode::builder().prefix(&args.prefix).name("graft-rig").dead_node_cleanup(cleanup);
     if let Some(shm) = &args.shm_prefix {
         builder = builder.shm_prefix(shm);
     }

@@ -169,6 +169,11 @@ pub fn spawn_graftd(domain: &ShmDomain, extra_toml: &str) -> Proc {
 
 /// Starts a simulated rig publishing `frames` frames (0 = until stopped) at `rate_hz`.
 pub fn start_rig(domain: &ShmDomain, frames: u64, rate_hz: f64, start_id: u64) -> Proc {
+    start_rig_with(domain, frames, rate_hz, start_id, &[])
+}
+
+/// [`start_rig`] with more `graft-rig` arguments.
+pub fn start_rig_with(domain: &ShmDomain, frames: u64, rate_hz: f64, start_id: u64, extra: &[&str]) -> Proc {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_graft-rig"));
     cmd.args([
         "--shm-prefix",
@@ -179,7 +184,8 @@ pub fn start_rig(domain: &ShmDomain, frames: u64, rate_hz: f64, start_id: u64) -
         &HEIGHT.to_string(),
     ])
     .args(["--frames", &frames.to_string(), "--rate-hz", &rate_hz.to_string(), "--scenes", "2"])
-    .args(["--start-id", &start_id.to_string()]);
+    .args(["--start-id", &start_id.to_string()])
+    .args(extra);
     let mut proc = Proc::spawn("graft-rig", cmd);
     proc.wait_for("graft-rig ready", Duration::from_secs(60));
     proc

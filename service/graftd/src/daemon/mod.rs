@@ -197,7 +197,21 @@ impl Core {
         let stats_interval = Duration::from_secs_f64(self.config.stats.interval_s.max(0.0));
         let idle_timeout = Duration::from_millis(250);
         let mut timeout = idle_timeout;
+        // A crashed producer's resources are cleaned when iceoryx2 reports its notifier dead,
+        // which needs some process to notice first; graftd also looks itself, once a second.
+        let mut next_dead_node_sweep = Instant::now() + DEAD_NODE_SWEEP;
         loop {
+            if Instant::now() >= next_dead_node_sweep {
+                next_dead_node_sweep = Instant::now() + DEAD_NODE_SWEEP;
+                let cleaned = self.node.try_cleanup_dead_nodes();
+                if cleaned.cleanups > 0 {
+                    self.stats.dead_nodes_cleaned += cleaned.cleanups;
+                    tracing::warn!(
+                        cleaned = cleaned.cleanups,
+                        "dead peers found; cleaned up their resources"
+                    );
+                }
+            }
             let result = waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
                 .map_err(|e| DaemonError::WaitSet(format!("{e:?}")))?;
@@ -242,6 +256,7 @@ impl Core {
         let drained = ingest.drain(&mut self.sync, &mut self.stats);
         if drained.producer_died {
             let cleaned = self.node.try_cleanup_dead_nodes();
+            self.stats.dead_nodes_cleaned += cleaned.cleanups;
             tracing::warn!(cleaned = cleaned.cleanups, "a producer died; cleaned up its resources");
         }
         if let Some(received) = drained.calibration {
@@ -324,6 +339,7 @@ impl Core {
             non_finite_outputs = s.non_finite_outputs,
             calibrations_rejected = s.calibrations_rejected,
             calibrations_ignored = s.calibrations_ignored,
+            dead_nodes_cleaned = s.dead_nodes_cleaned,
             network_fits = s.network_fits,
             dropped = s.dropped,
             rejected = s.rejected,
@@ -499,6 +515,9 @@ impl Core {
         }
     }
 }
+
+/// How often graftd looks for dead peers itself.
+const DEAD_NODE_SWEEP: Duration = Duration::from_secs(1);
 
 /// The frame size graftd prepares for: the warm-up size, or KITTI's without one.
 fn warm_up_or_kitti(size: [u32; 2]) -> [u32; 2] {

@@ -49,6 +49,8 @@ pub struct Stats {
     /// Calibration samples ignored: pinned by the config, or sent by another publisher while
     /// the one that set it is connected.
     pub calibrations_ignored: u64,
+    /// Dead peers' iceoryx2 resources graftd removed.
+    pub dead_nodes_cleaned: u64,
     /// Whether the network fits the budget on this machine, as measured at start (false:
     /// results are the pre-fill alone, see `Engine::network_fit`).
     pub network_fits: bool,
@@ -80,6 +82,7 @@ impl Default for Stats {
             non_finite_outputs: 0,
             calibrations_rejected: 0,
             calibrations_ignored: 0,
+            dead_nodes_cleaned: 0,
             drops: Default::default(),
             rejected: Default::default(),
             gaps: Default::default(),
@@ -107,6 +110,7 @@ pub struct Summary {
     pub non_finite_outputs: u64,
     pub calibrations_rejected: u64,
     pub calibrations_ignored: u64,
+    pub dead_nodes_cleaned: u64,
     pub dropped: u64,
     pub rejected: u64,
     /// Frame ids skipped, all streams.
@@ -198,6 +202,7 @@ impl Stats {
             non_finite_outputs: self.non_finite_outputs,
             calibrations_rejected: self.calibrations_rejected,
             calibrations_ignored: self.calibrations_ignored,
+            dead_nodes_cleaned: self.dead_nodes_cleaned,
             dropped: self.drops.iter().flatten().sum(),
             rejected: self.rejected.iter().flatten().sum(),
             gaps: self.gaps.iter().sum(),
