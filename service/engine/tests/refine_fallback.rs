@@ -1,0 +1,48 @@
+//! Issue 17 item 2: whatever `Engine::refine` ends in, the caller's buffer holds *this*
+//! frame's answer. When no step fits, it is this frame's pre-fill (deferred, computed then),
+//! never the previous frame's refined disparity left in a buffer. Real ONNX Runtime sessions
+//! on the golden model, two different graft-sim frames.
+
+use graft_engine::engine::{Engine, EngineConfig};
+use graft_engine::projection::sample_visible_points;
+use graft_schemas::{CameraId, FrameLayout, PixelEncoding};
+use graft_sim::{SceneConfig, Simulator};
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+#[test]
+fn a_frame_without_steps_publishes_its_own_prefill_not_the_previous_answer() {
+    let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(3)).unwrap();
+    let (a, b) = (sim.render(0), sim.render(5));
+    let (w, h) = (a.width(), a.height());
+    let mut engine = Engine::new(EngineConfig {
+        model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
+        intra_threads: 1,
+        warm_up_size: [w, h],
+        ..Default::default()
+    })
+    .unwrap();
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+    let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+    let load = |engine: &mut Engine, f: &graft_sim::Frame| {
+        let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
+        engine
+            .load_frame((&ll, f.left.as_raw()), (&rl, f.right.as_raw()), Some(&points), Some(&f.calib))
+            .unwrap();
+    };
+    let mut out = vec![0.0; (w * h) as usize];
+
+    load(&mut engine, &a);
+    let refined = engine.refine(Instant::now() + Duration::from_secs(30), &mut out).unwrap();
+    assert!(refined.iterations > 0, "{refined:?}");
+    let answer_a = out.clone();
+
+    load(&mut engine, &b);
+    let skipped = engine.refine(Instant::now(), &mut out).unwrap();
+    assert_eq!((skipped.iterations, skipped.stop), (0, None), "{skipped:?}");
+    assert!(skipped.deferred_prefill > Duration::ZERO, "{skipped:?}");
+    let prefill_b = engine.prefill_disparity().unwrap().to_vec();
+    assert_eq!(out, prefill_b, "the answer is frame B's own pre-fill");
+    assert_ne!(out, answer_a, "not frame A's answer");
+    assert!(out.iter().all(|d| d.is_finite() && *d > 0.0), "dense and finite");
+}
