@@ -10,6 +10,7 @@
 
 pub mod engine;
 pub mod fusion;
+pub mod models;
 pub mod prefill;
 pub mod projection;
 pub mod runtime;

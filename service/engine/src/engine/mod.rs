@@ -85,7 +85,8 @@ impl std::str::FromStr for NetworkInit {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EngineConfig {
-    /// Directory holding `model.json` and the three graphs.
+    /// Directory holding `model.json` and the graphs (default: `models/default`, found as
+    /// [`crate::models`] says: `$GRAFT_MODEL_DIR`, next to the binary, the repository).
     pub model_dir: PathBuf,
     /// ONNX Runtime intra-op threads per graph (inter-op is always 1).
     pub intra_threads: usize,
@@ -118,7 +119,7 @@ pub struct EngineConfig {
 impl Default for EngineConfig {
     fn default() -> Self {
         Self {
-            model_dir: PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/default")),
+            model_dir: crate::models::find("default"),
             intra_threads: 2,
             guidance: Guidance::IpBasic,
             prefill_model: neural::default_dir(),

@@ -126,7 +126,7 @@ impl NeuralPrefill {
     }
 }
 
-/// `<repo>/models/prefill`, where the trained neural pre-fill is committed.
+/// `models/prefill`, the trained neural pre-fill, found as [`crate::models`] says.
 pub fn default_dir() -> PathBuf {
-    PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/prefill"))
+    crate::models::find("prefill")
 }
