@@ -19,11 +19,15 @@ impl CalibrationPublisher {
         let service = node.names.calibration();
         let pubsub = transport::open_calibration(&node.node, &service)?;
         let events = transport::open_event(&node.node, &service)?;
-        let port_error = |port, e: String| ConnectError::Port { service: service.clone(), port, reason: e };
-        let publisher =
-            pubsub.publisher_builder().create().map_err(|e| port_error("publisher", format!("{e:?}")))?;
-        let notifier =
-            events.notifier_builder().create().map_err(|e| port_error("notifier", format!("{e:?}")))?;
+        let port_error = |port, source| ConnectError::Port { service: service.clone(), port, source };
+        let publisher = pubsub
+            .publisher_builder()
+            .create()
+            .map_err(|e| port_error("publisher", graft_transport::cause(e)))?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_error("notifier", graft_transport::cause(e)))?;
         Ok(Self { service, publisher, notifier })
     }
 
@@ -32,9 +36,10 @@ impl CalibrationPublisher {
         calibration.check().map_err(|e| PublishError::InvalidCalibration(e.to_string()))?;
         let mut wire = calibration.to_wire();
         wire.stamp_ns = monotonic_ns();
-        self.publisher
-            .send_copy(wire)
-            .map_err(|e| PublishError::Send { service: self.service.clone(), reason: format!("{e:?}") })?;
+        self.publisher.send_copy(wire).map_err(|e| PublishError::Send {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })?;
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
         Ok(())
     }

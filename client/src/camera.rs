@@ -60,10 +60,10 @@ impl CameraPublisher {
                 max_height: self.max_height,
             });
         }
-        let mut sample = self
-            .publisher
-            .loan_slice(layout.payload_len())
-            .map_err(|e| PublishError::Loan { service: self.service.clone(), reason: format!("{e:?}") })?;
+        let mut sample = self.publisher.loan_slice(layout.payload_len()).map_err(|e| PublishError::Loan {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })?;
         *sample.user_header_mut() = header;
         Ok(CameraFrameLoan { sample, publisher: self })
     }
@@ -76,10 +76,10 @@ impl CameraPublisher {
         if layout.camera != self.camera {
             return Err(PublishError::InvalidFrame(graft_schemas::FrameError::UnknownCamera(header.camera)));
         }
-        let mut sample = self
-            .publisher
-            .loan_slice_uninit(pixels.len())
-            .map_err(|e| PublishError::Loan { service: self.service.clone(), reason: format!("{e:?}") })?;
+        let mut sample = self.publisher.loan_slice_uninit(pixels.len()).map_err(|e| PublishError::Loan {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })?;
         *sample.user_header_mut() = header;
         let sample = sample.write_from_slice(pixels);
         self.send_sample(sample)
@@ -89,9 +89,10 @@ impl CameraPublisher {
         &self,
         sample: SampleMut<ipc::Service, [u8], CameraFrameHeader>,
     ) -> Result<(), PublishError> {
-        sample
-            .send()
-            .map_err(|e| PublishError::Send { service: self.service.clone(), reason: format!("{e:?}") })?;
+        sample.send().map_err(|e| PublishError::Send {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })?;
         // A lost wake-up only delays graftd to its next timeout; the frame itself is sent.
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
         Ok(())
@@ -111,15 +112,17 @@ impl CameraPublisherBuilder {
         let pubsub = transport::open_camera(&node.node, &service)?;
         let events = transport::open_event(&node.node, &service)?;
         let max_bytes = self.max_width as usize * self.max_height as usize * 3;
-        let port_error = |port, e: String| ConnectError::Port { service: service.clone(), port, reason: e };
+        let port_error = |port, source| ConnectError::Port { service: service.clone(), port, source };
         let publisher = pubsub
             .publisher_builder()
             .initial_max_slice_len(max_bytes)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| port_error("publisher", format!("{e:?}")))?;
-        let notifier =
-            events.notifier_builder().create().map_err(|e| port_error("notifier", format!("{e:?}")))?;
+            .map_err(|e| port_error("publisher", graft_transport::cause(e)))?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_error("notifier", graft_transport::cause(e)))?;
         Ok(CameraPublisher {
             camera: self.camera,
             service,

@@ -36,10 +36,10 @@ impl DisparitySubscriber {
 
     /// The next result if one is waiting, without blocking.
     pub fn try_receive(&self) -> Result<Option<DisparityResult>, ReceiveError> {
-        let sample = self
-            .subscriber
-            .receive()
-            .map_err(|e| ReceiveError::Receive { service: self.service.clone(), reason: format!("{e:?}") })?;
+        let sample = self.subscriber.receive().map_err(|e| ReceiveError::Receive {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })?;
         match sample {
             None => Ok(None),
             Some(sample) => {
@@ -64,7 +64,7 @@ impl DisparitySubscriber {
             // Drain every pending notification; the samples themselves are read above.
             self.listener.timed_wait(|_| {}, left).map_err(|e| ReceiveError::Wait {
                 service: self.service.clone(),
-                reason: format!("{e:?}"),
+                source: graft_transport::cause(e),
             })?;
         }
     }
@@ -90,9 +90,10 @@ impl DisparitySubscriber {
 
     /// Whether results are queued for this subscriber.
     fn has_queued(&self) -> Result<bool, ReceiveError> {
-        self.subscriber
-            .has_samples()
-            .map_err(|e| ReceiveError::Receive { service: self.service.clone(), reason: format!("{e:?}") })
+        self.subscriber.has_samples().map_err(|e| ReceiveError::Receive {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })
     }
 }
 
@@ -101,11 +102,15 @@ impl DisparitySubscriberBuilder {
         let service = node.names.disparity();
         let pubsub = transport::open_disparity(&node.node, &service)?;
         let events = transport::open_event(&node.node, &service)?;
-        let port_error = |port, e: String| ConnectError::Port { service: service.clone(), port, reason: e };
-        let subscriber =
-            pubsub.subscriber_builder().create().map_err(|e| port_error("subscriber", format!("{e:?}")))?;
-        let listener =
-            events.listener_builder().create().map_err(|e| port_error("listener", format!("{e:?}")))?;
+        let port_error = |port, source| ConnectError::Port { service: service.clone(), port, source };
+        let subscriber = pubsub
+            .subscriber_builder()
+            .create()
+            .map_err(|e| port_error("subscriber", graft_transport::cause(e)))?;
+        let listener = events
+            .listener_builder()
+            .create()
+            .map_err(|e| port_error("listener", graft_transport::cause(e)))?;
         Ok(DisparitySubscriber { service, subscriber, listener })
     }
 }

@@ -3,7 +3,7 @@
 pub use graft_transport::ConnectError;
 
 /// A sample could not be loaned, validated or sent.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum PublishError {
     #[error("invalid frame: {0}")]
     InvalidFrame(#[from] graft_schemas::FrameError),
@@ -15,19 +15,35 @@ pub enum PublishError {
     LargerThanConfigured { width: u32, height: u32, max_width: u32, max_height: u32 },
     #[error("payload of {got} bytes does not match the {expected} bytes the frame needs")]
     PayloadSize { expected: usize, got: usize },
-    #[error("cannot loan a sample on `{service}`: {reason}")]
-    Loan { service: String, reason: String },
-    #[error("cannot send on `{service}`: {reason}")]
-    Send { service: String, reason: String },
+    #[error("cannot loan a sample on `{service}`")]
+    Loan {
+        service: String,
+        #[source]
+        source: graft_transport::Cause,
+    },
+    #[error("cannot send on `{service}`")]
+    Send {
+        service: String,
+        #[source]
+        source: graft_transport::Cause,
+    },
 }
 
 /// A result could not be received.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, thiserror::Error)]
 pub enum ReceiveError {
-    #[error("cannot receive on `{service}`: {reason}")]
-    Receive { service: String, reason: String },
-    #[error("cannot wait for `{service}`: {reason}")]
-    Wait { service: String, reason: String },
+    #[error("cannot receive on `{service}`")]
+    Receive {
+        service: String,
+        #[source]
+        source: graft_transport::Cause,
+    },
+    #[error("cannot wait for `{service}`")]
+    Wait {
+        service: String,
+        #[source]
+        source: graft_transport::Cause,
+    },
     #[error("malformed result: {0}")]
     Malformed(String),
     #[error("interrupted by a signal")]

@@ -51,15 +51,17 @@ impl LidarPublisher {
     }
 
     fn loan_uninit(&self, count: usize) -> Result<UninitScan, PublishError> {
-        self.publisher
-            .loan_slice_uninit(count)
-            .map_err(|e| PublishError::Loan { service: self.service.clone(), reason: format!("{e:?}") })
+        self.publisher.loan_slice_uninit(count).map_err(|e| PublishError::Loan {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })
     }
 
     fn send(&self, sample: Scan) -> Result<(), PublishError> {
-        sample
-            .send()
-            .map_err(|e| PublishError::Send { service: self.service.clone(), reason: format!("{e:?}") })?;
+        sample.send().map_err(|e| PublishError::Send {
+            service: self.service.clone(),
+            source: graft_transport::cause(e),
+        })?;
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
         Ok(())
     }
@@ -83,16 +85,18 @@ impl LidarPublisherBuilder {
         let service = node.names.lidar();
         let pubsub = transport::open_lidar(&node.node, &service)?;
         let events = transport::open_event(&node.node, &service)?;
-        let port_error = |port, e: String| ConnectError::Port { service: service.clone(), port, reason: e };
+        let port_error = |port, source| ConnectError::Port { service: service.clone(), port, source };
         let publisher = pubsub
             .publisher_builder()
             .initial_max_slice_len(self.typical_points)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| port_error("publisher", format!("{e:?}")))?;
-        let notifier =
-            events.notifier_builder().create().map_err(|e| port_error("notifier", format!("{e:?}")))?;
+            .map_err(|e| port_error("publisher", graft_transport::cause(e)))?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_error("notifier", graft_transport::cause(e)))?;
         Ok(LidarPublisher { service, publisher, notifier, limits: node.limits })
     }
 }

@@ -105,11 +105,14 @@ impl GraftNodeBuilder {
         config.global.node.cleanup_dead_nodes_on_destruction = cleanup;
         let mut builder = NodeBuilder::new().config(&config);
         if let Some(name) = &self.name {
-            let node_name = NodeName::new(name)
-                .map_err(|e| ConnectError::InvalidName { name: name.clone(), reason: format!("{e:?}") })?;
+            let node_name = NodeName::new(name).map_err(|e| ConnectError::InvalidName {
+                name: name.clone(),
+                source: graft_transport::cause(e),
+            })?;
             builder = builder.name(&node_name);
         }
-        let node = builder.create::<ipc::Service>().map_err(|e| ConnectError::Node(format!("{e:?}")))?;
+        let node =
+            builder.create::<ipc::Service>().map_err(|e| ConnectError::Node(graft_transport::cause(e)))?;
         Ok(GraftNode { node, names: ServiceNames::new(self.prefix), limits: self.limits })
     }
 }
@@ -118,8 +121,10 @@ impl GraftNodeBuilder {
 pub(crate) fn iceoryx2_config(shm_prefix: Option<&str>) -> Result<Config, ConnectError> {
     let mut config = Config::default();
     if let Some(prefix) = shm_prefix {
-        config.global.prefix = FileName::new(prefix.as_bytes())
-            .map_err(|e| ConnectError::InvalidName { name: prefix.to_string(), reason: format!("{e:?}") })?;
+        config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ConnectError::InvalidName {
+            name: prefix.to_string(),
+            source: graft_transport::cause(e),
+        })?;
     }
     Ok(config)
 }

@@ -165,12 +165,10 @@ fn a_peer_with_another_schema_version_gets_a_clear_error() {
         let node = GraftNode::builder().shm_prefix(&prefix).create().unwrap();
         let err =
             CameraPublisher::builder(CameraId::Left).max_size(8, 8).create(&node).err().expect("refused");
-        assert_eq!(
-            err,
-            ConnectError::SchemaMismatch {
-                service: node.names().left_camera(),
-                type_name: "graft.CameraFrameHeader.v1".into()
-            }
+        assert!(
+            matches!(&err, ConnectError::SchemaMismatch { service, type_name }
+                if *service == node.names().left_camera() && type_name == "graft.CameraFrameHeader.v1"),
+            "{err:?}"
         );
         assert!(err.to_string().contains("another graft schema version"), "{err}");
     }

@@ -27,7 +27,7 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 mod error;
-pub use error::ConnectError;
+pub use error::{cause, Cause, ConnectError, ErrorChain};
 
 use graft_schemas::{CalibrationWire, CameraFrameHeader, DisparityHeader, LidarPoint, LidarScanHeader};
 use iceoryx2::prelude::*;
@@ -64,8 +64,7 @@ pub type DisparityService = publish_subscribe::PortFactory<ipc::Service, [f32], 
 pub type EventService = event::PortFactory<ipc::Service>;
 
 fn service_name(name: &str) -> Result<ServiceName, ConnectError> {
-    ServiceName::new(name)
-        .map_err(|e| ConnectError::InvalidName { name: name.to_string(), reason: format!("{e:?}") })
+    ServiceName::new(name).map_err(|e| ConnectError::InvalidName { name: name.to_string(), source: cause(e) })
 }
 
 fn open_error(service: &str, type_name: &str, e: PublishSubscribeOpenOrCreateError) -> ConnectError {
@@ -73,7 +72,7 @@ fn open_error(service: &str, type_name: &str, e: PublishSubscribeOpenOrCreateErr
         PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
             PublishSubscribeOpenError::IncompatibleTypes,
         ) => ConnectError::SchemaMismatch { service: service.to_string(), type_name: type_name.to_string() },
-        other => ConnectError::Service { service: service.to_string(), reason: format!("{other:?}") },
+        other => ConnectError::Service { service: service.to_string(), source: cause(other) },
     }
 }
 
@@ -150,5 +149,5 @@ pub fn open_event(node: &Node<ipc::Service>, name: &str) -> Result<EventService,
         .max_listeners(RESULT_MAX_SUBSCRIBERS)
         .notifier_dead_event(EVENT_NOTIFIER_DEAD)
         .open_or_create()
-        .map_err(|e| ConnectError::Service { service: name.to_string(), reason: format!("{e:?}") })
+        .map_err(|e| ConnectError::Service { service: name.to_string(), source: cause(e) })
 }

@@ -119,8 +119,12 @@ pub struct Ingest {
     last_ids: [Cell<Option<u64>>; 3],
 }
 
-fn port_error(service: &str, port: &'static str, e: impl core::fmt::Debug) -> ConnectError {
-    ConnectError::Port { service: service.to_string(), port, reason: format!("{e:?}") }
+fn port_error(
+    service: &str,
+    port: &'static str,
+    e: impl std::error::Error + Send + Sync + 'static,
+) -> ConnectError {
+    ConnectError::Port { service: service.to_string(), port, source: graft_transport::cause(e) }
 }
 
 macro_rules! open_port {

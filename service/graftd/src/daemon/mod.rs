@@ -20,6 +20,7 @@ use graft_schemas::{
     DisparityHeader, Guidance, ResultStatus, ServiceNames, StageTimings, StereoCalibration, ValidWindow,
 };
 use graft_transport::ConnectError;
+use graft_transport::ErrorChain;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use ingest::{Ingest, Input, ReceivedCalibration};
@@ -39,8 +40,8 @@ pub enum DaemonError {
     Config(#[from] config::ConfigError),
     #[error("shared memory: {0}")]
     SharedMemory(#[from] shm::ShmTooSmall),
-    #[error("wait set: {0}")]
-    WaitSet(String),
+    #[error("wait set")]
+    WaitSet(#[source] graft_transport::Cause),
 }
 
 /// How the daemon ended.
@@ -107,19 +108,21 @@ impl Daemon {
         check_shared_memory(&config)?;
         let mut ice = iceoryx2::config::Config::default();
         if let Some(prefix) = &config.service.shm_prefix {
-            ice.global.prefix = FileName::new(prefix.as_bytes())
-                .map_err(|e| ConnectError::InvalidName { name: prefix.clone(), reason: format!("{e:?}") })?;
+            ice.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ConnectError::InvalidName {
+                name: prefix.clone(),
+                source: graft_transport::cause(e),
+            })?;
         }
         let node_name = NodeName::new(&config.service.node_name).map_err(|e| ConnectError::InvalidName {
             name: config.service.node_name.clone(),
-            reason: format!("{e:?}"),
+            source: graft_transport::cause(e),
         })?;
         let node = NodeBuilder::new()
             .config(&ice)
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
-            .map_err(|e| ConnectError::Node(format!("{e:?}")))?;
+            .map_err(|e| ConnectError::Node(graft_transport::cause(e)))?;
         // A crashed graftd's ports would otherwise count against the one result publisher.
         let cleaned = node.try_cleanup_dead_nodes();
         if cleaned.cleanups > 0 {
@@ -186,12 +189,14 @@ impl Core {
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
-            .map_err(|e| DaemonError::WaitSet(format!("{e:?}")))?;
+            .map_err(|e| DaemonError::WaitSet(graft_transport::cause(e)))?;
         let listeners = ingest.listeners();
         let mut guards = Vec::new();
         for listener in listeners {
             guards.push(
-                waitset.attach_notification(listener).map_err(|e| DaemonError::WaitSet(format!("{e:?}")))?,
+                waitset
+                    .attach_notification(listener)
+                    .map_err(|e| DaemonError::WaitSet(graft_transport::cause(e)))?,
             );
         }
         let stats_interval = Duration::from_secs_f64(self.config.stats.interval_s.max(0.0));
@@ -214,7 +219,7 @@ impl Core {
             }
             let result = waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
-                .map_err(|e| DaemonError::WaitSet(format!("{e:?}")))?;
+                .map_err(|e| DaemonError::WaitSet(graft_transport::cause(e)))?;
             match result {
                 WaitSetRunResult::Interrupt => return Ok(self.shutdown(Exit::Interrupted)),
                 WaitSetRunResult::TerminationRequest => return Ok(self.shutdown(Exit::Terminated)),
@@ -414,7 +419,7 @@ impl Core {
         let load = match load {
             Ok(load) => load,
             Err(e) => {
-                tracing::warn!(error = %e, "frame rejected by the engine");
+                tracing::warn!(error = %ErrorChain(&e), "frame rejected by the engine");
                 self.stats.engine_errors += 1;
                 return;
             }
@@ -429,7 +434,7 @@ impl Core {
         let mut loan = match self.publisher.loan(width, height) {
             Ok(loan) => loan,
             Err(e) => {
-                tracing::warn!(error = %e, "no result sample to write into; frame dropped");
+                tracing::warn!(error = %ErrorChain(&e), "no result sample to write into; frame dropped");
                 self.stats.engine_errors += 1;
                 return;
             }
@@ -438,7 +443,7 @@ impl Core {
             Ok(r) => r,
             Err(e) => {
                 // The loan holds this frame's pre-fill (Engine::refine's contract).
-                tracing::warn!(error = %e, "refinement failed; publishing the pre-fill");
+                tracing::warn!(error = %ErrorChain(&e), "refinement failed; publishing the pre-fill");
                 self.stats.engine_errors += 1;
                 status.insert(ResultStatus::DEGRADED_INPUT);
                 graft_engine::engine::Refinement::default()
@@ -509,7 +514,7 @@ impl Core {
                 );
             }
             Err(e) => {
-                tracing::warn!(error = %e, "result not published");
+                tracing::warn!(error = %ErrorChain(&e), "result not published");
                 self.stats.engine_errors += 1;
             }
         }

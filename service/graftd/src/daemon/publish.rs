@@ -68,7 +68,7 @@ impl ResultPublisher {
         let service = names.disparity();
         let pubsub = transport::open_disparity(node, &service)?;
         let events = transport::open_event(node, &service)?;
-        let port = |port, e: String| ConnectError::Port { service: service.clone(), port, reason: e };
+        let port = |port, source| ConnectError::Port { service: service.clone(), port, source };
         let publisher = pubsub
             .publisher_builder()
             .initial_max_slice_len(initial_len.clamp(1, limits.max_disparity_len().max(1)))
@@ -79,9 +79,10 @@ impl ResultPublisher {
                 PublisherCreateError::ExceedsMaxSupportedPublishers => {
                     ConnectError::AlreadyRunning { service: service.clone() }
                 }
-                e => port("publisher", format!("{e:?}")),
+                e => port("publisher", graft_transport::cause(e)),
             })?;
-        let notifier = events.notifier_builder().create().map_err(|e| port("notifier", format!("{e:?}")))?;
+        let notifier =
+            events.notifier_builder().create().map_err(|e| port("notifier", graft_transport::cause(e)))?;
         Ok(Self { publisher, notifier })
     }
 
