@@ -19,19 +19,17 @@ import json
 import os
 import platform
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_models.random_init import random_model  # noqa: E402
-from graft_models.config import GraftConfig, MotionDims, graft_cpu, preset  # noqa: E402
-from graft_models.cost import count_macs, summarize, time_runs, wait_for_quiet  # noqa: E402
-from graft_models.onnx_export import example_inputs, export_graphs, graph_specs, make_session  # noqa: E402
+from graft_models.random_init import random_model
+from graft_models.config import GraftConfig, MotionDims, graft_cpu, preset
+from graft_models.cost import count_macs, summarize, time_runs, wait_for_quiet
+from graft_models.onnx_export import example_inputs, export_graphs, graph_specs, make_session
 
 HEIGHT, WIDTH = 384, 1248
 BUDGET_ENCODER_MS, BUDGET_STEP_MS = 40.0, 7.0

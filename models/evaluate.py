@@ -37,10 +37,9 @@ import cv2
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse  # noqa: E402
-from graft_models.geometry import InputPadder  # noqa: E402
+from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse
+from graft_models.geometry import InputPadder
 
 DEFAULT_GUIDANCE = ["none", "naive_300", "ipbasic_300", "ipbasic_1000", "ipbasic_3000",
                     "ipbasic_beams4", "ipbasic_beams8", "ipbasic_beams16"]

@@ -23,12 +23,11 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_models.config import PRESETS, GraftConfig, preset  # noqa: E402
-from graft_models.model import load_checkpoint  # noqa: E402
-from graft_models.onnx_export import dump_json, export_graphs, parity_check  # noqa: E402
-from graft_models.random_init import random_model  # noqa: E402
+from graft_models.config import PRESETS, GraftConfig, preset
+from graft_models.model import load_checkpoint
+from graft_models.onnx_export import dump_json, export_graphs, parity_check
+from graft_models.random_init import random_model
 
 PARITY_ITERS = 8
 PARITY_TOLERANCE_PX = 1e-3

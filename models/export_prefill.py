@@ -26,11 +26,10 @@ import torch
 import torch.nn as nn
 from torch.export import Dim
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_models.cost import summarize, time_runs  # noqa: E402
-from graft_models.onnx_export import OPSET, _quiet, dump_json, make_session  # noqa: E402
-from graft_models.prefill_net import (  # noqa: E402
+from graft_models.cost import summarize, time_runs
+from graft_models.onnx_export import OPSET, _quiet, dump_json, make_session
+from graft_models.prefill_net import (
     B0, PAD_MULTIPLE, PrefillConfig, PrefillNet, count_macs, load_checkpoint, param_count)
 
 TOLERANCE_M = 1e-3

@@ -7,15 +7,13 @@ and the IP-Basic pre-fill exactly as graftd does it (disparity -> depth f*b/d ->
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_models import ipbasic  # noqa: E402
+from graft_models import ipbasic
 
 MAX_DISP = 192.0  # valid ground truth: 0 < d < MAX_DISP (RAFT-Stereo's convention)
 

@@ -17,24 +17,22 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_models.config import graft_cpu  # noqa: E402
-from graft_models.corr import corr_pyramid, correlation_volume, lookup  # noqa: E402
-from graft_models.geometry import (  # noqa: E402
+from graft_models.config import graft_cpu
+from graft_models.corr import corr_pyramid, correlation_volume, lookup
+from graft_models.geometry import (
     InputPadder,
     convex_upsample,
     upscale_disparity,
 )
-from graft_models.onnx_export import GRAPH_FILES, GraphRunner, dump_json, export_graphs, model_manifest  # noqa: E402
-from graft_models.random_init import random_model  # noqa: E402
+from graft_models.onnx_export import GRAPH_FILES, GraphRunner, dump_json, export_graphs, model_manifest
+from graft_models.random_init import random_model
 
 SEED = 0
 RAW_HW = (59, 251)  # padded to 64x256: uneven pads on both axes exercise InputPadder

@@ -32,14 +32,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse  # noqa: E402
-from graft_models import training  # noqa: E402
-from graft_models.training import build_optim  # noqa: E402
-from graft_models.config import PRESETS, GraftConfig, preset  # noqa: E402
-from graft_models.geometry import InputPadder  # noqa: E402
-from graft_models.model import CHECKPOINT_FORMAT, GraftStereo, save_checkpoint  # noqa: E402
+from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse
+from graft_models import training
+from graft_models.training import build_optim
+from graft_models.config import PRESETS, GraftConfig, preset
+from graft_models.geometry import InputPadder
+from graft_models.model import CHECKPOINT_FORMAT, GraftStereo, save_checkpoint
 
 GUIDANCE_P = {"zero": 0.25, "naive": 0.15}  # the rest: ipbasic
 BEAMS_P = 0.2

@@ -35,16 +35,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import train  # noqa: E402
-from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse  # noqa: E402
-from graft_models import training  # noqa: E402
-from graft_models import ipbasic  # noqa: E402
-from graft_models import prefill_net  # noqa: E402
-from graft_models.fusion import fused_inputs, widen_input  # noqa: E402
-from graft_models.geometry import InputPadder  # noqa: E402
-from graft_models.model import GraftStereo, load_checkpoint, save_checkpoint  # noqa: E402
+import train
+from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse
+from graft_models import training
+from graft_models import ipbasic
+from graft_models import prefill_net
+from graft_models.fusion import fused_inputs, widen_input
+from graft_models.geometry import InputPadder
+from graft_models.model import GraftStereo, load_checkpoint, save_checkpoint
 
 MODE_P = (("zero", 0.2), ("ipbasic", 0.4), ("neural", 0.4))
 EXTRA_CHANNELS = 3

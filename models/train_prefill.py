@@ -35,16 +35,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from graft_data import SimDataset, read_disp_png, uniform_sparse  # noqa: E402
-from graft_models import training  # noqa: E402
-from graft_models.training import build_optim  # noqa: E402
-from graft_models import ipbasic  # noqa: E402
-from graft_models.prefill_net import (  # noqa: E402
+from graft_data import SimDataset, read_disp_png, uniform_sparse
+from graft_models import training
+from graft_models.training import build_optim
+from graft_models import ipbasic
+from graft_models.prefill_net import (
     PAD_MULTIPLE, VALID_THRESHOLD, PrefillConfig, PrefillNet, keep_points, param_count, prefill_loss,
     save_checkpoint)
-from train import BEAM_SETTINGS, N_POINTS_RANGE, parse_size, photometric  # noqa: E402
+from train import BEAM_SETTINGS, N_POINTS_RANGE, parse_size, photometric
 
 MAX_TARGET_DEPTH = 80.0  # metres: the supervised range
 BEAMS_P = 0.2

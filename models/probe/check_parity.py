@@ -12,11 +12,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent)); sys.path.insert(0, str(HERE))
-from arch import ProbeStereo, candidates  # noqa: E402
-from cost_probe import ProbeEncoderGraph, ProbeUpdateGraph, measure_static  # noqa: E402
-from graft_models.onnx_export import make_session  # noqa: E402
+from arch import ProbeStereo, candidates
+from cost_probe import ProbeEncoderGraph, ProbeUpdateGraph, measure_static
+from graft_models.onnx_export import make_session
 
 torch.set_num_threads(1)
 root = Path(sys.argv[1])

@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -32,13 +31,10 @@ import numpy as np
 import torch
 import torch.nn as nn
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
-sys.path.insert(0, str(HERE))
 
-from arch import ProbeStereo, candidates  # noqa: E402
-from graft_models.corr import correlation_volume  # noqa: E402
-from graft_models.onnx_export import OPSET, UpsampleGraph, _quiet, make_session  # noqa: E402
+from arch import ProbeStereo, candidates
+from graft_models.corr import correlation_volume
+from graft_models.onnx_export import OPSET, UpsampleGraph, _quiet, make_session
 
 HEIGHT, WIDTH = 384, 1248
 

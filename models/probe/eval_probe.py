@@ -22,14 +22,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
-sys.path.insert(0, str(HERE))
 
-from arch import load_probe  # noqa: E402
-from evaluate import initial_disparity  # noqa: E402  (models/evaluate.py)
-from graft_data import MAX_DISP, SimDataset  # noqa: E402
-from graft_models.geometry import InputPadder  # noqa: E402
+from arch import load_probe
+from evaluate import initial_disparity  # models/evaluate.py
+from graft_data import MAX_DISP, SimDataset
+from graft_models.geometry import InputPadder
 
 
 def metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:

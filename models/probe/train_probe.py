@@ -30,15 +30,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
-sys.path.insert(0, str(HERE))
 
-import train as base_train  # noqa: E402  (models/train.py)
-from arch import ProbeStereo, candidates, save_probe  # noqa: E402
-from graft_data import SimDataset  # noqa: E402
-from graft_models import training  # noqa: E402
-from graft_models.training import build_optim  # noqa: E402
+import train as base_train  # models/train.py
+from arch import ProbeStereo, candidates, save_probe
+from graft_data import SimDataset
+from graft_models import training
+from graft_models.training import build_optim
 
 
 def parse_schedule(text: str, kind=int) -> list[tuple[int, float]]:

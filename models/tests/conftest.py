@@ -1,13 +1,11 @@
-import sys
 from pathlib import Path
 
 import pytest
 import torch
 
 MODELS_DIR = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(MODELS_DIR))
 
-from graft_models import graft_cpu, preset  # noqa: E402
+from graft_models import graft_cpu, preset
 
 # Configurations exported by the tests (random weights, seed 0).
 EXPORT_CONFIGS = {

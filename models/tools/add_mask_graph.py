@@ -20,12 +20,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from graft_models import preset  # noqa: E402
-from graft_models.model import load_checkpoint  # noqa: E402
-from graft_models.onnx_export import GRAPH_FILES, dump_json, export_graphs  # noqa: E402
-from graft_models.random_init import random_model  # noqa: E402
+from graft_models import preset
+from graft_models.model import load_checkpoint
+from graft_models.onnx_export import GRAPH_FILES, dump_json, export_graphs
+from graft_models.random_init import random_model
 
 
 def main() -> int:

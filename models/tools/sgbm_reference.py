@@ -21,8 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from graft_models.ipbasic import nearest_indices  # noqa: E402
+from graft_models.ipbasic import nearest_indices
 
 BLOCK = 5
 MAX_DISPARITY = 192
