@@ -36,9 +36,9 @@ mod sim;
 mod texture;
 mod view;
 
+pub use config::LidarConfig;
 pub use config::{CameraConfig, SceneConfig};
 pub use error::SimError;
-pub use lidar::LidarConfig;
 pub use sim::{render_frame, Simulator};
 // What the renderer produces: frames of graft-dataset's types.
 pub use graft_dataset::{Frame, GroundTruth, LidarScan, Raster};

@@ -1,7 +1,7 @@
 //! The spinning LiDAR: an HDL-64E-like model cast against the same scene as the cameras
 //! (its scans are `graft_dataset::LidarScan`s).
 
-use crate::error::SimError;
+use crate::config::LidarConfig;
 use crate::geometry::V3;
 use crate::render::Tracer;
 use crate::view::{Bins, View};
@@ -11,84 +11,6 @@ use graft_schemas::LidarPoint;
 use nalgebra::Matrix3x4;
 use rayon::prelude::*;
 use std::f32::consts::{FRAC_PI_2, FRAC_PI_4, TAU};
-
-/// Geometry and error model of a spinning multi-beam LiDAR.
-#[derive(Debug, Clone, PartialEq)]
-pub struct LidarConfig {
-    /// Elevation of each ring in degrees, ring 0 (top) first.
-    pub elevations_deg: Vec<f32>,
-    /// Azimuth steps per revolution.
-    pub columns: u32,
-    pub min_range_m: f32,
-    pub max_range_m: f32,
-    /// σ of the Gaussian range noise, along the beam.
-    pub range_noise_m: f32,
-    /// Probability of a random missing return.
-    pub dropout: f32,
-    /// Returns fade out below this cosine of the incidence angle (grazing surfaces).
-    pub grazing_cos: f32,
-}
-
-impl LidarConfig {
-    /// Velodyne HDL-64E as mounted on KITTI's car: 64 rings from +2° to -24.8° (upper block
-    /// of 32 at ~1/3° spacing down to -8.33°, lower block of 32 at ~1/2° from -8.83°),
-    /// 0.1728° azimuth step (2083 columns, ~10 Hz), 120 m range, 2 cm range noise.
-    pub fn hdl64e() -> Self {
-        let upper = (0..32).map(|i| 2.0 - i as f32 * (10.33 / 31.0));
-        let lower = (0..32).map(|i| -8.83 - i as f32 * (15.97 / 31.0));
-        Self {
-            elevations_deg: upper.chain(lower).collect(),
-            columns: 2083,
-            min_range_m: 2.0,
-            max_range_m: 120.0,
-            range_noise_m: 0.02,
-            dropout: 0.02,
-            grazing_cos: 0.12,
-        }
-    }
-
-    /// The same sensor with a different azimuth resolution (fewer columns are cheaper).
-    pub fn with_columns(mut self, columns: u32) -> Self {
-        self.columns = columns;
-        self
-    }
-
-    /// Ring whose elevation is nearest to `elevation_deg`.
-    pub fn nearest_ring(&self, elevation_deg: f32) -> u8 {
-        let mut best = (f32::INFINITY, 0u8);
-        for (i, e) in self.elevations_deg.iter().enumerate() {
-            let d = (e - elevation_deg).abs();
-            if d < best.0 {
-                best = (d, i as u8);
-            }
-        }
-        best.1
-    }
-
-    pub(crate) fn validate(&self) -> Result<(), SimError> {
-        let n = self.elevations_deg.len();
-        let bad = |m: &str| Err(SimError::Config(format!("LiDAR: {m}")));
-        if n == 0 || n > 256 {
-            return bad("1 to 256 rings");
-        }
-        if self.elevations_deg.iter().any(|e| !e.is_finite() || e.abs() >= 60.0) {
-            return bad("elevations must be within ±60°");
-        }
-        if !(16..=20_000).contains(&self.columns) {
-            return bad("16 to 20000 columns");
-        }
-        if !(self.min_range_m >= 0.0 && self.max_range_m > self.min_range_m && self.max_range_m <= 250.0) {
-            return bad("ranges must satisfy 0 <= min < max <= 250 m");
-        }
-        if !(self.range_noise_m >= 0.0
-            && (0.0..1.0).contains(&self.dropout)
-            && (0.0..1.0).contains(&self.grazing_cos))
-        {
-            return bad("noise >= 0, dropout and grazing_cos in [0, 1)");
-        }
-        Ok(())
-    }
-}
 
 /// Four virtual pinhole faces around the LiDAR (ahead, left, behind, right), each covering
 /// ±45° of azimuth, so the camera's tile binning also serves the LiDAR's rays.
