@@ -145,7 +145,11 @@ fn main() {
             height: frame.height,
             focal_baseline: projector.focal_baseline() as f32,
             candidates: scan.points().iter().map(|p| (p.pixel as usize, p.depth)).collect(),
-            truth: scan.disparity().to_vec(),
+            truth: {
+                let mut map = vec![0.0; frame.width * frame.height];
+                scan.write_disparity(&mut map);
+                map
+            },
         };
         let title = format!(
             "KITTI object 000001: {points} guidance points, scored on the other {} projected points, {seeds} draws",

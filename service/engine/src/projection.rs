@@ -19,7 +19,7 @@
 //! with a margin wider than its rounding, and only the rest take the exact f64 path above,
 //! so results are those of the plain per-point projection (tested against it). Full
 //! 64-beam KITTI scan, 120k points, one core of the developers' 2-vCPU Xeon VM, noisy:
-//! 0.88 → 0.55-0.60 ms (`cargo bench --bench micro -- lidar_projection`).
+//! 0.88 → 0.50-0.52 ms (`cargo bench --bench micro -- lidar_projection`).
 
 use graft_schemas::{KittiCalibError, LidarPoint, StereoCalibration};
 use nalgebra::Matrix3x4;
@@ -228,7 +228,6 @@ impl Projector {
                     }
                 }
                 out.depth[pixel] = projected.depth;
-                out.disparity[pixel] = projected.disparity;
             }
         }
         stats.kept = out.points.len();
@@ -319,14 +318,13 @@ fn classify(
     }
 }
 
-/// The projection of one scan: kept points and full-resolution sparse maps (0 = no point).
+/// The projection of one scan: kept points and the full-resolution sparse depth (0 = no point).
 #[derive(Debug, Clone)]
 pub struct SparseScan {
     width: usize,
     height: usize,
     points: Vec<ProjectedPoint>,
     depth: Vec<f32>,
-    disparity: Vec<f32>,
     /// Per pixel, the index in `points` of the point that holds it.
     owner: Vec<u32>,
 }
@@ -340,7 +338,6 @@ impl SparseScan {
             height,
             points: Vec::with_capacity(points.min(len)),
             depth: vec![0.0; len],
-            disparity: vec![0.0; len],
             owner: vec![NO_POINT; len],
         }
     }
@@ -365,9 +362,15 @@ impl SparseScan {
         &self.depth
     }
 
-    /// Sparse disparity, pixels, row-major (0 = no point).
-    pub fn disparity(&self) -> &[f32] {
-        &self.disparity
+    /// Writes the sparse disparity (px, row-major, 0 = no point) into `out` (`width × height`):
+    /// built from the kept points on demand, as only naive guidance needs the map (keeping it
+    /// up to date cost every projection ~8 %).
+    pub fn write_disparity(&self, out: &mut [f32]) {
+        assert_eq!(out.len(), self.width * self.height, "disparity map size");
+        out.fill(0.0);
+        for p in &self.points {
+            out[p.pixel as usize] = p.disparity;
+        }
     }
 
     /// Forgets the scan, touching only the pixels it wrote.
@@ -375,7 +378,6 @@ impl SparseScan {
         for p in &self.points {
             let i = p.pixel as usize;
             self.depth[i] = 0.0;
-            self.disparity[i] = 0.0;
             self.owner[i] = NO_POINT;
         }
         self.points.clear();

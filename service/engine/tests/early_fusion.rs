@@ -110,8 +110,10 @@ fn the_xyz_inputs_change_the_answer_and_stay_zero_without_a_rig() {
     projector.project(&points, &mut scan).unwrap();
     let fb = frame.calib.focal_baseline() as f32;
     let mut engine = engine("ipbasic", 0, (w, h));
+    let mut disparity = vec![0.0; (w * h) as usize];
+    scan.write_disparity(&mut disparity);
     let mut run = |calib| {
-        let sparse = SparseGuidance::Disparity(scan.disparity());
+        let sparse = SparseGuidance::Disparity(&disparity);
         let load = engine
             .load_frame_sparse((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), sparse, fb, calib)
             .unwrap();

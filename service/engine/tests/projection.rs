@@ -11,6 +11,12 @@ fn point(x: f32, y: f32, z: f32) -> LidarPoint {
     LidarPoint { x, y, z, intensity: 0.5 }
 }
 
+fn disparity_map(scan: &SparseScan) -> Vec<f32> {
+    let mut map = vec![1.0; scan.width() * scan.height()];
+    scan.write_disparity(&mut map);
+    map
+}
+
 fn projector() -> Projector {
     Projector::new(&StereoCalibration::kitti_default(), W, H, ProjectionConfig::default()).unwrap()
 }
@@ -86,7 +92,7 @@ fn points_land_where_numpy_puts_them() {
         assert!((p.disparity as f64 - disparity).abs() < 1e-5 * disparity);
         assert_eq!(p.pixel as usize, row * W + col);
         assert_eq!(scan.depth()[row * W + col], p.depth);
-        assert_eq!(scan.disparity()[row * W + col], p.disparity);
+        assert_eq!(disparity_map(&scan)[row * W + col], p.disparity);
     }
     assert_eq!(scan.points().iter().map(|p| p.index).collect::<Vec<_>>(), [0, 1, 2, 3]);
     assert_eq!(scan.depth().iter().filter(|&&d| d > 0.0).count(), 4);
@@ -97,7 +103,7 @@ fn an_empty_scan_gives_empty_maps() {
     let (scan, stats) = project(&[]);
     assert_eq!(stats, ProjectionStats::default());
     assert!(scan.points().is_empty());
-    assert!(scan.depth().iter().chain(scan.disparity()).all(|&v| v == 0.0));
+    assert!(scan.depth().iter().chain(&disparity_map(&scan)).all(|&v| v == 0.0));
 }
 
 #[test]
@@ -164,7 +170,7 @@ fn a_buffer_is_reused_without_residue() {
     assert_eq!(scan.points().len(), 1);
     for pixel in first {
         assert_eq!(scan.depth()[pixel as usize], 0.0);
-        assert_eq!(scan.disparity()[pixel as usize], 0.0);
+        assert_eq!(disparity_map(&scan)[pixel as usize], 0.0);
     }
     assert_eq!(scan.depth().iter().filter(|&&d| d > 0.0).count(), 1);
 }

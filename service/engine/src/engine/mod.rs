@@ -564,7 +564,7 @@ impl Engine {
             }
             Guidance::Naive => {
                 if from_scan {
-                    frame.prefill_disparity.copy_from_slice(frame.scan.disparity());
+                    frame.scan.write_disparity(&mut frame.prefill_disparity);
                 }
             }
             Guidance::IpBasic => {
