@@ -33,10 +33,21 @@ fn layouts(w: u32, h: u32) -> (FrameLayout, FrameLayout) {
 }
 
 /// Loads `frame` with its LiDAR `points` and its rig.
-fn load_with_lidar(engine: &mut Engine, frame: &Frame, points: &[LidarPoint]) -> FrameLoad {
+fn load_with_lidar(
+    engine: &mut Engine,
+    frame: &Frame,
+    points: &[LidarPoint],
+    guidance: Guidance,
+) -> FrameLoad {
     let (ll, rl) = layouts(frame.width(), frame.height());
     engine
-        .load_frame((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), Some(points), Some(&frame.calib))
+        .load_frame(
+            (&ll, frame.left.as_raw()),
+            (&rl, frame.right.as_raw()),
+            Some(points),
+            Some(&frame.calib),
+            guidance,
+        )
         .unwrap()
 }
 
@@ -59,7 +70,7 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
     let (frame, points) = sim_frame();
     let (w, h) = (frame.width(), frame.height());
     let mut engine = engine("neural", 50, (w, h));
-    let load = load_with_lidar(&mut engine, &frame, &points);
+    let load = load_with_lidar(&mut engine, &frame, &points, Guidance::Neural);
     let kept = load.projection.unwrap().kept;
     let fusion = load.fusion.expect("an early-fusion model fills its XYZ inputs");
     assert_eq!((fusion.lidar_points, fusion.top_k_points), (kept, 50));
@@ -73,13 +84,11 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
     assert_eq!(refined.iterations, 3);
 
     // With IP-Basic initialisation the XYZ inputs are the same (the model was trained so)...
-    engine.set_guidance(Guidance::IpBasic).unwrap();
-    let load = load_with_lidar(&mut engine, &frame, &points);
+    let load = load_with_lidar(&mut engine, &frame, &points, Guidance::IpBasic);
     assert!(load.grid.is_some(), "the loop starts from the feature-grid pre-fill");
     assert_eq!(load.fusion.map(|f| (f.lidar_points, f.top_k_points)), Some((kept, 50)));
     // ... and without LiDAR guidance they stay empty.
-    engine.set_guidance(Guidance::None).unwrap();
-    let load = load_with_lidar(&mut engine, &frame, &points);
+    let load = load_with_lidar(&mut engine, &frame, &points, Guidance::None);
     assert_eq!(load.fusion, None);
     assert_eq!(xyz_pixels(&mut engine, "left_xyz"), 0);
 
@@ -92,7 +101,7 @@ fn lidar_points_and_top_k_reach_both_xyz_inputs() {
         ..Default::default()
     })
     .unwrap();
-    let load = load_with_lidar(&mut engine, &frame, &points);
+    let load = load_with_lidar(&mut engine, &frame, &points, Guidance::IpBasic);
     let fusion = load.fusion.unwrap();
     assert_eq!((fusion.lidar_points, fusion.top_k_points, fusion.left_pixels), (kept, 0, kept));
     assert_eq!(xyz_pixels(&mut engine, "left_xyz"), kept);
@@ -115,7 +124,14 @@ fn the_xyz_inputs_change_the_answer_and_stay_zero_without_a_rig() {
     let mut run = |calib| {
         let sparse = SparseGuidance::Disparity(&disparity);
         let load = engine
-            .load_frame_sparse((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), sparse, fb, calib)
+            .load_frame_sparse(
+                (&ll, frame.left.as_raw()),
+                (&rl, frame.right.as_raw()),
+                sparse,
+                fb,
+                calib,
+                Guidance::IpBasic,
+            )
             .unwrap();
         let pixels = xyz_pixels(&mut engine, "left_xyz");
         let mut out = vec![0.0; engine.output_len()];

@@ -34,6 +34,7 @@ fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
             (&rl, frame.right.as_raw()),
             Some(&points),
             Some(&frame.calib),
+            engine.guidance(),
         )
         .unwrap();
     assert_eq!(

@@ -27,7 +27,13 @@ fn a_frame_without_steps_publishes_its_own_prefill_not_the_previous_answer() {
     let load = |engine: &mut Engine, f: &graft_sim::Frame| {
         let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
         engine
-            .load_frame((&ll, f.left.as_raw()), (&rl, f.right.as_raw()), Some(&points), Some(&f.calib))
+            .load_frame(
+                (&ll, f.left.as_raw()),
+                (&rl, f.right.as_raw()),
+                Some(&points),
+                Some(&f.calib),
+                engine.guidance(),
+            )
             .unwrap();
     };
     let mut out = vec![0.0; (w * h) as usize];

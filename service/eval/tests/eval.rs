@@ -122,7 +122,6 @@ fn sim_sweep_records_json_png_and_the_prefill_row() {
         ..Default::default()
     })
     .unwrap();
-    engine.set_guidance(Guidance::IpBasic).unwrap();
     for (sparsity, label) in [(Sparsity::Points(300), "ipbasic_300"), (Sparsity::Beams(8), "ipbasic_beams8")]
     {
         let mut mean = MeanScores::default();
@@ -139,6 +138,7 @@ fn sim_sweep_records_json_png_and_the_prefill_row() {
                     SparseGuidance::Disparity(&sample.guide),
                     frame.focal_baseline,
                     frame.calib.as_ref(),
+                    Guidance::IpBasic,
                 )
                 .unwrap();
             mean.add(&metrics::score(

@@ -267,6 +267,7 @@ fn infer(args: InferArgs) -> Result<()> {
             (&rl, right.as_raw()),
             scan.as_deref(),
             calib.as_ref(),
+            args.guidance,
         )?;
         let refined = engine.refine(Instant::now() + budget, &mut disparity)?;
         let total = start.elapsed();

@@ -382,7 +382,7 @@ impl Engine {
         &self.config
     }
 
-    /// The guidance this engine is configured for.
+    /// The guidance this engine is configured for (what graftd passes to [`Self::load_frame`]).
     pub fn guidance(&self) -> Guidance {
         self.guidance
     }
@@ -410,14 +410,17 @@ impl Engine {
     }
 
     /// Loads one frame: images into the network inputs, scan projected and pre-filled into the
-    /// initial disparity. After this returns, the inputs are no longer referenced.
+    /// initial disparity with `guidance` (graftd passes [`Self::guidance`], the configured one;
+    /// evaluation sweeps all). After this returns, the inputs are no longer referenced.
     pub fn load_frame(
         &mut self,
         left: (&FrameLayout, &[u8]),
         right: (&FrameLayout, &[u8]),
         lidar: Option<&[LidarPoint]>,
         calibration: Option<&StereoCalibration>,
+        guidance: Guidance,
     ) -> Result<FrameLoad, EngineError> {
+        self.ensure_neural_for(guidance)?;
         let (width, height, preprocess) = self.load_images(left, right)?;
         let mut load = FrameLoad { preprocess, ..Default::default() };
 
@@ -437,7 +440,7 @@ impl Engine {
         load.projection_time = t.elapsed();
 
         // Without a single usable point the configured guidance has nothing to guide with.
-        let guidance = if projected.is_some_and(|p| p.kept > 0) { self.guidance } else { Guidance::None };
+        let guidance = if projected.is_some_and(|p| p.kept > 0) { guidance } else { Guidance::None };
         let fb = self.calibration.as_ref().map(|(_, p)| p.focal_baseline()).unwrap_or(0.0) as f32;
         self.finish_load(guidance, true, fb, calibration.is_some(), &mut load)?;
         Ok(load)
@@ -473,7 +476,9 @@ impl Engine {
         sparse: SparseGuidance<'_>,
         focal_baseline: f32,
         calibration: Option<&StereoCalibration>,
+        guidance: Guidance,
     ) -> Result<FrameLoad, EngineError> {
+        self.ensure_neural_for(guidance)?;
         let (width, height, preprocess) = self.load_images(left, right)?;
         if let Some(c) = calibration {
             self.set_rig(c, width, height)?;
@@ -500,7 +505,7 @@ impl Engine {
                 (0.0, 0.0)
             };
         }
-        let guidance = if points > 0 { self.guidance } else { Guidance::None };
+        let guidance = if points > 0 { guidance } else { Guidance::None };
         self.finish_load(guidance, false, fb, calibration.is_some(), &mut load)?;
         Ok(load)
     }
@@ -804,9 +809,9 @@ impl Engine {
         Ok(())
     }
 
-    /// Switches the guidance for the next loaded frame (evaluation sweeps one engine over
-    /// every guidance). `Neural` loads the neural pre-fill the first time.
-    pub fn set_guidance(&mut self, guidance: Guidance) -> Result<(), EngineError> {
+    /// Loads the neural pre-fill the first time a frame asks for neural guidance without the
+    /// config having asked for it (evaluation sweeps; that first frame allocates).
+    fn ensure_neural_for(&mut self, guidance: Guidance) -> Result<(), EngineError> {
         if guidance == Guidance::Neural && self.neural.is_none() {
             let mut neural = Self::load_neural(&self.config)?;
             if let Some(frame) = &self.frame {
@@ -814,7 +819,6 @@ impl Engine {
             }
             self.neural = Some(neural);
         }
-        self.guidance = guidance;
         Ok(())
     }
 

@@ -390,11 +390,13 @@ impl Core {
             status.insert(ResultStatus::MISSING_CALIBRATION);
         }
         let _span = tracing::debug_span!("frame", frame_id = set.left.frame_id).entered();
+        let guidance = self.engine.guidance();
         let load = self.engine.load_frame(
             (left_layout, left_pixels),
             (right_layout, right_pixels),
             lidar_points,
             self.calibration.as_ref(),
+            guidance,
         );
         let (width, height) = (left_layout.width, left_layout.height);
         let header_base = DisparityHeader {
