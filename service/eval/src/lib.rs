@@ -135,9 +135,10 @@ pub enum EvalError {
     BadGuidance(String),
     #[error("nothing to evaluate: {0}")]
     Empty(&'static str),
-    #[error("dataset: {0}")]
+    // Transparent: the cause says what failed, once (anyhow prints the chain).
+    #[error(transparent)]
     Dataset(#[from] DatasetError),
-    #[error("engine: {0}")]
+    #[error(transparent)]
     Engine(#[from] EngineError),
     #[error("reference: {0}")]
     Reference(String),
