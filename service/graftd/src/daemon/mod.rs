@@ -217,12 +217,26 @@ impl Core {
                     );
                 }
             }
+            // Ours to read first: iceoryx2's wait would consume it without saying which.
+            if let Some(exit) = termination_signal() {
+                return Ok(self.shutdown(exit));
+            }
             let result = waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
                 .map_err(|e| DaemonError::WaitSet(graft_transport::cause(e)))?;
             match result {
-                WaitSetRunResult::Interrupt => return Ok(self.shutdown(Exit::Interrupted)),
-                WaitSetRunResult::TerminationRequest => return Ok(self.shutdown(Exit::Terminated)),
+                // A wait ended by a signal: which one decides (SIGINT and SIGTERM stop graftd,
+                // any other signal interrupting the wait does not).
+                WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest => {
+                    match (termination_signal(), result) {
+                        (Some(exit), _) => return Ok(self.shutdown(exit)),
+                        // iceoryx2 consumed the signal to report it: SIGINT or SIGTERM.
+                        (None, WaitSetRunResult::TerminationRequest) => {
+                            return Ok(self.shutdown(Exit::Terminated))
+                        }
+                        (None, _) => continue,
+                    }
+                }
                 _ => {}
             }
             timeout = idle_timeout;
@@ -520,6 +534,17 @@ impl Core {
                 self.stats.engine_errors += 1;
             }
         }
+    }
+}
+
+/// The stop request a signal made since the last call, if any (iceoryx2's signal handler
+/// records the last one).
+fn termination_signal() -> Option<Exit> {
+    use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
+    match SignalHandler::last_signal() {
+        Some(NonFatalFetchableSignal::Interrupt) => Some(Exit::Interrupted),
+        Some(NonFatalFetchableSignal::Terminate) => Some(Exit::Terminated),
+        _ => None,
     }
 }
 
