@@ -20,7 +20,7 @@ use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::ModelSpec;
 use graft_engine::engine::network::Network;
 use graft_engine::prefill::{GridPrefill, PrefillConfig, PrefillMethod, Prefiller};
-use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector};
+use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector, SparseScan};
 use graft_engine::runtime::SessionOptions;
 use graft_sim::{Frame, SceneConfig, Simulator};
 use std::hint::black_box;
@@ -42,15 +42,20 @@ fn size() -> (usize, usize) {
     (frame().width() as usize, frame().height() as usize)
 }
 
-/// The frame's sparse depth map with 300 visible LiDAR points (the paper's setting).
-fn sparse_depth_300() -> Vec<f32> {
+/// The frame's scan projected with 300 visible LiDAR points (the paper's setting).
+fn scan_300() -> SparseScan {
     let f = frame();
     let (w, h) = size();
     let points = sample_visible_points(&f.scan.points, &f.calib, w, h, 300, 7);
     let projector = Projector::new(&f.calib, w, h, ProjectionConfig::default()).expect("projector");
     let mut scan = projector.scan_buffer(points.len());
     projector.project(&points, &mut scan).expect("project");
-    scan.depth().to_vec()
+    scan
+}
+
+/// Its sparse depth map.
+fn sparse_depth_300() -> Vec<f32> {
+    scan_300().depth().to_vec()
 }
 
 #[divan::bench]
@@ -95,12 +100,8 @@ fn camera_to_network_input(bencher: divan::Bencher) {
 /// projected points into the cell map, nearest fill, block means.
 #[divan::bench]
 fn network_init_feature_grid(bencher: divan::Bencher) {
-    let f = frame();
     let (w, h) = size();
-    let points = sample_visible_points(&f.scan.points, &f.calib, w, h, 300, 7);
-    let projector = Projector::new(&f.calib, w, h, ProjectionConfig::default()).expect("projector");
-    let mut scan = projector.scan_buffer(points.len());
-    projector.project(&points, &mut scan).expect("project");
+    let scan = scan_300();
     let padding = Padding::new(w, h, 32);
     let (pw, ph) = (padding.padded_width(), padding.padded_height());
     let mut grid = GridPrefill::new(pw, ph, 16);

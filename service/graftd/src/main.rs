@@ -151,10 +151,7 @@ fn check_fit(config: Option<PathBuf>, budget_ms: Option<f64>) -> Result<()> {
     let config = load_config(config)?;
     let budget_ms = budget_ms.unwrap_or(config.deadline.budget_ms);
     let mut engine = graft_engine::engine::Engine::new(config.engine.clone()).context("engine")?;
-    let [w, h] = match config.engine.warm_up_size {
-        [0, _] | [_, 0] => [1242, 375],
-        size => size,
-    };
+    let [w, h] = daemon::warm_up_or_kitti(config.engine.warm_up_size);
     engine.warm_up_for(w, h).context("warm-up")?;
     let budget = std::time::Duration::from_secs_f64(budget_ms.max(0.0) / 1e3);
     let fit = engine.network_fit(budget, daemon::BEFORE_NETWORK).context("nothing was measured")?;

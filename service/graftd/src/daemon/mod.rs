@@ -552,7 +552,7 @@ fn termination_signal() -> Option<Exit> {
 const DEAD_NODE_SWEEP: Duration = Duration::from_secs(1);
 
 /// The frame size graftd prepares for: the warm-up size, or KITTI's without one.
-fn warm_up_or_kitti(size: [u32; 2]) -> [u32; 2] {
+pub fn warm_up_or_kitti(size: [u32; 2]) -> [u32; 2] {
     match size {
         [0, _] | [_, 0] => [1242, 375],
         size => size,
