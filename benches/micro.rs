@@ -15,9 +15,10 @@
 use graft_client::schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
+use graft_engine::engine::census::CensusTerm;
 use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
-use graft_engine::engine::model::ModelSpec;
+use graft_engine::engine::model::{CensusSpec, ModelSpec};
 use graft_engine::engine::network::Network;
 use graft_engine::prefill::{GridPrefill, PrefillConfig, PrefillMethod, Prefiller};
 use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector, SparseScan};
@@ -93,6 +94,49 @@ fn camera_to_network_input(bencher: divan::Bencher) {
         camera_to_planar_rgb(&left, black_box(f.left.as_raw()), &padding, &mut left_input);
         camera_to_planar_rgb(&right, black_box(f.right.as_raw()), &padding, &mut right_input);
     });
+}
+
+/// The frame's two images as the encoder's padded RGB inputs (KITTI size, multiple 32).
+fn network_inputs() -> (Vec<f32>, Vec<f32>, Padding) {
+    let f = frame();
+    let (w, h) = size();
+    let padding = Padding::new(w, h, 32);
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
+    let plane = 3 * padding.padded_width() * padding.padded_height();
+    let (mut left, mut right) = (vec![0.0f32; plane], vec![0.0f32; plane]);
+    camera_to_planar_rgb(&layout(CameraId::Left), f.left.as_raw(), &padding, &mut left);
+    camera_to_planar_rgb(&layout(CameraId::Right), f.right.as_raw(), &padding, &mut right);
+    (left, right, padding)
+}
+
+/// The census term of `census2` models (5x5 census at 1/2 of the frame, r = 2, 8x8 cells).
+fn census_term() -> (CensusTerm, Padding) {
+    let (left, right, padding) = network_inputs();
+    let spec = CensusSpec { stride: 2, radius: 2, window: 5, cells: 8 };
+    let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width());
+    term.compute_codes(&left, &right);
+    (term, padding)
+}
+
+/// Both images' census codes, once per frame (inside the encoder's stage).
+#[divan::bench]
+fn census_codes(bencher: divan::Bencher) {
+    let (left, right, padding) = network_inputs();
+    let spec = CensusSpec { stride: 2, radius: 2, window: 5, cells: 8 };
+    let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width());
+    bencher.bench_local(|| term.compute_codes(black_box(&left), black_box(&right)));
+}
+
+/// The census taps of one step (inside `update_step` for census models): 5 taps for each of
+/// the 624x192 fine pixels.
+#[divan::bench]
+fn census_lookup(bencher: divan::Bencher) {
+    let (term, padding) = census_term();
+    let (hc, wc) = (padding.padded_height() / 16, padding.padded_width() / 16);
+    // A plausible disparity field: near at the bottom, far at the top (GRU-grid px).
+    let disparity: Vec<f32> = (0..hc * wc).map(|i| 0.5 + 4.0 * (i / wc) as f32 / hc as f32).collect();
+    let mut taps = vec![0.0f32; term.channels() * hc * wc];
+    bencher.bench_local(|| term.lookup(black_box(&disparity), hc, wc, &mut taps));
 }
 
 /// The network's start at the feature grid from the same 300 points, as graftd's default

@@ -6,6 +6,8 @@
     # an official RAFT-Stereo checkpoint: name its config
     models/.venv/bin/python models/export.py --checkpoint raftstereo-realtime.pth \\
         --config raft-stereo-realtime --out out/realtime
+    # a checkpoint with fine matching terms (graft_models/fine.py, e.g. census2)
+    models/.venv/bin/python models/export.py --checkpoint run/weights.pth --name graft-cpu-census2 --out out/c2
     # random weights (contract tests, cost measurements)
     models/.venv/bin/python models/export.py --config graft-cpu --random-seed 0 --out out/rand
 
@@ -24,7 +26,10 @@ import sys
 from pathlib import Path
 
 
+import torch
+
 from graft_models.config import PRESETS, GraftConfig, preset
+from graft_models.fine import PROBE_FORMAT, load_probe
 from graft_models.model import load_checkpoint
 from graft_models.onnx_export import dump_json, export_graphs, parity_check
 from graft_models.random_init import random_model
@@ -46,6 +51,12 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
+def is_fine_checkpoint(path: Path) -> bool:
+    """Whether `path` is a graft_models.fine checkpoint (a GraftStereo with fine terms)."""
+    data = torch.load(str(path), map_location="cpu", weights_only=True)
+    return isinstance(data, dict) and data.get("format") == PROBE_FORMAT
+
+
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -61,7 +72,12 @@ def export(
     tolerance: float = PARITY_TOLERANCE_PX,
 ) -> dict:
     """Export and verify; returns the written model.json content. Raises on a parity failure."""
-    if checkpoint is not None:
+    if checkpoint is not None and is_fine_checkpoint(checkpoint):
+        if config is not None:
+            raise ValueError("a checkpoint with fine terms carries its own config: drop --config")
+        model = load_probe(str(checkpoint))
+        source = f"checkpoint {checkpoint.name} sha256 {sha256(checkpoint)}"
+    elif checkpoint is not None:
         model = load_checkpoint(str(checkpoint), cfg=config)
         source = f"checkpoint {checkpoint.name} sha256 {sha256(checkpoint)}"
     elif config is not None and random_seed is not None:
@@ -70,7 +86,8 @@ def export(
     else:
         raise ValueError("give --checkpoint, or --config with --random-seed")
     cfg = model.cfg
-    name = name or next((k for k, f in PRESETS.items() if f() == cfg), "custom")
+    default = getattr(getattr(model, "pcfg", None), "name", None)
+    name = name or default or next((k for k, f in PRESETS.items() if f() == cfg), "custom")
     manifest = export_graphs(model, out, name=name, source=source)
     pm = cfg.pad_multiple
     height, width = parity_size or (2 * pm, 8 * pm)

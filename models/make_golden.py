@@ -2,7 +2,11 @@
 """Golden vectors for the Rust engine: models/golden/.
 
     models/.venv/bin/python models/make_golden.py            # (re)writes models/golden/
+    models/.venv/bin/python models/make_golden.py --variant census2   # models/golden-census/
     models/.venv/bin/python models/make_golden.py --out DIR
+
+The `census2` variant is the same case for graft-cpu with the fixed census matching term
+(graft_models/fine.py): its looked-up taps carry the census taps after the pyramid's.
 
 A small deterministic case of the CPU default configuration (random weights, fixed seed):
 the exported graphs + model.json, every graph run's inputs and outputs over 8 iterations
@@ -25,13 +29,14 @@ import torch.nn.functional as F
 
 
 from graft_models.config import graft_cpu
+from graft_models.fine import candidates
 from graft_models.corr import corr_pyramid, correlation_volume, lookup
 from graft_models.geometry import (
     InputPadder,
     convex_upsample,
     upscale_disparity,
 )
-from graft_models.onnx_export import GRAPH_FILES, GraphRunner, dump_json, export_graphs, model_manifest
+from graft_models.onnx_export import GRAPH_FILES, GraphRunner, dump_json, export_graphs, fine_terms, model_manifest
 from graft_models.random_init import random_model
 
 SEED = 0
@@ -39,6 +44,11 @@ RAW_HW = (59, 251)  # padded to 64x256: uneven pads on both axes exercise InputP
 ITERATIONS = 8
 FORMAT = "graft-golden"
 FORMAT_VERSION = 1
+# variant -> (model config, default output folder)
+VARIANTS = {
+    "graft-cpu": (graft_cpu, "golden"),
+    "census2": (lambda: candidates()["census2"], "golden-census"),
+}
 
 
 class Writer:
@@ -81,22 +91,23 @@ def synthetic_init(g: torch.Generator, height: int, width: int) -> torch.Tensor:
     return disp.view(1, 1, height, width)
 
 
-def generate(out: Path, graphs_from: Path | None = None) -> dict:
+def generate(out: Path, graphs_from: Path | None = None, variant: str = "graft-cpu") -> dict:
     """Write the golden case to `out`. `graphs_from` may name a directory holding graphs
-    already exported from the same model (graft-cpu, random weights, seed SEED); the
+    already exported from the same model (the variant, random weights, seed SEED); the
     export is deterministic, so the tests use it to avoid exporting twice."""
     if out.exists():
         shutil.rmtree(out)
     out.mkdir(parents=True)
-    cfg = graft_cpu()
-    model = random_model(cfg, SEED)
-    name, source = "graft-cpu-golden", f"random weights, seed {SEED}"
+    model = random_model(VARIANTS[variant][0](), SEED)
+    cfg = model.cfg
+    name = "graft-cpu-golden" if variant == "graft-cpu" else f"graft-cpu-{variant}-golden"
+    source = f"random weights, seed {SEED}"
     if graphs_from is None:
         export_graphs(model, out, name=name, source=source)
     else:
         for file in GRAPH_FILES.values():
             shutil.copyfile(graphs_from / file, out / file)
-        (out / "model.json").write_text(dump_json(model_manifest(cfg, name, source)))
+        (out / "model.json").write_text(dump_json(model_manifest(cfg, name, source, fine_terms(model))))
     w = Writer(out)
     g = torch.Generator().manual_seed(SEED + 100)
 
@@ -161,6 +172,8 @@ def generate(out: Path, graphs_from: Path | None = None) -> dict:
         },
         "unpad": {"inputs": {"disp_full": f"iter{ITERATIONS - 1}.disp_full"}, "outputs": {"disp": "final.disp"}},
     }
+    if variant != "graft-cpu":  # the stand-alone cases below are the variant's too: once
+        return finish(out, w, variant, runs, checks, torch_diff)
     # Lookup: a wide disparity range (negative, beyond both ends, exact integers) on a
     # pyramid whose coarsest level has width 2.
     fmap1 = torch.randn(1, 24, 3, 20, generator=g)
@@ -190,13 +203,17 @@ def generate(out: Path, graphs_from: Path | None = None) -> dict:
         "outputs": {"disp": w.add("upscale.disp", upscale_disparity(up, cfg.input_downscale))},
     }
 
+    return finish(out, w, variant, runs, checks, torch_diff)
+
+
+def finish(out: Path, w: Writer, variant: str, runs: list, checks: dict, torch_diff: float) -> dict:
     manifest = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "generator": "models/make_golden.py",
         "seed": SEED,
         "model": "model.json",
-        "config": "graft-cpu",
+        "config": variant,
         "iterations": ITERATIONS,
         "ort_threads": 1,
         "torch_max_abs_diff_px": torch_diff,
@@ -210,9 +227,11 @@ def generate(out: Path, graphs_from: Path | None = None) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "golden")
+    parser.add_argument("--variant", choices=sorted(VARIANTS), default="graft-cpu")
+    parser.add_argument("--out", type=Path, help="default: models/golden (graft-cpu), models/golden-census")
     args = parser.parse_args()
-    manifest = generate(args.out)
+    args.out = args.out or Path(__file__).resolve().parent / VARIANTS[args.variant][1]
+    manifest = generate(args.out, variant=args.variant)
     size = sum(p.stat().st_size for p in args.out.iterdir())
     print(
         f"wrote {len(manifest['tensors'])} tensors + graphs to {args.out} ({size / 1e6:.2f} MB); "

@@ -20,10 +20,12 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 from torch.export import Dim
 
 from .config import GraftConfig
 from .corr import lookup
+from .fine import census_codes, fine_disparity, fine_lookup
 from .geometry import init_disparity_to_features
 from .model import GraftStereo
 
@@ -59,8 +61,26 @@ def _hw(stride: int) -> tuple[str, str]:
     return (f"H/{stride}", f"W/{stride}") if stride > 1 else ("H", "W")
 
 
-def graph_specs(cfg: GraftConfig) -> dict[str, dict[str, list[TensorSpec]]]:
-    """Inputs and outputs of the three graphs, in graph order."""
+def fine_terms(model: nn.Module) -> list[dict]:
+    """The fixed fine matching terms of `model` that the engine computes itself, as model.json
+    lists them (CONTRACT.md, "Fine matching terms"); [] for a plain GraftStereo."""
+    pcfg = getattr(model, "pcfg", None)
+    if pcfg is None:
+        return []
+    terms = []
+    for spec in pcfg.fine:
+        if spec.kind != "census":
+            raise ValueError(f"fine term {spec.kind!r} is not part of the contract (only census is: "
+                             "a learned term would need the encoder to export its features)")
+        cells = pcfg.cells(spec)
+        terms.append({"kind": "census", "stride": spec.stride, "radius": spec.radius,
+                      "window": spec.window, "cells": cells, "channels": spec.taps * cells * cells})
+    return terms
+
+
+def graph_specs(cfg: GraftConfig, fine: list[dict] | tuple = ()) -> dict[str, dict[str, list[TensorSpec]]]:
+    """Inputs and outputs of the three graphs, in graph order. `fine` (see fine_terms) adds
+    its channels to the update graph's looked-up taps, after the pyramid's."""
     fs = cfg.feature_stride
     hf, wf = _hw(fs)
     hidden, context, hidden_out = [], [], []
@@ -80,7 +100,8 @@ def graph_specs(cfg: GraftConfig) -> dict[str, dict[str, list[TensorSpec]]]:
             TensorSpec(n, (1, cfg.extra_channels, "H", "W"), "extra_channels")
             for n in ("left_xyz", "right_xyz")
         ]
-    taps = TensorSpec("corr", (1, cfg.corr_channels, hf, wf), "corr_taps")
+    taps_channels = cfg.corr_channels + sum(t["channels"] for t in fine)
+    taps = TensorSpec("corr", (1, taps_channels, hf, wf), "corr_taps")
     disp = TensorSpec("disp", (1, 1, hf, wf), "disparity")
     return {
         "encoder": {"inputs": images, "outputs": corr_levels + hidden + context},
@@ -101,9 +122,9 @@ def graph_specs(cfg: GraftConfig) -> dict[str, dict[str, list[TensorSpec]]]:
     }
 
 
-def model_manifest(cfg: GraftConfig, name: str, source: str) -> dict:
+def model_manifest(cfg: GraftConfig, name: str, source: str, fine: list[dict] | tuple = ()) -> dict:
     """The versioned model.json written next to the graphs (schema in CONTRACT.md)."""
-    specs = graph_specs(cfg)
+    specs = graph_specs(cfg, fine)
     graphs = {}
     for graph, io_specs in specs.items():
         graphs[graph] = {
@@ -153,6 +174,8 @@ def model_manifest(cfg: GraftConfig, name: str, source: str) -> dict:
         "graphs": graphs,
         "config": cfg.to_dict(),
     }
+    if fine:
+        manifest["network"]["fine"] = list(fine)
     return json.loads(json.dumps(manifest))  # plain JSON types (tuples -> lists)
 
 
@@ -246,11 +269,12 @@ def _dynamic_shapes(specs: list[TensorSpec], cfg: GraftConfig) -> tuple:
     return tuple(out)
 
 
-def example_inputs(cfg: GraftConfig, height: int, width: int, seed: int = 0) -> dict[str, torch.Tensor]:
+def example_inputs(cfg: GraftConfig, height: int, width: int, seed: int = 0,
+                   fine: list[dict] | tuple = ()) -> dict[str, torch.Tensor]:
     """Random tensors shaped for every graph input at a padded frame size."""
     g = torch.Generator().manual_seed(seed)
     values = {}
-    for graph in graph_specs(cfg).values():
+    for graph in graph_specs(cfg, fine).values():
         for t in graph["inputs"]:
             shape = [_resolve(s, height, width) for s in t.shape]
             if t.role == "image":
@@ -332,8 +356,9 @@ def export_graphs(
     out.mkdir(parents=True, exist_ok=True)
     pm = cfg.pad_multiple
     height, width = sample_hw or (2 * pm, 4 * pm)
-    values = example_inputs(cfg, height, width)
-    specs = graph_specs(cfg)
+    fine = fine_terms(model)
+    values = example_inputs(cfg, height, width, fine=fine)
+    specs = graph_specs(cfg, fine)
     wrappers = {
         "encoder": EncoderGraph(model),
         "update": UpdateGraph(model),
@@ -358,7 +383,7 @@ def export_graphs(
                 verbose=False,
             )
         _finish_graph(out / GRAPH_FILES[graph], specs[graph])
-    manifest = model_manifest(cfg, name, source)
+    manifest = model_manifest(cfg, name, source, fine)
     (out / "model.json").write_text(dump_json(manifest))
     return manifest
 
@@ -393,6 +418,7 @@ class GraphRunner:
         self.levels = net["n_gru_layers"]
         self.radius = net["corr_radius"]
         self.stride = net["feature_stride"]
+        self.fine = net.get("fine", [])
 
     def _names(self, graph: str, key: str) -> list[str]:
         return [t["name"] for t in self.manifest["graphs"][graph][key]]
@@ -401,9 +427,22 @@ class GraphRunner:
         outs = self.sessions["encoder"].run(None, images)
         return dict(zip(self._names("encoder", "outputs"), outs))
 
-    def lookup(self, enc: dict[str, np.ndarray], disp: np.ndarray) -> np.ndarray:
+    def census_codes(self, images: dict[str, np.ndarray]) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per fine term, both images' census codes (once per frame, no ONNX: as the engine)."""
+        left, right = torch.from_numpy(images["left"]), torch.from_numpy(images["right"])
+        return [(census_codes(left, t["stride"], t["window"]), census_codes(right, t["stride"], t["window"]))
+                for t in self.fine]
+
+    def lookup(self, enc: dict[str, np.ndarray], disp: np.ndarray,
+               codes: list[tuple[torch.Tensor, torch.Tensor]] = ()) -> np.ndarray:
         pyramid = [torch.from_numpy(enc[f"corr{i}"])[None] for i in range(self.manifest["network"]["corr_levels"])]
-        return lookup(pyramid, torch.from_numpy(disp), self.radius).numpy()
+        d = torch.from_numpy(disp)
+        taps = [lookup(pyramid, d, self.radius)]
+        for term, (cl, cr) in zip(self.fine, codes):
+            s = term["cells"]
+            fine = fine_lookup(cl, cr, fine_disparity(d, s), term["radius"], 1.0 / cl.shape[1])
+            taps.append(F.pixel_unshuffle(fine, s) if s > 1 else fine)
+        return torch.cat(taps, dim=1).numpy()
 
     def update(self, feeds: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         outs = self.sessions["update"].run(None, feeds)
@@ -422,6 +461,7 @@ class GraphRunner:
         """Returns the padded full-resolution disparity after each iteration. If `record` is
         a list, appends one dict per stage with every input and output."""
         enc = self.encode(images)
+        codes = self.census_codes(images)
         if record is not None:
             record.append({"stage": "encoder", "inputs": dict(images), "outputs": dict(enc)})
         hidden = {f"hidden{l}": enc[f"hidden{l}"] for l in range(self.levels)}
@@ -435,7 +475,7 @@ class GraphRunner:
             record.append({"stage": "init_disparity", "inputs": {"init_disp_full": init_disp_full}, "outputs": {"disp": disp}})
         results = []
         for itr in range(iters):
-            corr = self.lookup(enc, disp)
+            corr = self.lookup(enc, disp, codes)
             feeds = {**hidden, **context, "corr": corr, "disp": disp}
             outs = self.update(feeds)
             hidden = {f"hidden{l}": outs[f"hidden{l}_out"] for l in range(self.levels)}

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from arch import ProbeStereo, candidates
+from graft_models.fine import ProbeStereo, candidates
 from cost_probe import ProbeEncoderGraph, ProbeUpdateGraph, measure_static
 from graft_models.onnx_export import make_session
 

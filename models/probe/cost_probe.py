@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 16 probe: parameters, MACs and ONNX Runtime timings of the candidates (arch.py).
+"""Issue 16 probe: parameters, MACs and ONNX Runtime timings of the candidates (graft_models/fine.py).
 
     taskset -c 1 models/.venv/bin/python models/probe/cost_probe.py --threads 1 \
         --out out/probe16/cost.json
@@ -32,7 +32,7 @@ import torch
 import torch.nn as nn
 
 
-from arch import ProbeStereo, candidates
+from graft_models.fine import ProbeStereo, candidates
 from graft_models.corr import correlation_volume
 from graft_models.onnx_export import OPSET, UpsampleGraph, _quiet, make_session
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 
-from arch import load_probe
+from graft_models.fine import load_probe
 from evaluate import initial_disparity  # models/evaluate.py
 from graft_data import MAX_DISP, SimDataset
 from graft_models.geometry import InputPadder

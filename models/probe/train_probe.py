@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Issue 16 probe: train one candidate of arch.py with train.py's recipe (resumable).
+"""Issue 16 probe: train one candidate of graft_models/fine.py with train.py's recipe (resumable).
 
     OMP_NUM_THREADS=1 taskset -c 1 models/.venv/bin/python models/probe/train_probe.py \
         --config census4 --data out/probe16/data/train --out out/probe16/runs/census4 \
@@ -32,7 +32,7 @@ import torch
 
 
 import train as base_train  # models/train.py
-from arch import ProbeStereo, candidates, save_probe
+from graft_models.fine import ProbeStereo, candidates, save_probe
 from graft_data import SimDataset
 from graft_models import training
 from graft_models.training import build_optim

@@ -6,6 +6,7 @@ import torch
 MODELS_DIR = Path(__file__).resolve().parents[1]
 
 from graft_models import graft_cpu, preset
+from graft_models.fine import candidates
 
 # Configurations exported by the tests (random weights, seed 0).
 EXPORT_CONFIGS = {
@@ -13,6 +14,8 @@ EXPORT_CONFIGS = {
     "graft-cpu-xyz": graft_cpu().replace(extra_channels=3),
     "raft-stereo-realtime": preset("raft-stereo-realtime"),
     "raft-stereo": preset("raft-stereo"),
+    # graft-cpu + the fixed census term (graft_models.fine): the contract's fine terms
+    "census2": candidates()["census2"],
 }
 
 

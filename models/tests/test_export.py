@@ -49,8 +49,14 @@ def test_graphs_follow_the_contract(name, exported):
                     assert d.dim_value == s, t["name"]
                 else:
                     assert d.dim_value == 0 and d.dim_param == s, f"{t['name']}: axis {s} must be dynamic"
-    if CONFIGS[name].extra_channels:
+    cfg = getattr(CONFIGS[name], "base", CONFIGS[name])  # a ProbeConfig wraps its GraftConfig
+    if cfg.extra_channels:
         assert [t["name"] for t in manifest["graphs"]["encoder"]["inputs"]][2:] == ["left_xyz", "right_xyz"]
+    fine = manifest["network"].get("fine", [])
+    taps = next(t for t in manifest["graphs"]["update"]["inputs"] if t["role"] == "corr_taps")
+    assert taps["shape"][1] == cfg.corr_channels + sum(t["channels"] for t in fine)
+    if name == "census2":
+        assert fine == [{"kind": "census", "stride": 2, "radius": 2, "window": 5, "cells": 8, "channels": 320}]
 
 
 @pytest.mark.parametrize("name", ["graft-cpu", "raft-stereo-realtime"])

@@ -1,4 +1,5 @@
-"""models/golden/ is what make_golden.py generates: regenerate it and compare."""
+"""models/golden/ and models/golden-census/ are what make_golden.py generates: regenerate
+them and compare."""
 
 import json
 from pathlib import Path
@@ -9,43 +10,53 @@ import pytest
 import make_golden
 from tolerance import GRAPH_ULPS, assert_close_in_ulps
 
-GOLDEN = Path(__file__).resolve().parents[1] / "golden"
+MODELS = Path(__file__).resolve().parents[1]
+GOLDEN = MODELS / "golden"
+VARIANTS = list(make_golden.VARIANTS)
 
 
 def load(directory: Path, entry: dict) -> np.ndarray:
     return np.fromfile(directory / entry["file"], dtype="<f4").reshape(entry["shape"])
 
 
+@pytest.fixture(scope="module", params=VARIANTS)
+def variant(request):
+    return request.param
+
+
 @pytest.fixture(scope="module")
-def regenerated(tmp_path_factory, exported):
-    # Same model as make_golden's (graft-cpu, seed 0): reuse the session's export.
-    graphs, _ = exported("graft-cpu")
-    out = tmp_path_factory.mktemp("golden")
-    make_golden.generate(out, graphs_from=graphs)
-    return out
+def regenerated(tmp_path_factory, exported, variant):
+    # Same model as make_golden's (the variant, seed 0): reuse the session's export.
+    graphs, _ = exported(variant)
+    out = tmp_path_factory.mktemp(f"golden-{variant}")
+    make_golden.generate(out, graphs_from=graphs, variant=variant)
+    return out, MODELS / make_golden.VARIANTS[variant][1]
 
 
-def test_golden_is_committed_and_small():
-    assert (GOLDEN / "golden.json").exists(), "run models/make_golden.py"
-    size = sum(p.stat().st_size for p in GOLDEN.iterdir())
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_golden_is_committed_and_small(variant):
+    golden = MODELS / make_golden.VARIANTS[variant][1]
+    assert (golden / "golden.json").exists(), f"run models/make_golden.py --variant {variant}"
+    size = sum(p.stat().st_size for p in golden.iterdir())
     assert size < 4_000_000
 
 
 def test_regeneration_reproduces_committed_golden(regenerated):
+    regenerated, committed_dir = regenerated
     ours = json.loads((regenerated / "golden.json").read_text())
-    committed = json.loads((GOLDEN / "golden.json").read_text())
+    committed = json.loads((committed_dir / "golden.json").read_text())
     assert ours["runs"] == committed["runs"] and ours["checks"] == committed["checks"]
     assert [t["name"] for t in ours["tensors"]] == [t["name"] for t in committed["tensors"]]
     for a, b in zip(ours["tensors"], committed["tensors"]):
         assert a["shape"] == b["shape"], a["name"]
-        x, y = load(regenerated, a), load(GOLDEN, b)
+        x, y = load(regenerated, a), load(committed_dir, b)
         if a["name"].startswith("frame."):
             assert np.array_equal(x, y), a["name"]  # inputs are generated bit-exactly
         else:
             # graph outputs differ in the last bits between CPUs (AVX2 vs AVX-512 kernels)
             assert_close_in_ulps(x, y, GRAPH_ULPS, a["name"])
     for graph in ("encoder", "update", "upsample", "mask"):
-        assert (regenerated / f"{graph}.onnx").read_bytes() == (GOLDEN / f"{graph}.onnx").read_bytes()
+        assert (regenerated / f"{graph}.onnx").read_bytes() == (committed_dir / f"{graph}.onnx").read_bytes()
 
 
 def test_golden_manifest_is_consistent():

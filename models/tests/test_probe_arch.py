@@ -1,18 +1,13 @@
-"""Issue 16 probe candidates (models/probe/arch.py): the fine lookup's specification and
+"""Issue 16 probe candidates (graft_models/fine.py): the fine lookup's specification and
 that a candidate without fine terms is graft-cpu exactly."""
-
-import sys
-from pathlib import Path
 
 import pytest
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "probe"))
-
-from arch import ProbeConfig, ProbeStereo, candidates, census_codes, fine_disparity, fine_lookup  # noqa: E402
-from graft_models import graft_cpu  # noqa: E402
-from graft_models.corr import correlation_volume, lookup  # noqa: E402
-from graft_models.model import GraftStereo  # noqa: E402
+from graft_models.fine import ProbeConfig, ProbeStereo, candidates, census_codes, fine_disparity, fine_lookup
+from graft_models import graft_cpu
+from graft_models.corr import correlation_volume, lookup
+from graft_models.model import GraftStereo
 
 
 def test_fine_lookup_is_corrblock1d_on_the_all_pairs_volume():

@@ -1,6 +1,8 @@
 //! The Rust engine against the golden vectors of `models/golden/` (written by
 //! `models/make_golden.py` from PyTorch and Python ONNX Runtime, random weights, seed 0):
-//! padding, initial disparity, correlation lookup, every update iteration and upsampling.
+//! padding, initial disparity, correlation lookup, every update iteration and upsampling;
+//! and of `models/golden-census/`, the same loop for a model with the fixed census term
+//! (its looked-up taps include the census taps).
 
 use graft_engine::engine::convex::ConvexUpsampler;
 use graft_engine::engine::image::{init_disparity_to_features, Padding};
@@ -27,7 +29,11 @@ struct Golden {
 
 impl Golden {
     fn load() -> Self {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden");
+        Self::load_from("golden")
+    }
+
+    fn load_from(folder: &str) -> Self {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models").join(folder);
         let manifest: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(dir.join("golden.json")).unwrap()).unwrap();
         let mut shapes = HashMap::new();
@@ -93,7 +99,18 @@ fn lookup_matches_raft_stereo_sampling() {
 
 #[test]
 fn every_iteration_matches_pytorch() {
-    let g = Golden::load();
+    every_iteration_matches(&Golden::load());
+}
+
+#[test]
+fn every_iteration_with_the_census_term_matches_pytorch() {
+    let g = Golden::load_from("golden-census");
+    let spec = ModelSpec::load(&g.dir).unwrap();
+    assert_eq!(spec.network.fine.len(), 1, "the census golden model has its census term");
+    every_iteration_matches(&g);
+}
+
+fn every_iteration_matches(g: &Golden) {
     let spec = ModelSpec::load(&g.dir).unwrap();
     let mut net = Network::load(spec, SessionOptions { intra_threads: 1 }).unwrap();
     let shape = &g.shapes["frame.left"];

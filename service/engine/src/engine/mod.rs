@@ -14,9 +14,11 @@
 //! | [`model`] | `model.json`: tensor names, shapes, strides of an exported model |
 //! | [`network`] | the three ONNX graphs, bound once per frame size, zero allocation per step |
 //! | [`lookup`] | RAFT-Stereo's correlation lookup, in Rust |
+//! | [`census`] | the fixed census matching term: codes once per frame, lookup per step |
 //! | [`anytime`] | one bounded step vs. when to stop: the deadline policy and cost estimates |
 
 pub mod anytime;
+pub mod census;
 pub mod convex;
 pub mod image;
 pub mod lookup;

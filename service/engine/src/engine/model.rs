@@ -61,6 +61,57 @@ pub struct NetworkSpec {
     pub corr_channels: usize,
     pub n_gru_layers: usize,
     pub hidden_dims: Vec<usize>,
+    /// Fixed matching terms the engine computes and looks up itself, their taps following
+    /// the pyramid's in the update graph's `corr_taps` (CONTRACT.md, "Fine matching terms").
+    #[serde(default)]
+    pub fine: Vec<FineTermSpec>,
+}
+
+/// The kinds of fine matching term the engine implements.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FineKind {
+    /// A census cost ([`super::census`]).
+    Census,
+}
+
+/// One fine matching term of `model.json`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub struct FineTermSpec {
+    pub kind: FineKind,
+    /// Frame pixels per fine-grid pixel.
+    pub stride: usize,
+    /// Taps `-radius..=radius` around the current disparity, in fine pixels.
+    pub radius: usize,
+    /// Census window (odd, `window² - 1` bits).
+    pub window: usize,
+    /// Fine pixels per GRU cell and axis (`feature_stride / stride`).
+    pub cells: usize,
+    /// Taps the term adds per GRU cell: `(2 radius + 1) cells²`.
+    pub channels: usize,
+}
+
+/// A census term's parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CensusSpec {
+    pub stride: usize,
+    pub radius: usize,
+    pub window: usize,
+    pub cells: usize,
+}
+
+impl CensusSpec {
+    /// Taps per GRU cell.
+    pub fn channels(&self) -> usize {
+        (2 * self.radius + 1) * self.cells * self.cells
+    }
+}
+
+impl FineTermSpec {
+    pub fn census(&self) -> CensusSpec {
+        let FineTermSpec { stride, radius, window, cells, .. } = *self;
+        CensusSpec { stride, radius, window, cells }
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -202,10 +253,87 @@ impl ModelSpec {
         if corr != n.corr_levels {
             return fail(format!("encoder has {corr} corr_level outputs, network says {}", n.corr_levels));
         }
+        for (i, term) in n.fine.iter().enumerate() {
+            let census = term.census();
+            if term.stride == 0 || term.cells * term.stride != n.feature_stride {
+                return fail(format!(
+                    "fine term {i}: cells {} x stride {} != feature_stride",
+                    term.cells, term.stride
+                ));
+            }
+            if term.channels != census.channels() {
+                return fail(format!("fine term {i}: channels {} != (2r+1) x cells^2", term.channels));
+            }
+            if term.window % 2 == 0 || !(3..=super::census::MAX_WINDOW).contains(&term.window) {
+                return fail(format!("fine term {i}: census window {} is not 3 or 5", term.window));
+            }
+            if term.radius > super::census::MAX_SEARCH_RADIUS {
+                return fail(format!(
+                    "fine term {i}: radius {} above {}",
+                    term.radius,
+                    super::census::MAX_SEARCH_RADIUS
+                ));
+            }
+        }
+        let taps = n.corr_channels + n.fine.iter().map(|t| t.channels).sum::<usize>();
+        let declared =
+            self.graphs.update.inputs_with_role("corr_taps").next().map(|t| t.shape.get(1).cloned());
+        if !matches!(declared, Some(Some(Dim::Fixed(c))) if c == taps) {
+            return fail(format!(
+                "the update graph's corr_taps input must have {taps} channels (pyramid {} + fine terms)",
+                n.corr_channels
+            ));
+        }
         let hidden = self.graphs.update.inputs_with_role("hidden").count();
         if hidden != n.n_gru_layers || self.graphs.update.outputs_with_role("hidden").count() != hidden {
             return fail("update graph's hidden inputs/outputs disagree with n_gru_layers".into());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `models/golden-census/model.json`, edited by `edit`, loaded from a scratch folder.
+    fn load_edited(
+        name: &str,
+        edit: impl FnOnce(&mut serde_json::Value),
+    ) -> Result<ModelSpec, ModelSpecError> {
+        let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden-census/model.json");
+        let mut json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(source).expect("golden-census model.json"))
+                .expect("valid json");
+        edit(&mut json);
+        let dir = std::env::temp_dir().join(format!("graft-model-spec-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch dir");
+        std::fs::write(dir.join("model.json"), json.to_string()).expect("write");
+        let spec = ModelSpec::load(&dir);
+        let _ = std::fs::remove_dir_all(&dir);
+        spec
+    }
+
+    #[test]
+    fn census_terms_are_read_and_checked() {
+        let spec = load_edited("ok", |_| {}).expect("the golden census model loads");
+        assert_eq!(spec.network.fine.len(), 1);
+        assert_eq!(spec.network.fine[0].census().channels(), 320);
+        let inconsistent = |name: &str, edit: fn(&mut serde_json::Value)| match load_edited(name, edit) {
+            Err(ModelSpecError::Inconsistent(why)) => why,
+            other => panic!("{name}: expected an inconsistency, got {other:?}"),
+        };
+        assert!(inconsistent("channels", |j| j["network"]["fine"][0]["channels"] = 300.into())
+            .contains("channels"));
+        assert!(inconsistent("cells", |j| j["network"]["fine"][0]["cells"] = 4.into()).contains("cells"));
+        assert!(inconsistent("window", |j| j["network"]["fine"][0]["window"] = 7.into()).contains("window"));
+        assert!(
+            inconsistent("no-term", |j| j["network"]["fine"] = serde_json::json!([])).contains("corr_taps"),
+            "taps sized for a term the model no longer lists"
+        );
+        match load_edited("kind", |j| j["network"]["fine"][0]["kind"] = "learned".into()) {
+            Err(ModelSpecError::Parse { reason, .. }) => assert!(reason.contains("learned"), "{reason}"),
+            other => panic!("an unknown kind must not parse: {other:?}"),
+        }
     }
 }

@@ -9,6 +9,7 @@
 //! two buffer sets with one binding each way, so nothing is rebound, copied or allocated
 //! per iteration.
 
+use super::census::CensusTerm;
 use super::convex::ConvexUpsampler;
 use super::image::Padding;
 use super::lookup::{lookup, CorrLevel};
@@ -61,8 +62,10 @@ struct Buffers {
     /// Two sets of hidden states, level 0 first; `current` says which holds the latest.
     hidden: [Vec<Tensor<f32>>; 2],
     current: usize,
-    /// Looked-up correlation taps (update input).
+    /// Looked-up correlation taps (update input): the pyramid's, then each fine term's.
     taps: Tensor<f32>,
+    /// The fixed fine matching terms (codes made at encode, looked up per step).
+    census: Vec<CensusTerm>,
     /// Current disparity at feature resolution (update and upsample input).
     disp: Tensor<f32>,
     /// Increment from the last update (update output).
@@ -172,6 +175,18 @@ impl Network {
     /// Runs the encoder on the filled image inputs: correlation pyramid, hidden states, context.
     pub fn encode(&mut self) -> Result<(), NetworkError> {
         let buffers = self.buffers.as_mut().expect("prepare() before use");
+        if !buffers.census.is_empty() {
+            let (left, right) = (buffers.images.get("left"), buffers.images.get("right"));
+            let (Some(left), Some(right)) = (left, right) else {
+                return Err(ModelSpecError::Inconsistent(
+                    "census terms need `left` and `right` inputs".into(),
+                )
+                .into());
+            };
+            for term in &mut buffers.census {
+                term.compute_codes(left.extract_tensor().1, right.extract_tensor().1);
+            }
+        }
         run_bound(&mut self.encoder, &buffers.encoder_binding, "encoder")?;
         buffers.current = 0;
         Ok(())
@@ -189,8 +204,15 @@ impl Network {
             });
             let levels = &levels[..b.corr.len()];
             let disp = b.disp.extract_tensor().1;
+            let (hc, wc) = (b.feature_height, b.feature_width);
             let taps = b.taps.extract_tensor_mut().1;
-            lookup(levels, radius, disp, b.feature_height, b.feature_width, taps);
+            let (pyramid, mut fine) = taps.split_at_mut(levels.len() * (2 * radius + 1) * hc * wc);
+            lookup(levels, radius, disp, hc, wc, pyramid);
+            for term in &b.census {
+                let (this, rest) = fine.split_at_mut(term.channels() * hc * wc);
+                term.lookup(disp, hc, wc, this);
+                fine = rest;
+            }
         }
         run_bound(&mut self.update, &b.update_binding[b.current], "update")?;
         b.current = 1 - b.current;
@@ -402,6 +424,7 @@ impl Buffers {
             hidden,
             current: 0,
             taps,
+            census: spec.network.fine.iter().map(|t| CensusTerm::new(t.census(), height, width)).collect(),
             disp,
             delta,
             disp_full,

@@ -1,4 +1,5 @@
-"""Issue 16 architecture probe: graft-cpu plus cheap fine-resolution matching cues.
+"""graft-cpu plus cheap fine-resolution matching cues (issue 16's architecture probe; the
+census term is part of the export contract, CONTRACT.md "Fine matching terms").
 
 The GRU, context and the learned correlation pyramid stay exactly graft-cpu's (features at
 1/16 of the frame, one GRU level, hidden 32). A candidate adds one or more *fine matching
@@ -20,7 +21,7 @@ per GRU cell and axis):
 and the update graph's `corr` input is [coarse pyramid taps ; fine term 1 ; fine term 2 ...].
 
 kind "census": S = 1 - 2 * popcount(cL(y, x) ^ cR(y, x')) / nbits, the census codes of a
-    grey image (mean of R, G, B of the 0..255 frame, average-pooled by `stride`), window
+    grey image (sum of R, G, B of the 0..255 frame, average-pooled by `stride`), window
     `window` x `window` around the centre, bit = neighbour > centre (replicate border),
     nbits = window^2 - 1 (24 for 5x5: one u32 per pixel). Fixed, untrained: the Rust engine
     would compute the codes of both images once per frame (no ONNX) and do the lookup with
@@ -43,10 +44,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from graft_models.config import GraftConfig, graft_cpu
-from graft_models.corr import corr_pyramid, correlation_volume, lookup
-from graft_models.extractor import trunk_strides
-from graft_models.model import Encoded, GraftStereo
+from .config import GraftConfig, graft_cpu
+from .corr import corr_pyramid, correlation_volume, lookup
+from .extractor import trunk_strides
+from .model import Encoded, GraftStereo
 
 KINDS = ("census", "learned")
 
@@ -124,7 +125,10 @@ def candidates() -> dict[str, ProbeConfig]:
 def census_codes(img: torch.Tensor, stride: int, window: int) -> torch.Tensor:
     """[B, 3, H, W] 0..255 -> [B, window^2-1, H/stride, W/stride] of ±1 (1 = neighbour >
     centre) on the stride-pooled grey image."""
-    grey = img.float().mean(dim=1, keepdim=True)
+    # The sum of R, G, B (not the mean): integers, and pooling divides by a power of two, so
+    # every value is exact and the comparisons below are bit-for-bit what the Rust engine
+    # computes on integer sums (the mean's rounding could break exact ties either way).
+    grey = img.float().sum(dim=1, keepdim=True)
     if stride > 1:
         grey = F.avg_pool2d(grey, stride, stride=stride)
     h, w = grey.shape[-2:]
