@@ -4,7 +4,7 @@ model: encoder input RGB + XYZ (extra_channels=3), the new input channels zero-i
 so training starts exactly at the late-fusion model.
 
     models/.venv/bin/python models/train_fusion.py --data out/train5/train --val out/train5/trainval \\
-        --init models/default/checkpoint.pth --prefill out/prefill/run/weights.pth \\
+        --init models/full/base-checkpoint.pth --prefill out/prefill/run/weights.pth \\
         --out out/fusion/run --steps 600
     # continue (same --out, same --steps): ... --resume
     # then: models/.venv/bin/python models/export.py --checkpoint out/fusion/run/weights.pth --out models/full
@@ -158,7 +158,7 @@ def main() -> int:
     p.add_argument("--val", type=Path, help="graft-sim validation folder (own seed; not the held-out test set)")
     p.add_argument("--val-frames", type=int, default=8)
     p.add_argument("--out", type=Path, required=True, help="run folder: checkpoints + log.jsonl")
-    p.add_argument("--init", type=Path, default=Path("models/default/checkpoint.pth"),
+    p.add_argument("--init", type=Path, default=Path("models/full/base-checkpoint.pth"),
                    help="the late-fusion checkpoint to widen (RGB -> RGB + XYZ)")
     p.add_argument("--prefill", type=Path, required=True, help="the neural pre-fill checkpoint (frozen)")
     p.add_argument("--steps", type=int, default=600, help="total steps (fixes the one-cycle schedule)")

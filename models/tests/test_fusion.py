@@ -126,15 +126,14 @@ def test_neural_prefill_keeps_points_and_handles_unpadded_crops():
     assert depth.min() >= FB / 256 - 1e-5 and depth.max() <= 80.0 + 1e-4
 
 
-DEFAULT_CKPT = Path(__file__).resolve().parents[1] / "default" / "checkpoint.pth"
+# The late-fusion model models/full was fine-tuned from (the default before its census term).
+BASE_CKPT = Path(__file__).resolve().parents[1] / "full" / "base-checkpoint.pth"
 
 
-@pytest.mark.parametrize("source", ["random", "default"])
+@pytest.mark.parametrize("source", ["random", "base"])
 def test_widened_model_starts_at_the_late_fusion_model(source):
-    if source == "default":
-        if not DEFAULT_CKPT.exists():
-            pytest.skip("no models/default/checkpoint.pth")
-        late = load_checkpoint(str(DEFAULT_CKPT))
+    if source == "base":
+        late = load_checkpoint(str(BASE_CKPT))
     else:
         late = random_model(graft_cpu(), 0).eval()
     fused = widen_input(late).eval()
