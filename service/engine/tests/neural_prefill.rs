@@ -78,7 +78,8 @@ fn a_missing_neural_prefill_is_a_clear_config_error() {
         ..Default::default()
     };
     match Engine::new(config) {
-        Err(EngineError::Config(message)) => {
+        Err(e @ EngineError::NoNeuralPrefill { .. }) => {
+            let message = e.to_string();
             assert!(message.contains("no-such-prefill") && message.contains("export_prefill.py"), "{message}")
         }
         Err(other) => panic!("unexpected error {other}"),

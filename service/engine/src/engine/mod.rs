@@ -138,22 +138,33 @@ impl Default for EngineConfig {
     }
 }
 
+/// Why an [`EngineConfig`] was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EngineConfigError {
+    #[error("engine.intra_threads must be at least 1")]
+    NoThreads,
+    #[error("engine.max_depth_m must be positive, got {0}")]
+    MaxDepth(f64),
+    #[error("engine.{name} must be within 0..={max}, got {value}")]
+    OutOfRange { name: &'static str, value: f64, max: f64 },
+}
+
 impl EngineConfig {
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), EngineConfigError> {
         if self.intra_threads == 0 {
-            return Err("engine.intra_threads must be at least 1".into());
+            return Err(EngineConfigError::NoThreads);
         }
         if !self.max_depth_m.is_finite() || self.max_depth_m <= 0.0 {
-            return Err("engine.max_depth_m must be positive".into());
+            return Err(EngineConfigError::MaxDepth(self.max_depth_m));
         }
         // Each becomes a Duration or scales one: finite and bounded, or a hostile config
         // would overflow the planner's arithmetic.
         let p = &self.policy;
-        let bounded = |name: &str, v: f64, max: f64| {
-            if v.is_finite() && (0.0..=max).contains(&v) {
+        let bounded = |name: &'static str, value: f64, max: f64| {
+            if value.is_finite() && (0.0..=max).contains(&value) {
                 Ok(())
             } else {
-                Err(format!("engine.{name} must be within 0..={max}, got {v}"))
+                Err(EngineConfigError::OutOfRange { name, value, max })
             }
         };
         bounded("policy.margin_sigmas", f64::from(p.margin_sigmas), 100.0)?;
@@ -170,8 +181,14 @@ impl EngineConfig {
 /// Why a frame could not be processed.
 #[derive(Debug, thiserror::Error)]
 pub enum EngineError {
-    #[error("invalid engine config: {0}")]
-    Config(String),
+    #[error(transparent)]
+    Config(#[from] EngineConfigError),
+    #[error(
+        "neural guidance needs the neural pre-fill in {} (prefill.json, prefill.onnx; \
+         models/export_prefill.py writes them)",
+        dir.display()
+    )]
+    NoNeuralPrefill { dir: PathBuf },
     #[error(transparent)]
     Network(#[from] NetworkError),
     #[error("projection: {0}")]
@@ -344,7 +361,7 @@ impl RefinementStep for Step<'_> {
 impl Engine {
     /// Loads the model and checks the config.
     pub fn new(config: EngineConfig) -> Result<Self, EngineError> {
-        config.check().map_err(EngineError::Config)?;
+        config.check()?;
         let spec = ModelSpec::load(&config.model_dir).map_err(NetworkError::from)?;
         let network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
         let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
@@ -562,9 +579,11 @@ impl Engine {
             Guidance::IpBasic if feature_grid => frame.deferred = Some((from_scan, focal_baseline)),
             Guidance::None => frame.prefill_disparity.fill(0.0),
             Guidance::Neural => {
-                let neural = self.neural.as_mut().ok_or_else(|| {
-                    EngineError::Config("neural guidance without a loaded neural pre-fill".into())
-                })?;
+                // ensure_neural_for loaded it, or the config asked for it at start.
+                let neural = self
+                    .neural
+                    .as_mut()
+                    .ok_or_else(|| EngineError::NoNeuralPrefill { dir: self.config.prefill_model.clone() })?;
                 let max_depth = self.config.max_depth_m as f32;
                 run_neural(neural, &mut self.network, frame, from_scan, focal_baseline, max_depth)?;
                 depth_to_disparity(&frame.neural_depth, focal_baseline, &mut frame.prefill_disparity);
@@ -827,11 +846,7 @@ impl Engine {
     fn load_neural(config: &EngineConfig) -> Result<NeuralPrefill, EngineError> {
         let dir = &config.prefill_model;
         if !dir.join("prefill.json").exists() {
-            return Err(EngineError::Config(format!(
-                "neural guidance needs the neural pre-fill in {} (prefill.json, prefill.onnx; \
-                 models/export_prefill.py writes them)",
-                dir.display()
-            )));
+            return Err(EngineError::NoNeuralPrefill { dir: dir.clone() });
         }
         Ok(NeuralPrefill::load(dir, SessionOptions { intra_threads: config.intra_threads })?)
     }

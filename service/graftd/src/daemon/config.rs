@@ -3,8 +3,8 @@
 //! Every field is optional; `graftd run` without `--config` uses the defaults below.
 
 use super::sync::MatchBy;
-use graft_engine::engine::EngineConfig;
-use graft_schemas::calib::CalibrationConfig;
+use graft_engine::engine::{EngineConfig, EngineConfigError};
+use graft_schemas::calib::{CalibrationConfig, KittiCalibError};
 use graft_schemas::{Limits, StereoCalibration};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -16,10 +16,16 @@ pub enum ConfigError {
     Io { path: String, source: std::io::Error },
     #[error("{path}: {reason}")]
     Parse { path: String, reason: String },
-    #[error("invalid calibration: {0}")]
-    Calibration(String),
-    #[error("invalid setting: {0}")]
-    Invalid(String),
+    #[error("invalid calibration")]
+    Calibration(#[from] KittiCalibError),
+    #[error("calibration: set kitti_file or inline, not both")]
+    TwoCalibrations,
+    #[error("{name} must be {low} and <= {MAX_MS} ms, got {value}")]
+    OutOfRange { name: &'static str, value: f64, low: &'static str },
+    #[error("sync.match_by.tolerance_ms must be >= 0, got {0}")]
+    NegativeTolerance(f64),
+    #[error(transparent)]
+    Engine(#[from] EngineConfigError),
 }
 
 /// Largest duration setting (ms): one hour.
@@ -133,15 +139,9 @@ impl CalibrationSource {
     /// The configured calibration, if any (the service may still replace it at run time).
     pub fn load(&self) -> Result<Option<StereoCalibration>, ConfigError> {
         match (&self.kitti_file, &self.inline) {
-            (Some(_), Some(_)) => {
-                Err(ConfigError::Invalid("calibration: set kitti_file or inline, not both".into()))
-            }
-            (Some(path), None) => StereoCalibration::from_kitti_object_file(path)
-                .map(Some)
-                .map_err(|e| ConfigError::Calibration(e.to_string())),
-            (None, Some(inline)) => {
-                inline.to_calibration().map(Some).map_err(|e| ConfigError::Calibration(e.to_string()))
-            }
+            (Some(_), Some(_)) => Err(ConfigError::TwoCalibrations),
+            (Some(path), None) => Ok(Some(StereoCalibration::from_kitti_object_file(path)?)),
+            (None, Some(inline)) => Ok(Some(inline.to_calibration()?)),
             (None, None) => Ok(None),
         }
     }
@@ -187,13 +187,13 @@ impl GraftdConfig {
     pub fn check(&self) -> Result<(), ConfigError> {
         // Durations in ms: finite, and within an hour, so that no deadline or age sum can
         // overflow a u64 of nanoseconds.
-        let in_range = |name: &str, v: f64, min_exclusive: bool| {
-            let low_ok = if min_exclusive { v > 0.0 } else { v >= 0.0 };
-            if v.is_finite() && low_ok && v <= MAX_MS {
+        let in_range = |name: &'static str, value: f64, min_exclusive: bool| {
+            let low_ok = if min_exclusive { value > 0.0 } else { value >= 0.0 };
+            if value.is_finite() && low_ok && value <= MAX_MS {
                 Ok(())
             } else {
                 let low = if min_exclusive { "> 0" } else { ">= 0" };
-                Err(ConfigError::Invalid(format!("{name} must be {low} and <= {MAX_MS} ms, got {v}")))
+                Err(ConfigError::OutOfRange { name, value, low })
             }
         };
         in_range("deadline.budget_ms", self.deadline.budget_ms, true)?;
@@ -203,10 +203,10 @@ impl GraftdConfig {
         in_range("stats.interval_s (as ms)", self.stats.interval_s * 1e3, false)?;
         if let MatchBy::Stamp { tolerance_ms } = self.sync.match_by {
             if !tolerance_ms.is_finite() || tolerance_ms < 0.0 {
-                return Err(ConfigError::Invalid("sync.match_by.tolerance_ms must be >= 0".into()));
+                return Err(ConfigError::NegativeTolerance(tolerance_ms));
             }
         }
-        self.engine.check().map_err(ConfigError::Invalid)
+        Ok(self.engine.check()?)
     }
 }
 
@@ -236,7 +236,7 @@ mod tests {
             ("[engine]\nencoder_prior_ms = -5.0", "encoder_prior_ms"),
         ] {
             let err = GraftdConfig::from_toml(toml).unwrap_err();
-            assert!(matches!(err, ConfigError::Invalid(_)), "{toml}: {err}");
+            assert!(matches!(err, ConfigError::OutOfRange { .. } | ConfigError::Engine(_)), "{toml}: {err}");
             assert!(err.to_string().contains(name), "{toml}: {err}");
         }
     }
