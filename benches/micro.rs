@@ -19,7 +19,7 @@ use graft_engine::engine::census::CensusTerm;
 use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::{CensusSpec, ModelSpec};
-use graft_engine::engine::network::Network;
+use graft_engine::engine::network::{Bound, Network};
 use graft_engine::prefill::{GridPrefill, PrefillConfig, PrefillMethod, Prefiller};
 use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector, SparseScan};
 use graft_engine::runtime::SessionOptions;
@@ -161,7 +161,7 @@ fn network_init_feature_grid(bencher: divan::Bencher) {
 }
 
 /// The model's network prepared for the padded KITTI frame, encoded once.
-fn network() -> Network {
+fn network() -> (Network, Bound) {
     let dir = std::env::var_os("GRAFT_BENCH_MODEL")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/models/default")));
@@ -169,49 +169,50 @@ fn network() -> Network {
     let multiple = spec.input.pad_multiple;
     let mut network = Network::load(spec, SessionOptions { intra_threads: 2 }).expect("load model");
     let (w, h) = size();
-    network.prepare(h.div_ceil(multiple) * multiple, w.div_ceil(multiple) * multiple).expect("prepare");
+    let mut bound =
+        network.prepare(h.div_ceil(multiple) * multiple, w.div_ceil(multiple) * multiple).expect("prepare");
     // Texture in the inputs, so that nothing runs on all-zero data.
     for name in ["left", "right"] {
-        if let Some(input) = network.image_input(name) {
+        if let Some(input) = bound.image_input(name) {
             for (i, v) in input.iter_mut().enumerate() {
                 *v = ((i * 2_654_435_761) % 255) as f32 / 127.5 - 1.0;
             }
         }
     }
-    network.encode().expect("encode");
-    network.disparity_mut().fill(4.0);
-    network
+    network.encode(&mut bound).expect("encode");
+    bound.disparity_mut().fill(4.0);
+    (network, bound)
 }
 
 #[divan::bench(sample_count = 30)]
 fn encoder(bencher: divan::Bencher) {
-    let mut network = network();
-    bencher.bench_local(|| network.encode().expect("encode"));
+    let (mut network, mut bound) = network();
+    bencher.bench_local(|| network.encode(&mut bound).expect("encode"));
 }
 
 /// One refinement step: the Rust lookup, `update.onnx`, `D += ΔD`.
 #[divan::bench(sample_count = 50)]
 fn update_step(bencher: divan::Bencher) {
-    let mut network = network();
+    let (mut network, mut bound) = network();
     bencher.bench_local(|| {
-        network.disparity_mut().fill(4.0); // stay in range however long it runs
-        network.step().expect("step")
+        bound.disparity_mut().fill(4.0); // stay in range however long it runs
+        network.step(&mut bound).expect("step")
     });
 }
 
 /// The correlation lookup of one step alone (all levels, 2r+1 taps each).
 #[divan::bench]
 fn correlation_lookup(bencher: divan::Bencher) {
-    let mut network = network();
-    network.step().expect("step"); // fills the taps once
-    let (fh, fw) = network.feature_size();
+    let (mut network, mut bound) = network();
+    network.step(&mut bound).expect("step"); // fills the taps once
+    let (fh, fw) = bound.feature_size();
     let radius = network.spec().network.corr_radius;
     let levels = network.spec().network.corr_levels;
-    let pyramid: Vec<Vec<f32>> = (0..levels).map(|i| network.corr_level(i).to_vec()).collect();
+    let pyramid: Vec<Vec<f32>> = (0..levels).map(|i| bound.corr_level(i).to_vec()).collect();
     let corr: Vec<CorrLevel<'_>> =
         pyramid.iter().map(|data| CorrLevel { data, row_len: data.len() / (fh * fw) }).collect();
     let disparity = vec![4.0f32; fh * fw];
-    let mut taps = vec![0.0f32; network.taps().len()];
+    let mut taps = vec![0.0f32; bound.taps().len()];
     bencher.bench_local(|| lookup(&corr, radius, black_box(&disparity), fh, fw, &mut taps));
 }
 
@@ -219,20 +220,20 @@ fn correlation_lookup(bencher: divan::Bencher) {
 /// combination and x2 upscale, written straight into the 1242x375 frame.
 #[divan::bench(sample_count = 50)]
 fn convex_upsample(bencher: divan::Bencher) {
-    let mut network = network();
-    network.step().expect("step");
+    let (mut network, mut bound) = network();
+    network.step(&mut bound).expect("step");
     let (w, h) = size();
     let padding = Padding::new(w, h, network.spec().input.pad_multiple);
     let mut out = vec![0.0f32; w * h];
-    bencher.bench_local(|| network.upsample_into(&padding, &mut out).expect("upsample"));
+    bencher.bench_local(|| network.upsample_into(&mut bound, &padding, &mut out).expect("upsample"));
 }
 
 /// The same by the whole `upsample.onnx` graph (what graftd ran before the Rust path).
 #[divan::bench(sample_count = 20)]
 fn convex_upsample_onnx_graph(bencher: divan::Bencher) {
-    let mut network = network();
-    network.step().expect("step");
-    bencher.bench_local(|| network.upsample().expect("upsample").len());
+    let (mut network, mut bound) = network();
+    network.step(&mut bound).expect("step");
+    bencher.bench_local(|| network.upsample(&mut bound).expect("upsample").len());
 }
 
 /// A 1242x375 RGB frame (1.4 MB) loaned, written in place and sent with its event by

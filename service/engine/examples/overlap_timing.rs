@@ -11,24 +11,24 @@
 //! Prints median and p99 of both. Needs `models/prefill` (the neural pre-fill).
 
 use graft_engine::engine::model::ModelSpec;
-use graft_engine::engine::network::Network;
+use graft_engine::engine::network::{Bound, Network};
 use graft_engine::engine::neural::{default_dir, NeuralPrefill};
 use graft_engine::runtime::SessionOptions;
 use std::path::Path;
 use std::time::Instant;
 
-fn loaded(threads: usize, h: usize, w: usize) -> (Network, NeuralPrefill) {
+fn loaded(threads: usize, h: usize, w: usize) -> (Network, Bound, NeuralPrefill) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/default");
     let options = SessionOptions { intra_threads: threads };
     let mut network = Network::load(ModelSpec::load(&dir).expect("model"), options).expect("network");
-    network.prepare(h, w).expect("prepare");
+    let mut bound = network.prepare(h, w).expect("prepare");
     let mut neural = NeuralPrefill::load(&default_dir(), options).expect("models/prefill");
     neural.prepare(h, w).expect("prepare");
     for _ in 0..3 {
-        network.encode().expect("encode");
+        network.encode(&mut bound).expect("encode");
         neural.run().expect("neural");
     }
-    (network, neural)
+    (network, bound, neural)
 }
 
 fn summary(mut ms: Vec<f64>) -> String {
@@ -40,20 +40,20 @@ fn summary(mut ms: Vec<f64>) -> String {
 fn main() {
     let runs: usize = std::env::args().nth(1).map_or(100, |a| a.parse().expect("RUNS"));
     let (h, w) = (384, 1248); // 1242x375 padded to a multiple of 32
-    let (mut network, mut neural) = loaded(2, h, w);
-    let (mut network1, mut neural1) = loaded(1, h, w);
+    let (mut network, mut bound, mut neural) = loaded(2, h, w);
+    let (mut network1, mut bound1, mut neural1) = loaded(1, h, w);
     let (mut sequential, mut side_by_side) = (Vec::new(), Vec::new());
     // Interleaved, so both see the same machine.
     for _ in 0..runs {
         let t = Instant::now();
         neural.run().expect("neural");
-        network.encode().expect("encode");
+        network.encode(&mut bound).expect("encode");
         sequential.push(t.elapsed().as_secs_f64() * 1e3);
 
         let t = Instant::now();
         std::thread::scope(|s| {
             s.spawn(|| neural1.run().map(|_| ()).expect("neural"));
-            network1.encode().expect("encode");
+            network1.encode(&mut bound1).expect("encode");
         });
         side_by_side.push(t.elapsed().as_secs_f64() * 1e3);
     }

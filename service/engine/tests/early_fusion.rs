@@ -60,7 +60,7 @@ fn sim_frame() -> (Frame, Vec<LidarPoint>) {
 
 /// Pixels of the padded `name` input whose Z channel holds a point.
 fn xyz_pixels(engine: &mut Engine, name: &str) -> usize {
-    let input = engine.network_mut().image_input(name).unwrap();
+    let input = engine.bound_mut().expect("a frame was loaded").image_input(name).unwrap();
     let plane = input.len() / 3;
     input[2 * plane..].iter().filter(|&&z| z != 0.0).count()
 }

@@ -8,7 +8,7 @@ use graft_engine::engine::convex::ConvexUpsampler;
 use graft_engine::engine::image::{init_disparity_to_features, Padding};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::ModelSpec;
-use graft_engine::engine::network::Network;
+use graft_engine::engine::network::{Network, NetworkError};
 use graft_engine::runtime::SessionOptions;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -114,35 +114,35 @@ fn every_iteration_matches(g: &Golden) {
     let spec = ModelSpec::load(&g.dir).unwrap();
     let mut net = Network::load(spec, SessionOptions { intra_threads: 1 }).unwrap();
     let shape = &g.shapes["frame.left"];
-    net.prepare(shape[2], shape[3]).unwrap();
+    let mut b = net.prepare(shape[2], shape[3]).unwrap();
     let raw = g.manifest["checks"]["padding"]["raw_hw"].as_array().unwrap();
     let (h0, w0) = (raw[0].as_u64().unwrap() as usize, raw[1].as_u64().unwrap() as usize);
     let padding = Padding::new(w0, h0, net.spec().input.pad_multiple);
-    net.image_input("left").unwrap().copy_from_slice(&g.tensor("frame.left"));
-    net.image_input("right").unwrap().copy_from_slice(&g.tensor("frame.right"));
-    net.encode().unwrap();
+    b.image_input("left").unwrap().copy_from_slice(&g.tensor("frame.left"));
+    b.image_input("right").unwrap().copy_from_slice(&g.tensor("frame.right"));
+    net.encode(&mut b).unwrap();
     for i in 0..4 {
         let name = format!("encoder.corr{i}");
-        assert_close_in_ulps(&name, net.corr_level(i), &g.tensor(&name), GRAPH_ULPS);
+        assert_close_in_ulps(&name, b.corr_level(i), &g.tensor(&name), GRAPH_ULPS);
     }
-    assert_close_in_ulps("encoder.hidden0", net.hidden(0), &g.tensor("encoder.hidden0"), GRAPH_ULPS);
+    assert_close_in_ulps("encoder.hidden0", b.hidden(0), &g.tensor("encoder.hidden0"), GRAPH_ULPS);
 
-    net.disparity_mut().copy_from_slice(&g.tensor("init.disp"));
+    b.disparity_mut().copy_from_slice(&g.tensor("init.disp"));
     let iterations = g.manifest["iterations"].as_u64().unwrap();
     for it in 0..iterations {
-        net.step().unwrap();
+        net.step(&mut b).unwrap();
         let close = |what: &str, actual: &[f32]| {
             let name = format!("iter{it}.{what}");
             let diff = assert_close_in_ulps(&name, actual, &g.tensor(&name), ITERATED_ULPS);
             eprintln!("{name}: {:.1} ulps of its scale", diff / scale_ulp(&g.tensor(&name)));
         };
-        close("corr", net.taps());
-        close("disp", net.disparity());
-        close("hidden0_out", net.hidden(0));
-        close("disp_full", net.upsample().unwrap());
+        close("corr", b.taps());
+        close("disp", b.disparity());
+        close("hidden0_out", b.hidden(0));
+        close("disp_full", net.upsample(&mut b).unwrap());
         // The product's path: mask.onnx + the Rust convex upsampling, into the frame window.
         let mut frame = vec![0.0; w0 * h0];
-        net.upsample_into(&padding, &mut frame).unwrap();
+        net.upsample_into(&mut b, &padding, &mut frame).unwrap();
         let mut reference = vec![0.0; w0 * h0];
         padding.unpad_plane(&g.tensor(&format!("iter{it}.disp_full")), &mut reference);
         assert_close_in_ulps(&format!("iter{it} frame"), &frame, &reference, ITERATED_ULPS);
@@ -173,4 +173,17 @@ fn rust_convex_upsampling_matches_the_reference() {
     let mut expected = vec![0.0; cropped.len()];
     window.unpad_plane(&full, &mut expected);
     assert_eq!(cropped, expected);
+}
+
+#[test]
+fn buffers_run_only_with_the_network_that_bound_them() {
+    let g = Golden::load();
+    let load =
+        || Network::load(ModelSpec::load(&g.dir).unwrap(), SessionOptions { intra_threads: 1 }).unwrap();
+    let (mut first, mut second) = (load(), load());
+    let mut bound = first.prepare(64, 256).unwrap();
+    assert!(matches!(second.encode(&mut bound), Err(NetworkError::ForeignBinding)));
+    assert!(matches!(second.step(&mut bound), Err(NetworkError::ForeignBinding)));
+    first.encode(&mut bound).unwrap();
+    first.step(&mut bound).unwrap();
 }

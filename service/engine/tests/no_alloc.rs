@@ -25,15 +25,15 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     // Network level: iterations.
     let mut net =
         Network::load(ModelSpec::load(golden_dir()).unwrap(), SessionOptions { intra_threads: 1 }).unwrap();
-    net.prepare(64, 256).unwrap();
-    net.encode().unwrap();
-    net.step().unwrap();
-    net.upsample().unwrap();
+    let mut b = net.prepare(64, 256).unwrap();
+    net.encode(&mut b).unwrap();
+    net.step(&mut b).unwrap();
+    net.upsample(&mut b).unwrap();
     let n = allocations_during(|| {
         for _ in 0..10 {
-            net.step().unwrap();
+            net.step(&mut b).unwrap();
         }
-        net.upsample().unwrap();
+        net.upsample(&mut b).unwrap();
     });
     assert_eq!(n, 0, "10 iterations + upsample allocated {n} times");
     drop(net);

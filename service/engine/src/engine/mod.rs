@@ -37,7 +37,7 @@ use anytime::{CostEstimate, RefinementStep, StopPolicy, StopReason};
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
 use image::Padding;
 use model::ModelSpec;
-use network::{Network, NetworkError};
+use network::{Bound, Network, NetworkError};
 use neural::NeuralPrefill;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -329,6 +329,8 @@ pub struct Engine {
 /// Buffers at one frame size.
 struct FrameBuffers {
     padding: Padding,
+    /// The network's tensors and bindings at this size.
+    net: Bound,
     prefiller: Prefiller,
     scan: SparseScan,
     /// Sparse depth given directly ([`Engine::load_frame_sparse`]), the pre-fill's input.
@@ -349,12 +351,12 @@ struct FrameBuffers {
     loaded: bool,
 }
 
-struct Step<'a>(&'a mut Network);
+struct Step<'a>(&'a mut Network, &'a mut Bound);
 
 impl RefinementStep for Step<'_> {
     type Error = NetworkError;
     fn step(&mut self) -> Result<f32, NetworkError> {
-        self.0.step()
+        self.0.step(self.1)
     }
 }
 
@@ -448,7 +450,7 @@ impl Engine {
         if let Some(c) = calibration {
             self.set_rig(c, width, height)?;
         }
-        let frame = self.frame.as_mut().expect("sized by load_images");
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let projected = match (lidar, &self.calibration) {
             (Some(points), Some((_, projector))) if calibration.is_some() => {
                 Some(projector.project(points, &mut frame.scan)?)
@@ -507,7 +509,7 @@ impl Engine {
         if values.len() != width * height {
             return Err(EngineError::SparseSize { found: values.len(), width, height });
         }
-        let frame = self.frame.as_mut().expect("sized by load_images");
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         // Both forms, as the projection gives them: depth for IP-Basic, and disparity for
         // naive, written straight into the t = 0 answer (finish_load replaces it otherwise).
         let fb = focal_baseline;
@@ -547,14 +549,14 @@ impl Engine {
         let (width, height) = (ll.width as usize, ll.height as usize);
         let start = Instant::now();
         self.ensure_size(width, height)?;
-        let padding = self.frame.as_ref().expect("sized above").padding;
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         for (name, (layout, pixels)) in [("left", left), ("right", right)] {
-            let input = self.network.image_input(name).ok_or_else(|| {
+            let input = frame.net.image_input(name).ok_or_else(|| {
                 NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
                     "encoder has no `{name}` input"
                 )))
             })?;
-            image::camera_to_planar_rgb(layout, pixels, &padding, input);
+            image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
         }
         Ok((width, height, start.elapsed()))
     }
@@ -571,7 +573,7 @@ impl Engine {
         load: &mut FrameLoad,
     ) -> Result<(), EngineError> {
         let t = Instant::now();
-        let frame = self.frame.as_mut().expect("sized by load_images");
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         frame.deferred = None;
         let feature_grid =
             guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
@@ -585,7 +587,7 @@ impl Engine {
                     .as_mut()
                     .ok_or_else(|| EngineError::NoNeuralPrefill { dir: self.config.prefill_model.clone() })?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, &mut self.network, frame, from_scan, focal_baseline, max_depth)?;
+                run_neural(neural, frame, from_scan, focal_baseline, max_depth)?;
                 depth_to_disparity(&frame.neural_depth, focal_baseline, &mut frame.prefill_disparity);
             }
             Guidance::Naive => {
@@ -607,13 +609,13 @@ impl Engine {
             if let (Some(neural), false) =
                 (self.neural.as_mut(), matches!(guidance, Guidance::Neural | Guidance::None))
             {
-                let frame = self.frame.as_mut().expect("sized by load_images");
+                let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, &mut self.network, frame, from_scan, focal_baseline, max_depth)?;
+                run_neural(neural, frame, from_scan, focal_baseline, max_depth)?;
             }
             load.fusion = self.write_xyz(guidance, from_scan, rig_known)?;
         }
-        let frame = self.frame.as_mut().expect("sized by load_images");
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         // ... and at feature resolution, as the loop's starting point.
         if feature_grid {
             let (left, top) = (frame.padding.left, frame.padding.top);
@@ -627,7 +629,7 @@ impl Engine {
             } else {
                 frame.grid.add_map(&frame.sparse_depth, frame.padding.width, left, top);
             }
-            load.grid = Some(frame.grid.finish(focal_baseline, self.network.disparity_mut()));
+            load.grid = Some(frame.grid.finish(focal_baseline, frame.net.disparity_mut()));
         } else {
             frame.padding.pad_plane(&frame.prefill_disparity, &mut frame.padded_scratch);
             let block = self.network.spec().network.feature_stride;
@@ -636,7 +638,7 @@ impl Engine {
                 frame.padding.padded_width(),
                 frame.padding.padded_height(),
                 block,
-                self.network.disparity_mut(),
+                frame.net.disparity_mut(),
             );
         }
         load.prefill_time = t.elapsed();
@@ -653,7 +655,7 @@ impl Engine {
         from_scan: bool,
         rig_known: bool,
     ) -> Result<Option<FusionStats>, EngineError> {
-        let frame = self.frame.as_mut().expect("sized by load_images");
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let xyz = self.xyz.as_mut().filter(|x| rig_known && x.width() == frame.padding.width);
         let stats = match xyz {
             Some(xyz) if guidance != Guidance::None => {
@@ -670,7 +672,7 @@ impl Engine {
         let plane = frame.padding.width * frame.padding.height;
         let padded = frame.padding.padded_width() * frame.padding.padded_height();
         for name in ["left_xyz", "right_xyz"] {
-            let input = self.network.image_input(name).ok_or_else(|| {
+            let input = frame.net.image_input(name).ok_or_else(|| {
                 NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
                     "the model has extra input channels but no `{name}` input"
                 )))
@@ -756,12 +758,12 @@ impl Engine {
             }
             return Ok(report);
         }
-        self.network.encode()?;
+        self.network.encode(&mut frame.net)?;
         report.encoder = start.elapsed();
         self.encoder_cost.observe(report.encoder);
 
         let run = self.config.policy.run(
-            &mut Step(&mut self.network),
+            &mut Step(&mut self.network, &mut frame.net),
             deadline,
             &mut self.step_cost,
             &self.finish_cost,
@@ -777,7 +779,7 @@ impl Engine {
             return Ok(report);
         }
         let t = Instant::now();
-        self.network.upsample_into(&frame.padding, out)?;
+        self.network.upsample_into(&mut frame.net, &frame.padding, out)?;
         report.upsample = t.elapsed();
         self.finish_cost.observe(report.upsample);
         Ok(report)
@@ -812,17 +814,17 @@ impl Engine {
         if last == 0 {
             return Ok(());
         }
-        let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let t = Instant::now();
-        self.network.encode()?;
+        self.network.encode(&mut frame.net)?;
         self.encoder_cost.observe(t.elapsed());
         for i in 1..=last {
             let t = Instant::now();
-            self.network.step()?;
+            self.network.step(&mut frame.net)?;
             self.step_cost.observe(t.elapsed());
             if checkpoints.contains(&i) {
                 let t = Instant::now();
-                self.network.upsample_into(&frame.padding, out)?;
+                self.network.upsample_into(&mut frame.net, &frame.padding, out)?;
                 self.finish_cost.observe(t.elapsed());
                 report(i, out);
             }
@@ -870,9 +872,9 @@ impl Engine {
         Ok(self.frame.as_ref().map(|f| f.prefill_disparity.as_slice()).unwrap_or(&[]))
     }
 
-    /// Direct access to the network (tests, benches).
-    pub fn network_mut(&mut self) -> &mut Network {
-        &mut self.network
+    /// The network's tensors at the loaded frame's size (tests, benches); None before any.
+    pub fn bound_mut(&mut self) -> Option<&mut Bound> {
+        self.frame.as_mut().map(|f| &mut f.net)
     }
 
     /// Allocates and measures everything for `width × height` frames now (see
@@ -889,13 +891,15 @@ impl Engine {
             return Ok(());
         }
         let padding = Padding::new(width, height, self.network.spec().input.pad_multiple);
-        self.network.prepare(padding.padded_height(), padding.padded_width())?;
+        self.frame = None; // the old size's buffers go before the new ones are made
+        let net = self.network.prepare(padding.padded_height(), padding.padded_width())?;
         if let Some(neural) = &mut self.neural {
             neural.prepare(padding.padded_height(), padding.padded_width())?;
         }
         let n = width * height;
         self.frame = Some(FrameBuffers {
             padding,
+            net,
             prefiller: Prefiller::new(width, height)?,
             scan: SparseScan::new(width, height, 4096),
             sparse_depth: vec![0.0; n],
@@ -919,40 +923,38 @@ impl Engine {
     /// with measured costs (and ONNX Runtime has done its one-time allocations).
     fn warm_up(&mut self) -> Result<(), EngineError> {
         // The t = 0 buffer doubles as the upsampling's output here (the next load rewrites it).
-        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        let (padding, mut out) = (frame.padding, std::mem::take(&mut frame.prefill_disparity));
-        let measured = self.measure_costs(&padding, &mut out);
-        if let Some(frame) = self.frame.as_mut() {
-            frame.prefill_disparity = out;
-        }
+        let mut frame = self.frame.take().ok_or(EngineError::NoFrame)?;
+        let measured = self.measure_costs(&mut frame);
+        self.frame = Some(frame);
         measured
     }
 
-    fn measure_costs(&mut self, padding: &Padding, out: &mut [f32]) -> Result<(), EngineError> {
+    fn measure_costs(&mut self, frame: &mut FrameBuffers) -> Result<(), EngineError> {
+        let (net, padding, out) = (&mut frame.net, &frame.padding, &mut frame.prefill_disparity);
         // One unmeasured run of each graph pays the one-time costs; the next few give the
         // mean and spread the policy plans the first real frame with.
-        self.network.encode()?;
-        self.network.step()?;
-        self.network.upsample_into(padding, out)?;
+        self.network.encode(net)?;
+        self.network.step(net)?;
+        self.network.upsample_into(net, padding, out)?;
         if let Some(neural) = &mut self.neural {
             neural.run()?;
         }
         for _ in 0..3 {
             let t = Instant::now();
-            self.network.encode()?;
+            self.network.encode(net)?;
             self.encoder_cost.observe(t.elapsed());
         }
         for _ in 0..5 {
             let t = Instant::now();
-            self.network.step()?;
+            self.network.step(net)?;
             self.step_cost.observe(t.elapsed());
         }
         for _ in 0..3 {
             let t = Instant::now();
-            self.network.upsample_into(padding, out)?;
+            self.network.upsample_into(net, padding, out)?;
             self.finish_cost.observe(t.elapsed());
         }
-        self.network.disparity_mut().fill(0.0);
+        net.disparity_mut().fill(0.0);
         self.idle_costs = Some([self.encoder_cost, self.step_cost, self.finish_cost]);
         tracing::debug!(
             encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
@@ -972,17 +974,16 @@ impl Engine {
 /// farther than the LiDAR range.
 fn run_neural(
     neural: &mut NeuralPrefill,
-    network: &mut Network,
     frame: &mut FrameBuffers,
     from_scan: bool,
     focal_baseline: f32,
     max_depth: f32,
 ) -> Result<(), EngineError> {
     let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
-    let left = network.image_input("left").ok_or_else(|| {
+    let left = frame.net.image_input("left").ok_or_else(|| {
         NetworkError::Spec(model::ModelSpecError::Inconsistent("encoder has no `left` input".into()))
     })?;
-    let (image, sparse) = neural.inputs_mut();
+    let (image, sparse) = neural.inputs_mut()?;
     image.copy_from_slice(left);
     frame.padding.pad_plane_with_zeros(depth, sparse);
     let (dense, confidence) = neural.run()?;

@@ -3,11 +3,11 @@
 //! with `mask.onnx`, only the mask head, the convex upsampling being done in Rust:
 //! [`super::convex`]).
 //!
-//! Every tensor is allocated once per frame size and bound once through IoBindings; an
-//! iteration then only writes the looked-up correlation taps into a bound input, runs the
-//! update binding, and adds the increment to the disparity. Hidden states ping-pong between
-//! two buffer sets with one binding each way, so nothing is rebound, copied or allocated
-//! per iteration.
+//! Every tensor is allocated once per frame size and bound once through IoBindings: that is
+//! a [`Bound`], the value [`Network::prepare`] returns and every run takes. An iteration then
+//! only writes the looked-up correlation taps into a bound input, runs the update binding,
+//! and adds the increment to the disparity. Hidden states ping-pong between two buffer sets
+//! with one binding each way, so nothing is rebound, copied or allocated per iteration.
 
 use super::census::CensusTerm;
 use super::convex::ConvexUpsampler;
@@ -32,25 +32,35 @@ pub enum NetworkError {
     Ort { graph: &'static str, reason: String },
     #[error("frame {height}x{width} is not a multiple of the model's pad multiple {multiple}")]
     Unpadded { height: usize, width: usize, multiple: usize },
+    #[error("these buffers were bound to the sessions of another network")]
+    ForeignBinding,
+    #[error("{0}: run before its buffers were made (prepare)")]
+    NotPrepared(&'static str),
 }
+
+/// Tells networks apart, so that buffers are only run with the sessions they were bound to.
+static NEXT_NETWORK_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 fn ort_err(graph: &'static str) -> impl Fn(ort::Error) -> NetworkError {
     move |e| NetworkError::Ort { graph, reason: e.to_string() }
 }
 
-/// The three sessions of one model.
+/// The sessions of one model.
 pub struct Network {
     spec: ModelSpec,
+    id: u64,
     encoder: Session,
     update: Session,
     upsample: Session,
     /// The convex-upsampling mask head alone (`mask.onnx`), when the model has it.
     mask: Option<Session>,
-    buffers: Option<Buffers>,
 }
 
-/// All tensors and bindings for one padded frame size.
-struct Buffers {
+/// All tensors and bindings of one [`Network`] for one padded frame size (from
+/// [`Network::prepare`]): the network's inputs are written here, its state lives here.
+pub struct Bound {
+    /// The network whose sessions these bindings belong to.
+    network: u64,
     height: usize,
     width: usize,
     feature_height: usize,
@@ -125,78 +135,58 @@ impl Network {
             Some(graph) => Some(runtime::load_session(&graph.path(&dir), options)?),
             None => None,
         };
-        Ok(Self { spec, encoder, update, upsample, mask, buffers: None })
+        let id = NEXT_NETWORK_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        Ok(Self { spec, id, encoder, update, upsample, mask })
     }
 
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
     }
 
-    /// Makes the buffers for a padded frame of `height × width` (once per size).
-    pub fn prepare(&mut self, height: usize, width: usize) -> Result<(), NetworkError> {
+    /// Allocates and binds every tensor for a padded frame of `height × width` (once per size).
+    pub fn prepare(&self, height: usize, width: usize) -> Result<Bound, NetworkError> {
         let multiple = self.spec.input.pad_multiple;
         if height == 0 || width == 0 || !height.is_multiple_of(multiple) || !width.is_multiple_of(multiple) {
             return Err(NetworkError::Unpadded { height, width, multiple });
         }
-        if self.buffers.as_ref().is_some_and(|b| b.height == height && b.width == width) {
-            return Ok(());
-        }
-        self.buffers = None;
         let sessions = [&self.encoder, &self.update, &self.upsample];
-        self.buffers = Some(Buffers::new(&self.spec, sessions, self.mask.as_ref(), height, width)?);
-        Ok(())
+        Bound::new(&self.spec, self.id, sessions, self.mask.as_ref(), height, width)
     }
 
-    fn buffers(&mut self) -> &mut Buffers {
-        self.buffers.as_mut().expect("prepare() before use")
+    fn check(&self, bound: &Bound) -> Result<(), NetworkError> {
+        if bound.network == self.id {
+            Ok(())
+        } else {
+            Err(NetworkError::ForeignBinding)
+        }
     }
 
-    /// Feature-grid size of the prepared frame: (height, width).
-    pub fn feature_size(&self) -> (usize, usize) {
-        let b = self.buffers.as_ref().expect("prepare() before use");
-        (b.feature_height, b.feature_width)
-    }
-
-    /// The bound encoder input `name` (`[1, C, H, W]`), to be filled before [`Self::encode`].
-    pub fn image_input(&mut self, name: &str) -> Option<&mut [f32]> {
-        self.buffers().images.get_mut(name).map(|t| t.extract_tensor_mut().1)
-    }
-
-    /// The current disparity at feature resolution, `[H_f, W_f]` (read or overwrite it, e.g.
-    /// with the initial disparity before the first step).
-    pub fn disparity_mut(&mut self) -> &mut [f32] {
-        self.buffers().disp.extract_tensor_mut().1
-    }
-
-    pub fn disparity(&self) -> &[f32] {
-        self.buffers.as_ref().expect("prepare() before use").disp.extract_tensor().1
-    }
-
-    /// Runs the encoder on the filled image inputs: correlation pyramid, hidden states, context.
-    pub fn encode(&mut self) -> Result<(), NetworkError> {
-        let buffers = self.buffers.as_mut().expect("prepare() before use");
-        if !buffers.census.is_empty() {
-            let (left, right) = (buffers.images.get("left"), buffers.images.get("right"));
+    /// Runs the encoder on `b`'s filled image inputs: correlation pyramid, hidden states,
+    /// context (and the census codes of models with a census term).
+    pub fn encode(&mut self, b: &mut Bound) -> Result<(), NetworkError> {
+        self.check(b)?;
+        if !b.census.is_empty() {
+            let (left, right) = (b.images.get("left"), b.images.get("right"));
             let (Some(left), Some(right)) = (left, right) else {
                 return Err(ModelSpecError::Inconsistent(
                     "census terms need `left` and `right` inputs".into(),
                 )
                 .into());
             };
-            for term in &mut buffers.census {
+            for term in &mut b.census {
                 term.compute_codes(left.extract_tensor().1, right.extract_tensor().1);
             }
         }
-        run_bound(&mut self.encoder, &buffers.encoder_binding, "encoder")?;
-        buffers.current = 0;
+        run_bound(&mut self.encoder, &b.encoder_binding, "encoder")?;
+        b.current = 0;
         Ok(())
     }
 
     /// One refinement: lookup at the current disparity, update graph, `D += ΔD`.
     /// Returns the mean |ΔD| in feature pixels.
-    pub fn step(&mut self) -> Result<f32, NetworkError> {
-        let (radius, b) =
-            (self.spec.network.corr_radius, self.buffers.as_mut().expect("prepare() before use"));
+    pub fn step(&mut self, b: &mut Bound) -> Result<f32, NetworkError> {
+        self.check(b)?;
+        let radius = self.spec.network.corr_radius;
         {
             let levels: [CorrLevel<'_>; 8] = std::array::from_fn(|i| match b.corr.get(i) {
                 Some((t, row_len)) => CorrLevel { data: t.extract_tensor().1, row_len: *row_len },
@@ -229,8 +219,8 @@ impl Network {
     /// Convex upsampling of the current disparity to the padded frame, in frame pixels,
     /// by the whole `upsample.onnx` graph (the reference; tests and models without
     /// `mask.onnx`).
-    pub fn upsample(&mut self) -> Result<&[f32], NetworkError> {
-        let b = self.buffers.as_mut().expect("prepare() before use");
+    pub fn upsample<'b>(&mut self, b: &'b mut Bound) -> Result<&'b [f32], NetworkError> {
+        self.check(b)?;
         run_bound(&mut self.upsample, &b.upsample_binding[b.current], "upsample")?;
         Ok(b.disp_full.extract_tensor().1)
     }
@@ -238,8 +228,13 @@ impl Network {
     /// The current disparity upsampled to the frame and written into `out` (the window of
     /// `padding`, frame px): the mask head in ONNX Runtime and the convex combination and
     /// upscale in Rust when the model has `mask.onnx`, else `upsample.onnx` and an unpad.
-    pub fn upsample_into(&mut self, padding: &Padding, out: &mut [f32]) -> Result<(), NetworkError> {
-        let b = self.buffers.as_mut().expect("prepare() before use");
+    pub fn upsample_into(
+        &mut self,
+        b: &mut Bound,
+        padding: &Padding,
+        out: &mut [f32],
+    ) -> Result<(), NetworkError> {
+        self.check(b)?;
         match (&mut b.mask, &mut self.mask) {
             (Some(m), Some(session)) => {
                 run_bound(session, &m.binding[b.current], "mask")?;
@@ -253,27 +248,54 @@ impl Network {
         }
         Ok(())
     }
+}
+
+impl Bound {
+    /// The padded frame size these buffers are for: (height, width).
+    pub fn size(&self) -> (usize, usize) {
+        (self.height, self.width)
+    }
+
+    /// Feature-grid size: (height, width).
+    pub fn feature_size(&self) -> (usize, usize) {
+        (self.feature_height, self.feature_width)
+    }
+
+    /// The bound encoder input `name` (`[1, C, H, W]`), to be filled before [`Network::encode`].
+    pub fn image_input(&mut self, name: &str) -> Option<&mut [f32]> {
+        self.images.get_mut(name).map(|t| t.extract_tensor_mut().1)
+    }
+
+    /// The current disparity at feature resolution, `[H_f, W_f]` (read or overwrite it, e.g.
+    /// with the initial disparity before the first step).
+    pub fn disparity_mut(&mut self) -> &mut [f32] {
+        self.disp.extract_tensor_mut().1
+    }
+
+    pub fn disparity(&self) -> &[f32] {
+        self.disp.extract_tensor().1
+    }
 
     /// The latest hidden state of `level` (for tests against golden vectors).
     pub fn hidden(&self, level: usize) -> &[f32] {
-        let b = self.buffers.as_ref().expect("prepare() before use");
-        b.hidden[b.current][level].extract_tensor().1
+        self.hidden[self.current][level].extract_tensor().1
     }
 
     /// The correlation pyramid level `i` (for tests against golden vectors).
     pub fn corr_level(&self, i: usize) -> &[f32] {
-        self.buffers.as_ref().expect("prepare() before use").corr[i].0.extract_tensor().1
+        self.corr[i].0.extract_tensor().1
     }
 
     /// The taps the last step looked up (for tests).
     pub fn taps(&self) -> &[f32] {
-        self.buffers.as_ref().expect("prepare() before use").taps.extract_tensor().1
+        self.taps.extract_tensor().1
     }
 }
 
-impl Buffers {
+impl Bound {
     fn new(
         spec: &ModelSpec,
+        network: u64,
         [encoder, update, upsample]: [&Session; 3],
         mask_session: Option<&Session>,
         height: usize,
@@ -415,6 +437,7 @@ impl Buffers {
             [first, second]
         };
         Ok(Self {
+            network,
             height,
             width,
             feature_height,

@@ -107,20 +107,16 @@ impl NeuralPrefill {
         Ok(())
     }
 
-    fn bound(&mut self) -> &mut Bound {
-        self.bound.as_mut().expect("prepare() before use")
-    }
-
     /// The bound inputs: padded RGB `[3, H, W]` in 0..255 and sparse depth `[H, W]` (metres,
     /// 0 = none).
-    pub fn inputs_mut(&mut self) -> (&mut [f32], &mut [f32]) {
-        let b = self.bound();
-        (b.image.extract_tensor_mut().1, b.sparse.extract_tensor_mut().1)
+    pub fn inputs_mut(&mut self) -> Result<(&mut [f32], &mut [f32]), NetworkError> {
+        let b = self.bound.as_mut().ok_or(NetworkError::NotPrepared("prefill"))?;
+        Ok((b.image.extract_tensor_mut().1, b.sparse.extract_tensor_mut().1))
     }
 
     /// Runs the graph on the bound inputs: dense depth and confidence, both `[H, W]` padded.
     pub fn run(&mut self) -> Result<(&[f32], &[f32]), NetworkError> {
-        let b = self.bound.as_mut().expect("prepare() before use");
+        let b = self.bound.as_mut().ok_or(NetworkError::NotPrepared("prefill"))?;
         run_bound(&mut self.session, &b.binding, "prefill")?;
         Ok((b.depth.extract_tensor().1, b.confidence.extract_tensor().1))
     }
