@@ -40,14 +40,9 @@ fn load_with_lidar(
     guidance: Guidance,
 ) -> FrameLoad {
     let (ll, rl) = layouts(frame.width(), frame.height());
+    engine.set_calibration(Some(&frame.calib)).unwrap();
     engine
-        .load_frame(
-            (&ll, frame.left.as_raw()),
-            (&rl, frame.right.as_raw()),
-            Some(points),
-            Some(&frame.calib),
-            guidance,
-        )
+        .load_frame((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), Some(points), guidance)
         .unwrap()
 }
 
@@ -123,13 +118,13 @@ fn the_xyz_inputs_change_the_answer_and_stay_zero_without_a_rig() {
     scan.write_disparity(&mut disparity);
     let mut run = |calib| {
         let sparse = SparseGuidance::Disparity(&disparity);
+        engine.set_calibration(calib).unwrap();
         let load = engine
             .load_frame_sparse(
                 (&ll, frame.left.as_raw()),
                 (&rl, frame.right.as_raw()),
                 sparse,
                 fb,
-                calib,
                 Guidance::IpBasic,
             )
             .unwrap();

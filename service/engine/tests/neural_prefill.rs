@@ -28,14 +28,9 @@ fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
     let mut engine = Engine::new(config).unwrap();
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+    engine.set_calibration(Some(&frame.calib)).unwrap();
     let load = engine
-        .load_frame(
-            (&ll, frame.left.as_raw()),
-            (&rl, frame.right.as_raw()),
-            Some(&points),
-            Some(&frame.calib),
-            engine.guidance(),
-        )
+        .load_frame((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), Some(&points), engine.guidance())
         .unwrap();
     assert_eq!(
         load.guidance,

@@ -53,6 +53,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
     let calib = StereoCalibration::kitti_default();
+    engine.set_calibration(Some(&calib)).unwrap();
     // 300 LiDAR points that land in this small image: pixels on a grid at 8-38 m, taken back
     // through P2 and the LiDAR-to-camera transform.
     let to_velo = calib.velo_to_rect().try_inverse().unwrap();
@@ -67,16 +68,13 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         })
         .collect();
     let mut out = vec![0.0; (w * h) as usize]; // the caller's answer buffer (graftd: the loaned sample)
-    let load = engine
-        .load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib), engine.guidance())
-        .unwrap();
+    let load =
+        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     assert!(load.projection.is_some_and(|p| p.kept > 250), "{:?}", load.projection);
     assert!(load.grid.is_some(), "the feature-grid pre-fill ran");
     engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
     let n_load = allocations_during(|| {
-        engine
-            .load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib), engine.guidance())
-            .unwrap();
+        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     });
     let mut iterations = 0;
     let n_refine = allocations_during(|| {
@@ -86,9 +84,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     assert_eq!((n_load, n_refine), (0, 0), "a warmed-up frame allocated (load, refine) times");
     // No room for the network: the deferred full-resolution pre-fill runs inside refine and
     // is the answer; it allocates nothing either.
-    engine
-        .load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib), engine.guidance())
-        .unwrap();
+    engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     let mut fallback = None;
     let n_fallback = allocations_during(|| {
         fallback = Some(engine.refine(Instant::now(), &mut out).unwrap());
@@ -110,14 +106,11 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();
-    engine
-        .load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib), engine.guidance())
-        .unwrap();
+    engine.set_calibration(Some(&calib)).unwrap();
+    engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
     let n_load = allocations_during(|| {
-        engine
-            .load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib), engine.guidance())
-            .unwrap();
+        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     });
     assert_eq!(n_load, 0, "a warmed-up neural pre-fill allocated {n_load} times");
     drop(engine);
@@ -134,15 +127,13 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();
-    let load = engine
-        .load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib), engine.guidance())
-        .unwrap();
+    engine.set_calibration(Some(&calib)).unwrap();
+    let load =
+        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     assert!(load.fusion.is_some_and(|f| f.top_k_points == 100), "{:?} {:?}", load.projection, load.fusion);
     engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
     let n_load = allocations_during(|| {
-        engine
-            .load_frame((&left, &pixels), (&right, &pixels), Some(&points), Some(&calib), engine.guidance())
-            .unwrap();
+        engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     });
     assert_eq!(n_load, 0, "a warmed-up early-fusion frame allocated {n_load} times");
 }

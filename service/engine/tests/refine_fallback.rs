@@ -26,14 +26,9 @@ fn a_frame_without_steps_publishes_its_own_prefill_not_the_previous_answer() {
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let load = |engine: &mut Engine, f: &graft_sim::Frame| {
         let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
+        engine.set_calibration(Some(&f.calib)).unwrap();
         engine
-            .load_frame(
-                (&ll, f.left.as_raw()),
-                (&rl, f.right.as_raw()),
-                Some(&points),
-                Some(&f.calib),
-                engine.guidance(),
-            )
+            .load_frame((&ll, f.left.as_raw()), (&rl, f.right.as_raw()), Some(&points), engine.guidance())
             .unwrap();
     };
     let mut out = vec![0.0; (w * h) as usize];

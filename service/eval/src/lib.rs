@@ -344,6 +344,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
         let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
         let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
         let (left, right) = ((&ll, frame.left.as_raw().as_slice()), (&rl, frame.right.as_raw().as_slice()));
+        engine.set_calibration(frame.calib.as_ref())?; // early fusion: the frame's own rig
         for &run in &runs {
             let sample = match run.sparsity {
                 None => frame.unguided(),
@@ -359,7 +360,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
             if !iters.is_empty() {
                 let checkpoints: Vec<u32> =
                     cells.iter().filter(|c| mine(c)).filter_map(|c| c.iters).collect();
-                engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref(), run.guidance)?;
+                engine.load_frame_sparse(left, right, guide, fb, run.guidance)?;
                 output.resize(w as usize * h as usize, 0.0);
                 engine.refine_checkpoints(&checkpoints, &mut output, |t, disparity| {
                     let scores = metrics::score(disparity, &sample.truth, fb);
@@ -377,7 +378,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
             }
             for cell in cells.iter_mut().filter(|c| mine(c) && c.budget_ms.is_some()) {
                 let budget = Duration::from_secs_f64(cell.budget_ms.unwrap_or(0.0).max(0.0) / 1e3);
-                engine.load_frame_sparse(left, right, guide, fb, frame.calib.as_ref(), run.guidance)?;
+                engine.load_frame_sparse(left, right, guide, fb, run.guidance)?;
                 output.resize(w as usize * h as usize, 0.0);
                 let refined = engine.refine(Instant::now() + budget, &mut output)?;
                 cell.scores.add(&metrics::score(&output, &sample.truth, fb));

@@ -131,13 +131,13 @@ fn sim_sweep_records_json_png_and_the_prefill_row() {
             assert!(sample.guide.iter().filter(|&&d| d > 0.0).count() > 50, "{label}: guidance drawn");
             let (w, h) = (frame.width(), frame.height());
             let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+            engine.set_calibration(frame.calib.as_ref()).unwrap();
             engine
                 .load_frame_sparse(
                     (&layout(CameraId::Left), frame.left.as_raw()),
                     (&layout(CameraId::Right), frame.right.as_raw()),
                     SparseGuidance::Disparity(&sample.guide),
                     frame.focal_baseline,
-                    frame.calib.as_ref(),
                     Guidance::IpBasic,
                 )
                 .unwrap();

@@ -251,6 +251,7 @@ fn infer(args: InferArgs) -> Result<()> {
     };
     let mut engine = Engine::new(config)?;
     engine.warm_up_for(w, h)?;
+    engine.set_calibration(calib.as_ref())?;
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
@@ -259,13 +260,8 @@ fn infer(args: InferArgs) -> Result<()> {
     let mut disparity = vec![0.0; w as usize * h as usize];
     for run in 0..args.repeat.max(1) {
         let start = Instant::now();
-        let load = engine.load_frame(
-            (&ll, left.as_raw()),
-            (&rl, right.as_raw()),
-            scan.as_deref(),
-            calib.as_ref(),
-            args.guidance,
-        )?;
+        let load =
+            engine.load_frame((&ll, left.as_raw()), (&rl, right.as_raw()), scan.as_deref(), args.guidance)?;
         let refined = engine.refine(Instant::now() + budget, &mut disparity)?;
         let total = start.elapsed();
         let stages = [

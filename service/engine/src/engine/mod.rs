@@ -316,14 +316,42 @@ pub struct Engine {
     /// The neural pre-fill, loaded when the guidance first asks for it.
     neural: Option<NeuralPrefill>,
     frame: Option<FrameBuffers>,
-    calibration: Option<(StereoCalibration, Projector)>,
-    /// Early-fusion inputs (models with extra channels), made with the rig.
-    xyz: Option<XyzChannels>,
+    /// The rig the frames come from ([`Self::set_calibration`]), and what is made from it.
+    rig: Option<Rig>,
     encoder_cost: CostEstimate,
     step_cost: CostEstimate,
     finish_cost: CostEstimate,
     /// The costs measured at warm-up (idle), which skipped stages relax back to.
     idle_costs: Option<[CostEstimate; 3]>,
+}
+
+/// The calibration, and its projector and early-fusion inputs at the frame size (made at
+/// the first frame of a size, remade when either changes).
+struct Rig {
+    calibration: StereoCalibration,
+    projector: Option<Projector>,
+    /// Early-fusion inputs (models with extra channels).
+    xyz: Option<XyzChannels>,
+}
+
+/// Where a frame's sparse depth is: the projected scan, or a map given with the frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SparseSource {
+    /// [`FrameBuffers::scan`] ([`Engine::load_frame`]).
+    Scan,
+    /// [`FrameBuffers::sparse_depth`] ([`Engine::load_frame_sparse`]).
+    Map,
+}
+
+impl SparseSource {
+    /// The sparse depth this names, from a frame's `scan` and `sparse_depth` (passed as
+    /// fields, so the rest of the frame stays borrowable).
+    fn depth<'a>(self, scan: &'a SparseScan, sparse_depth: &'a [f32]) -> &'a [f32] {
+        match self {
+            SparseSource::Scan => scan.depth(),
+            SparseSource::Map => sparse_depth,
+        }
+    }
 }
 
 /// Buffers at one frame size.
@@ -344,9 +372,8 @@ struct FrameBuffers {
     prefill_disparity: Vec<f32>,
     /// The feature-grid start ([`NetworkInit::FeatureGrid`]).
     grid: GridPrefill,
-    /// The full-resolution pre-fill not run yet: from the scan (`true`) or `sparse_depth`,
-    /// with this `f·b`.
-    deferred: Option<(bool, f32)>,
+    /// The full-resolution pre-fill not run yet: from this sparse depth, with this `f·b`.
+    deferred: Option<(SparseSource, f32)>,
     padded_scratch: Vec<f32>,
     loaded: bool,
 }
@@ -389,8 +416,7 @@ impl Engine {
             idle_costs: None,
             network,
             frame: None,
-            calibration: None,
-            xyz: None,
+            rig: None,
             config,
         })
     }
@@ -438,7 +464,6 @@ impl Engine {
         left: (&FrameLayout, &[u8]),
         right: (&FrameLayout, &[u8]),
         lidar: Option<&[LidarPoint]>,
-        calibration: Option<&StereoCalibration>,
         guidance: Guidance,
     ) -> Result<FrameLoad, EngineError> {
         self.ensure_neural_for(guidance)?;
@@ -447,14 +472,11 @@ impl Engine {
 
         // Project the scan (when there is one and a rig to project it with).
         let t = Instant::now();
-        if let Some(c) = calibration {
-            self.set_rig(c, width, height)?;
-        }
+        self.ensure_rig_for(width, height)?;
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        let projected = match (lidar, &self.calibration) {
-            (Some(points), Some((_, projector))) if calibration.is_some() => {
-                Some(projector.project(points, &mut frame.scan)?)
-            }
+        let projector = self.rig.as_ref().and_then(|r| r.projector.as_ref());
+        let projected = match (lidar, projector) {
+            (Some(points), Some(projector)) => Some(projector.project(points, &mut frame.scan)?),
             _ => None,
         };
         load.projection = projected;
@@ -462,22 +484,36 @@ impl Engine {
 
         // Without a single usable point the configured guidance has nothing to guide with.
         let guidance = if projected.is_some_and(|p| p.kept > 0) { guidance } else { Guidance::None };
-        let fb = self.calibration.as_ref().map(|(_, p)| p.focal_baseline()).unwrap_or(0.0) as f32;
-        self.finish_load(guidance, true, fb, calibration.is_some(), &mut load)?;
+        let fb = projector.map_or(0.0, |p| p.focal_baseline()) as f32;
+        self.finish_load(guidance, SparseSource::Scan, fb, &mut load)?;
         Ok(load)
     }
 
-    /// Makes the projector (and the early-fusion channels) for this rig and frame size, unless
-    /// they exist already.
-    fn set_rig(&mut self, c: &StereoCalibration, width: usize, height: usize) -> Result<(), EngineError> {
-        if self
-            .calibration
-            .as_ref()
-            .is_none_or(|(known, p)| known != c || p.width() != width || p.height() != height)
-        {
+    /// The rig the next frames come from (graftd: at start and whenever a new calibration is
+    /// accepted; evaluation: per frame); None forgets it (frames then load without guidance).
+    /// Checked here, so a degenerate calibration is refused before any frame needs it; the
+    /// projector is made at the next frame's size.
+    pub fn set_calibration(&mut self, calibration: Option<&StereoCalibration>) -> Result<(), EngineError> {
+        match calibration {
+            None => self.rig = None,
+            Some(c) if self.rig.as_ref().is_some_and(|r| &r.calibration == c) => {}
+            Some(c) => {
+                c.check().map_err(ProjectionError::from)?;
+                self.rig = Some(Rig { calibration: c.clone(), projector: None, xyz: None });
+            }
+        }
+        Ok(())
+    }
+
+    /// Makes the projector (and the early-fusion channels) of the rig for this frame size,
+    /// unless they exist already.
+    fn ensure_rig_for(&mut self, width: usize, height: usize) -> Result<(), EngineError> {
+        let Some(rig) = self.rig.as_mut() else { return Ok(()) };
+        if rig.projector.as_ref().is_none_or(|p| p.width() != width || p.height() != height) {
+            let c = &rig.calibration;
             let config = ProjectionConfig { max_depth_m: self.config.max_depth_m, ..Default::default() };
-            self.calibration = Some((c.clone(), Projector::new(c, width, height, config)?));
-            self.xyz = match self.network.spec().input.extra_channels {
+            rig.projector = Some(Projector::new(c, width, height, config)?);
+            rig.xyz = match self.network.spec().input.extra_channels {
                 0 => None,
                 _ => Some(XyzChannels::new(c, width, height)?),
             };
@@ -488,22 +524,19 @@ impl Engine {
     /// Loads one frame whose guidance is a sparse map at frame resolution instead of a scan
     /// (evaluation sets: graft-sim's `sparse_*/`, KITTI depth completion's `velodyne_raw`),
     /// through the same pre-fill as [`Self::load_frame`]. `focal_baseline` is `f·b` (px·m);
-    /// values `<= 0` mean "no point". An early-fusion model also needs the `calibration` (its
-    /// XYZ inputs stay zero without it).
+    /// values `<= 0` mean "no point". An early-fusion model also needs the rig
+    /// ([`Self::set_calibration`]; its XYZ inputs stay zero without it).
     pub fn load_frame_sparse(
         &mut self,
         left: (&FrameLayout, &[u8]),
         right: (&FrameLayout, &[u8]),
         sparse: SparseGuidance<'_>,
         focal_baseline: f32,
-        calibration: Option<&StereoCalibration>,
         guidance: Guidance,
     ) -> Result<FrameLoad, EngineError> {
         self.ensure_neural_for(guidance)?;
         let (width, height, preprocess) = self.load_images(left, right)?;
-        if let Some(c) = calibration {
-            self.set_rig(c, width, height)?;
-        }
+        self.ensure_rig_for(width, height)?;
         let mut load = FrameLoad { preprocess, ..Default::default() };
         let values = sparse.values();
         if values.len() != width * height {
@@ -527,7 +560,7 @@ impl Engine {
             };
         }
         let guidance = if points > 0 { guidance } else { Guidance::None };
-        self.finish_load(guidance, false, fb, calibration.is_some(), &mut load)?;
+        self.finish_load(guidance, SparseSource::Map, fb, &mut load)?;
         Ok(load)
     }
 
@@ -562,14 +595,13 @@ impl Engine {
     }
 
     /// The initial disparity at frame resolution (the t = 0 answer) and at feature resolution
-    /// (the loop's start), from the projected scan, or (`from_scan` false) from the sparse
+    /// (the loop's start), from the projected scan, or (`SparseSource::Map`) from the sparse
     /// maps already in `sparse_depth` and `prefill_disparity` (naive).
     fn finish_load(
         &mut self,
         guidance: Guidance,
-        from_scan: bool,
+        source: SparseSource,
         focal_baseline: f32,
-        rig_known: bool,
         load: &mut FrameLoad,
     ) -> Result<(), EngineError> {
         let t = Instant::now();
@@ -578,7 +610,7 @@ impl Engine {
         let feature_grid =
             guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
         match guidance {
-            Guidance::IpBasic if feature_grid => frame.deferred = Some((from_scan, focal_baseline)),
+            Guidance::IpBasic if feature_grid => frame.deferred = Some((source, focal_baseline)),
             Guidance::None => frame.prefill_disparity.fill(0.0),
             Guidance::Neural => {
                 // ensure_neural_for loaded it, or the config asked for it at start.
@@ -587,16 +619,16 @@ impl Engine {
                     .as_mut()
                     .ok_or_else(|| EngineError::NoNeuralPrefill { dir: self.config.prefill_model.clone() })?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, frame, from_scan, focal_baseline, max_depth)?;
+                run_neural(neural, frame, source, focal_baseline, max_depth)?;
                 depth_to_disparity(&frame.neural_depth, focal_baseline, &mut frame.prefill_disparity);
             }
             Guidance::Naive => {
-                if from_scan {
+                if source == SparseSource::Scan {
                     frame.scan.write_disparity(&mut frame.prefill_disparity);
                 }
             }
             Guidance::IpBasic => {
-                let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+                let depth = source.depth(&frame.scan, &frame.sparse_depth);
                 load.prefill =
                     Some(frame.prefiller.prefill(&self.prefill_config, depth, &mut frame.dense_depth)?);
                 depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
@@ -611,16 +643,16 @@ impl Engine {
             {
                 let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, frame, from_scan, focal_baseline, max_depth)?;
+                run_neural(neural, frame, source, focal_baseline, max_depth)?;
             }
-            load.fusion = self.write_xyz(guidance, from_scan, rig_known)?;
+            load.fusion = self.write_xyz(guidance, source)?;
         }
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         // ... and at feature resolution, as the loop's starting point.
         if feature_grid {
             let (left, top) = (frame.padding.left, frame.padding.top);
             frame.grid.clear();
-            if from_scan {
+            if source == SparseSource::Scan {
                 let width = frame.padding.width;
                 for p in frame.scan.points() {
                     let pixel = p.pixel as usize;
@@ -652,14 +684,13 @@ impl Engine {
     fn write_xyz(
         &mut self,
         guidance: Guidance,
-        from_scan: bool,
-        rig_known: bool,
+        source: SparseSource,
     ) -> Result<Option<FusionStats>, EngineError> {
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        let xyz = self.xyz.as_mut().filter(|x| rig_known && x.width() == frame.padding.width);
+        let xyz = self.rig.as_mut().and_then(|r| r.xyz.as_mut()).filter(|x| x.width() == frame.padding.width);
         let stats = match xyz {
             Some(xyz) if guidance != Guidance::None => {
-                let sparse = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+                let sparse = source.depth(&frame.scan, &frame.sparse_depth);
                 xyz.clear();
                 xyz.add_sparse_depth(sparse)?;
                 if self.neural.is_some() {
@@ -677,7 +708,7 @@ impl Engine {
                     "the model has extra input channels but no `{name}` input"
                 )))
             })?;
-            match (stats, self.xyz.as_ref()) {
+            match (stats, self.rig.as_ref().and_then(|r| r.xyz.as_ref())) {
                 (Some(_), Some(xyz)) => {
                     let source = if name == "left_xyz" { xyz.left() } else { xyz.right() };
                     for c in 0..3 {
@@ -724,8 +755,8 @@ impl Engine {
     /// `prefill_disparity`.
     fn settle_prefill(&mut self) -> Result<(), EngineError> {
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        let Some((from_scan, focal_baseline)) = frame.deferred.take() else { return Ok(()) };
-        let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+        let Some((source, focal_baseline)) = frame.deferred.take() else { return Ok(()) };
+        let depth = source.depth(&frame.scan, &frame.sparse_depth);
         frame.prefiller.prefill(&self.prefill_config, depth, &mut frame.dense_depth)?;
         depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
         Ok(())
@@ -975,11 +1006,11 @@ impl Engine {
 fn run_neural(
     neural: &mut NeuralPrefill,
     frame: &mut FrameBuffers,
-    from_scan: bool,
+    source: SparseSource,
     focal_baseline: f32,
     max_depth: f32,
 ) -> Result<(), EngineError> {
-    let depth = if from_scan { frame.scan.depth() } else { &frame.sparse_depth };
+    let depth = source.depth(&frame.scan, &frame.sparse_depth);
     let left = frame.net.image_input("left").ok_or_else(|| {
         NetworkError::Spec(model::ModelSpecError::Inconsistent("encoder has no `left` input".into()))
     })?;

@@ -139,6 +139,7 @@ impl Daemon {
         engine.warm_up_for(w, h)?;
         let network_fits = report_network_fit(&engine, config.deadline.budget_ms);
         let calibration = config.calibration.load()?;
+        engine.set_calibration(calibration.as_ref())?;
         let sync = FrameSync::new(
             config.sync.match_by,
             Duration::from_secs_f64(config.sync.lidar_wait_ms / 1e3),
@@ -307,7 +308,11 @@ impl Core {
             }
             _ => {}
         }
-        match received.calibration {
+        let checked = received.calibration.and_then(|new| match self.engine.set_calibration(Some(&new)) {
+            Ok(()) => Ok(new),
+            Err(e) => Err(e.to_string()),
+        });
+        match checked {
             Ok(new) => {
                 match &self.calibration {
                     Some(old) if *old != new => tracing::warn!(
@@ -409,7 +414,6 @@ impl Core {
             (left_layout, left_pixels),
             (right_layout, right_pixels),
             lidar_points,
-            self.calibration.as_ref(),
             guidance,
         );
         let (width, height) = (left_layout.width, left_layout.height);
