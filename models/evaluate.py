@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 
-from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse
+from graft_models.data import MAX_DISP, SimDataset, initial_disparity
 from graft_models.geometry import InputPadder
 
 DEFAULT_GUIDANCE = ["none", "naive_300", "ipbasic_300", "ipbasic_1000", "ipbasic_3000",
@@ -46,30 +46,6 @@ DEFAULT_GUIDANCE = ["none", "naive_300", "ipbasic_300", "ipbasic_1000", "ipbasic
 DEFAULT_ITERS = [0, 1, 2, 4, 8, 16, 32]
 DEPTH_CAP_M = 80.0
 MIN_PRED_DISP = 0.5
-
-
-def sparse_for(ds: SimDataset, fid: str, source: str, gt: np.ndarray, seed: int) -> np.ndarray:
-    """source: '300', '1000', 'beams8', ... -> sparse disparity map of this frame."""
-    setting = f"beams_{source[5:]}" if source.startswith("beams") else f"uniform_{source}"
-    s = ds.sparse(fid, setting)
-    if s is not None:
-        return s
-    if source.startswith("beams"):
-        raise FileNotFoundError(f"{ds.root}/sparse_{setting}: generate the set with --guidance {setting.replace('_', ':')}")
-    rng = np.random.default_rng([seed, int(fid), int(source)])  # deterministic fallback
-    return uniform_sparse(gt, int(source), rng)
-
-
-def initial_disparity(ds, fid, guidance: str, gt: np.ndarray, seed: int) -> np.ndarray | None:
-    if guidance == "none":
-        return None
-    kind, source = guidance.split("_", 1)
-    sparse = sparse_for(ds, fid, source, gt, seed)
-    if kind == "naive":
-        return sparse
-    if kind == "ipbasic":
-        return prefill_disparity(sparse, ds.focal_baseline(fid))
-    raise ValueError(guidance)
 
 
 def metrics(pred: np.ndarray, gt: np.ndarray, fb: float) -> dict[str, float]:

@@ -36,8 +36,8 @@ import numpy as np
 import torch
 
 
-import train
-from graft_data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse
+from graft_models import recipe
+from graft_models.data import MAX_DISP, SimDataset, prefill_disparity, uniform_sparse
 from graft_models import training
 from graft_models import ipbasic
 from graft_models import prefill_net
@@ -53,8 +53,8 @@ def disparity_to_depth(disp: np.ndarray, fb: float) -> np.ndarray:
     return np.where(disp > 0, np.float32(fb) / np.maximum(disp, 1e-6), 0).astype(np.float32)
 
 
-class FusionSampler(train.Sampler):
-    """train.Sampler's crop and sparse points, with this script's init modes and XYZ."""
+class FusionSampler(recipe.Sampler):
+    """recipe.Sampler's crop and sparse points, with this script's init modes and XYZ."""
 
     def __init__(self, ds: SimDataset, crop, rng, prefill: prefill_net.PrefillNet, augment: bool = True):
         super().__init__(ds, crop, rng, augment)
@@ -72,7 +72,7 @@ class FusionSampler(train.Sampler):
                 break
         l_c, r_c = left[sl], right[sl]
         if self.augment:
-            l_c, r_c = train.photometric(l_c, rng), train.photometric(r_c, rng)
+            l_c, r_c = recipe.photometric(l_c, rng), recipe.photometric(r_c, rng)
         ch, cw = gt_c.shape
         lxyz = np.zeros((EXTRA_CHANNELS, ch, cw), np.float32)
         rxyz = np.zeros_like(lxyz)
@@ -106,7 +106,7 @@ class FusionSampler(train.Sampler):
 
 # ---------------------------------------------------------------------------------------
 def load_val(ds: SimDataset, frames: int, prefill: prefill_net.PrefillNet, seed: int = 7) -> list[dict]:
-    """train.load_val's frames and points (same seed: same 300 points), plus the full
+    """recipe.load_val's frames and points (same seed: same 300 points), plus the full
     model's inputs (neural init + XYZ), computed once: the pre-fill is frozen."""
     rng = np.random.default_rng(seed)
     items = []
@@ -163,7 +163,7 @@ def main() -> int:
     p.add_argument("--prefill", type=Path, required=True, help="the neural pre-fill checkpoint (frozen)")
     p.add_argument("--steps", type=int, default=600, help="total steps (fixes the one-cycle schedule)")
     p.add_argument("--batch", type=int, default=4)
-    p.add_argument("--crop", type=train.parse_size, default=(256, 640), help="HxW at frame resolution")
+    p.add_argument("--crop", type=recipe.parse_size, default=(256, 640), help="HxW at frame resolution")
     p.add_argument("--iters", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-4, help="fine-tune: 4x below train.py's")
     p.add_argument("--wd", type=float, default=1e-5)
@@ -235,7 +235,7 @@ def main() -> int:
     model.train()
     training.run(step=step, elapsed=elapsed, steps=args.steps,
                  next_batch=lambda: sampler.batch(args.batch, device),
-                 train_step=lambda batch: train.train_step(model, optimizer, scheduler, batch, args.iters, args.amp, device),
+                 train_step=lambda batch: recipe.train_step(model, optimizer, scheduler, batch, args.iters, args.amp, device),
                  lr=lambda: scheduler.get_last_lr()[0],
                  describe=lambda avg: f"loss {avg['loss']:.3f} epe {avg['epe']:.3f} bad1 {avg['bad1']:.1f}",
                  checkpoint=checkpoint, log=log, log_every=args.log_every,

@@ -36,14 +36,14 @@ import torch
 import torch.nn.functional as F
 
 
-from graft_data import SimDataset, read_disp_png, uniform_sparse
+from graft_models.data import SimDataset, read_disp_png, uniform_sparse
 from graft_models import training
 from graft_models.training import build_optim
 from graft_models import ipbasic
 from graft_models.prefill_net import (
     PAD_MULTIPLE, VALID_THRESHOLD, PrefillConfig, PrefillNet, keep_points, param_count, prefill_loss,
     save_checkpoint)
-from train import BEAM_SETTINGS, N_POINTS_RANGE, parse_size, photometric
+from graft_models.recipe import BEAM_SETTINGS, N_POINTS_RANGE, parse_size, photometric
 
 MAX_TARGET_DEPTH = 80.0  # metres: the supervised range
 BEAMS_P = 0.2

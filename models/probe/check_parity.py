@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from graft_models.fine import ProbeStereo, candidates
-from cost_probe import ProbeEncoderGraph, ProbeUpdateGraph, measure_static
+from graft_models.fine_cost import ProbeEncoderGraph, ProbeUpdateGraph, measure_static
 from graft_models.onnx_export import make_session
 
 torch.set_num_threads(1)

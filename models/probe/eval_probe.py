@@ -24,8 +24,7 @@ import torch
 
 
 from graft_models.fine import load_probe
-from evaluate import initial_disparity  # models/evaluate.py
-from graft_data import MAX_DISP, SimDataset
+from graft_models.data import MAX_DISP, SimDataset, initial_disparity
 from graft_models.geometry import InputPadder
 
 

@@ -31,9 +31,9 @@ import numpy as np
 import torch
 
 
-import train as base_train  # models/train.py
 from graft_models.fine import ProbeStereo, candidates, save_probe
-from graft_data import SimDataset
+from graft_models import recipe
+from graft_models.data import SimDataset
 from graft_models import training
 from graft_models.training import build_optim
 
@@ -61,7 +61,7 @@ def main() -> int:
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--steps", type=int, default=300)
     p.add_argument("--batch", type=int, default=4)
-    p.add_argument("--crop", type=base_train.parse_size, default=(192, 448))
+    p.add_argument("--crop", type=recipe.parse_size, default=(192, 448))
     p.add_argument("--iters", type=int, default=8)
     p.add_argument("--iters-schedule", default=None, help='e.g. "0:8,1500:12" (overrides --iters)')
     p.add_argument("--zero-p", type=float, default=0.25)
@@ -84,8 +84,8 @@ def main() -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
-    base_train.GUIDANCE_P["zero"] = args.zero_p
-    base_train.GUIDANCE_P["naive"] = args.naive_p
+    recipe.GUIDANCE_P["zero"] = args.zero_p
+    recipe.GUIDANCE_P["naive"] = args.naive_p
     schedule = parse_schedule(args.iters_schedule) if args.iters_schedule else [(0, args.iters)]
     zero_sched = parse_schedule(args.zero_p_schedule, float) if args.zero_p_schedule else [(0, args.zero_p)]
 
@@ -104,7 +104,7 @@ def main() -> int:
     print(f"{args.config}: {n_params} parameters, crop {args.crop}, batch {args.batch}, "
           f"iters {schedule}, steps {args.steps}, zero p {zero_sched}, naive p {args.naive_p}, "
           f"threads {args.threads}", flush=True)
-    sampler = base_train.Sampler(SimDataset(args.data), args.crop, rng)
+    sampler = recipe.Sampler(SimDataset(args.data), args.crop, rng)
     log = open(args.out / "log.jsonl", "a")
     state = {"step": step, "elapsed": elapsed}
 
@@ -130,7 +130,7 @@ def main() -> int:
         t0 = time.time()
         n = value_at(schedule, state["step"])
         state["step"] += 1
-        m = base_train.train_step(model, optimizer, scheduler, batch, n, "none", device)
+        m = recipe.train_step(model, optimizer, scheduler, batch, n, "none", device)
         m["iters"] = n
         state["elapsed"] += time.time() - t0
         if stop["flag"]:
@@ -140,7 +140,7 @@ def main() -> int:
         return m
 
     def next_batch():
-        base_train.GUIDANCE_P["zero"] = value_at(zero_sched, state["step"])
+        recipe.GUIDANCE_P["zero"] = value_at(zero_sched, state["step"])
         return sampler.batch(args.batch, device)
 
     state["step"] = step

@@ -187,10 +187,10 @@ def test_fusion_sampler_train_step_and_validation(tmp_path):
             assert s["left_xyz"][2].any() and (s["init"] > 0).all()
     assert modes == {"zero", "ipbasic", "neural"}
     model = widen_input(random_model(graft_cpu(), 0)).train()
-    opt, sched = train_fusion.train.build_optim(model, 1e-4, 1e-5, 10, 0.1)
+    opt, sched = train_fusion.training.build_optim(model, 1e-4, 1e-5, 10, 0.1)
     guided = next(x for x in iter(sampler.sample, None) if x["mode"] != "zero")
     batch = {k: torch.from_numpy(guided[k][None]) for k in ("left", "right", "gt", "init", "left_xyz", "right_xyz")}
-    m = train_fusion.train.train_step(model, opt, sched, batch, 1, "none", torch.device("cpu"))
+    m = train_fusion.recipe.train_step(model, opt, sched, batch, 1, "none", torch.device("cpu"))
     assert np.isfinite(m["loss"])
     assert model.cnet.conv1.weight[:, 3:].abs().sum() > 0  # the XYZ inputs learn
     v = train_fusion.validate(model, train_fusion.load_val(ds, 1, prefill), 1, torch.device("cpu"))

@@ -1,4 +1,4 @@
-"""Fast checks of the training code (train.py, graft_data.py, evaluate.py's metrics)."""
+"""Fast checks of the training code (graft_models.recipe and .data, evaluate.py's metrics)."""
 
 import math
 
@@ -7,20 +7,21 @@ import pytest
 import torch
 
 import evaluate
-import graft_data
-import train
+from graft_models import data as graft_data
+from graft_models import recipe
+from graft_models.training import build_optim
 from graft_models.config import preset
 from graft_models.model import GraftStereo
 
 
 def test_sequence_weights_match_raft_stereo():
-    w = train.sequence_weights(8, 0.9)
+    w = recipe.sequence_weights(8, 0.9)
     g = 0.9 ** (15 / 7)
     assert len(w) == 8 and w[-1] == 1.0
     assert w == pytest.approx([g ** (7 - i) for i in range(8)])
     assert w[0] == pytest.approx(0.9 ** 15)  # the span does not depend on the iteration count
-    assert train.sequence_weights(16, 0.9)[0] == pytest.approx(0.9 ** 15)
-    assert train.sequence_weights(1) == [1.0]
+    assert recipe.sequence_weights(16, 0.9)[0] == pytest.approx(0.9 ** 15)
+    assert recipe.sequence_weights(1) == [1.0]
 
 
 def test_sequence_loss_uses_valid_pixels_only():
@@ -30,8 +31,8 @@ def test_sequence_loss_uses_valid_pixels_only():
     pred = gt.clone()
     pred[..., 2:, :] = 1000.0  # invalid pixels: ignored
     preds = [pred + 2.0, pred + 1.0]
-    loss, m = train.sequence_loss(preds, gt, valid)
-    w = train.sequence_weights(2)
+    loss, m = recipe.sequence_loss(preds, gt, valid)
+    w = recipe.sequence_weights(2)
     assert loss.item() == pytest.approx(w[0] * 2 + w[1] * 1)
     assert m["epe"] == pytest.approx(1.0)
 
@@ -50,10 +51,10 @@ def _tiny_batch(seed=0, h=64, w=128, d=6.0):
 def test_training_steps_reduce_loss():
     torch.manual_seed(0)
     model = GraftStereo(preset("graft-cpu")).train()
-    opt, sched = train.build_optim(model, 2e-3, 1e-5, 30, 0.1)
+    opt, sched = build_optim(model, 2e-3, 1e-5, 30, 0.1)
     batch = _tiny_batch()
     dev = torch.device("cpu")
-    losses = [train.train_step(model, opt, sched, batch, 3, "none", dev)["loss"] for _ in range(12)]
+    losses = [recipe.train_step(model, opt, sched, batch, 3, "none", dev)["loss"] for _ in range(12)]
     assert all(math.isfinite(x) for x in losses)
     assert np.mean(losses[-3:]) < np.mean(losses[:3])
 
@@ -64,9 +65,9 @@ def test_sampler_and_guidance(tmp_path):
     gt[10:, :] = rng.uniform(5, 50, size=(30, 60)).astype(np.float32)
     sparse = graft_data.uniform_sparse(gt, 25, rng)
     assert (sparse > 0).sum() == 25 and np.all(sparse[sparse > 0] == gt[sparse > 0])
-    assert train.make_guidance(gt, "zero", 380.0, None).max() == 0
-    assert np.array_equal(train.make_guidance(gt, "naive", 380.0, sparse), sparse)
-    filled = train.make_guidance(gt, "ipbasic", 380.0, sparse)
+    assert recipe.make_guidance(gt, "zero", 380.0, None).max() == 0
+    assert np.array_equal(recipe.make_guidance(gt, "naive", 380.0, sparse), sparse)
+    filled = recipe.make_guidance(gt, "ipbasic", 380.0, sparse)
     assert (filled > 0).all()  # fast_nearest is dense
     # IP-Basic only spreads (and smooths) the given values: none leaves their range
     lo, hi = sparse[sparse > 0].min(), sparse.max()
@@ -75,7 +76,7 @@ def test_sampler_and_guidance(tmp_path):
 
 def test_photometric_stays_in_range():
     img = np.random.default_rng(1).integers(0, 256, (8, 8, 3), dtype=np.uint8)
-    out = train.photometric(img, np.random.default_rng(2))
+    out = recipe.photometric(img, np.random.default_rng(2))
     assert out.dtype == np.float32 and out.min() >= 0 and out.max() <= 255
 
 

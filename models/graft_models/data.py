@@ -110,3 +110,29 @@ def prefill_disparity(sparse_disp: np.ndarray, focal_baseline: float,
     depth[known] = (np.float32(focal_baseline) / sparse_disp[known]).astype(np.float32)
     filled = ipbasic.prefill(depth, method)
     return ipbasic.depth_to_disparity(filled, focal_baseline)
+
+
+# ---------------------------------------------------------------------------------------
+# the evaluation's guidance (models/evaluate.py, probe/eval_probe.py)
+def sparse_for(ds: SimDataset, fid: str, source: str, gt: np.ndarray, seed: int) -> np.ndarray:
+    """source: '300', '1000', 'beams8', ... -> sparse disparity map of this frame."""
+    setting = f"beams_{source[5:]}" if source.startswith("beams") else f"uniform_{source}"
+    s = ds.sparse(fid, setting)
+    if s is not None:
+        return s
+    if source.startswith("beams"):
+        raise FileNotFoundError(f"{ds.root}/sparse_{setting}: generate the set with --guidance {setting.replace('_', ':')}")
+    rng = np.random.default_rng([seed, int(fid), int(source)])  # deterministic fallback
+    return uniform_sparse(gt, int(source), rng)
+
+
+def initial_disparity(ds, fid, guidance: str, gt: np.ndarray, seed: int) -> np.ndarray | None:
+    if guidance == "none":
+        return None
+    kind, source = guidance.split("_", 1)
+    sparse = sparse_for(ds, fid, source, gt, seed)
+    if kind == "naive":
+        return sparse
+    if kind == "ipbasic":
+        return prefill_disparity(sparse, ds.focal_baseline(fid))
+    raise ValueError(guidance)
