@@ -76,6 +76,13 @@ fn main() -> Result<()> {
     let mut render_s = 0.0;
     let mut points = 0usize;
     let mut pending = None;
+    // A bar on a terminal only (indicatif hides itself otherwise: scripts and logs get the summary).
+    let bar = indicatif::ProgressBar::new(args.frames);
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("[{bar:30}] {pos}/{len} frames, {elapsed}, eta {eta}")
+    {
+        bar.set_style(style.progress_chars("#>."));
+    }
     for index in args.start..args.start + args.frames {
         // Render frame i while frame i-1 is being written.
         let (frame, written) = rayon::join(
@@ -99,10 +106,12 @@ fn main() -> Result<()> {
             }
         }
         pending = Some(frame);
+        bar.inc(1);
     }
     if let (Some(w), Some(f)) = (&writer, pending.take()) {
         write_frame(w, &f, &args).context("writing a frame")?;
     }
+    bar.finish_and_clear();
     let total = started.elapsed().as_secs_f64();
     let cpu = process_cpu_seconds().zip(cpu_started).map(|(end, start)| end - start);
     let n = args.frames.max(1) as f64;

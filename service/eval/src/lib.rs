@@ -195,42 +195,51 @@ fn expand(config: &EvalConfig, format: Format) -> Result<Vec<Run>, EvalError> {
     Ok(runs)
 }
 
-/// A progress bar on stderr, drawn by hand (one line, redrawn in place).
-struct Progress {
-    enabled: bool,
-    tty: bool,
-    total: usize,
-    start: Instant,
+/// Progress on stderr: an `indicatif` bar on a terminal; one line per frame for logs and
+/// pipes (a redrawn bar would be noise there).
+enum Progress {
+    Off,
+    Bar(indicatif::ProgressBar),
+    Lines { total: usize, start: Instant },
 }
 
 impl Progress {
-    fn draw(&self, done: usize, what: &str) {
-        if !self.enabled {
-            return;
-        }
-        const WIDTH: usize = 30;
-        let filled = WIDTH * done / self.total.max(1);
-        let elapsed = self.start.elapsed().as_secs_f64();
-        let eta = if done > 0 { elapsed / done as f64 * (self.total - done) as f64 } else { 0.0 };
-        let mut err = std::io::stderr().lock();
-        if !self.tty {
-            // Logs and pipes get one line per frame instead of a redrawn bar.
-            if done > 0 {
-                let _ = writeln!(err, "frame {what} ({done}/{}, {elapsed:.0} s)", self.total);
+    fn new(enabled: bool, total: usize) -> Self {
+        match (enabled, std::io::stderr().is_terminal()) {
+            (false, _) => Progress::Off,
+            (true, true) => {
+                let bar = indicatif::ProgressBar::new(total as u64);
+                let style = indicatif::ProgressStyle::with_template(
+                    "[{bar:30}] {pos}/{len} frames, {elapsed}, eta {eta}  {msg}",
+                )
+                .map(|s| s.progress_chars("#>."));
+                if let Ok(style) = style {
+                    bar.set_style(style);
+                }
+                Progress::Bar(bar)
             }
-            return;
+            (true, false) => Progress::Lines { total, start: Instant::now() },
         }
-        let _ = write!(
-            err,
-            "\r[{}{}] {done}/{} frames, {elapsed:.0} s, eta {eta:.0} s  {what:<24}",
-            "#".repeat(filled),
-            ".".repeat(WIDTH - filled),
-            self.total
-        );
-        if done == self.total {
-            let _ = writeln!(err);
+    }
+
+    fn frame_done(&self, done: usize, what: &str) {
+        match self {
+            Progress::Off => {}
+            Progress::Bar(bar) => {
+                bar.set_position(done as u64);
+                bar.set_message(what.to_string());
+            }
+            Progress::Lines { total, start } => {
+                let elapsed = start.elapsed().as_secs_f64();
+                let _ = writeln!(std::io::stderr().lock(), "frame {what} ({done}/{total}, {elapsed:.0} s)");
+            }
         }
-        let _ = err.flush();
+    }
+
+    fn finish(&self) {
+        if let Progress::Bar(bar) = self {
+            bar.finish();
+        }
     }
 }
 
@@ -309,14 +318,8 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
         }
     }
 
-    let progress = Progress {
-        enabled: config.progress,
-        tty: std::io::stderr().is_terminal(),
-        total: frames,
-        start: Instant::now(),
-    };
+    let progress = Progress::new(config.progress, frames);
     let started = Instant::now();
-    progress.draw(0, "");
     let mut output = Vec::new(); // the answer buffer refine writes into, sized per frame
     for index in 0..frames {
         let frame = dataset.load(index)?;
@@ -385,8 +388,9 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                 cell.iterations += refined.iterations as u64;
             }
         }
-        progress.draw(index + 1, &frame.name);
+        progress.frame_done(index + 1, &frame.name);
     }
+    progress.finish();
 
     let records = cells
         .iter()
