@@ -1,15 +1,18 @@
-//! Anytime curves as PNG: a small self-drawn line chart (axes with tick labels, title,
-//! legend) with the 8x8 bitmap font of `font8x8`, so nothing beyond `image` is needed.
+//! Anytime curves as PNG, drawn with `plotters` (bitmap backend, text by `ab_glyph` in the
+//! DejaVu Sans face the `dejavu` crate embeds, so no system font is needed).
 
 use super::report::{EvalReport, Record};
 use image::{Rgb, RgbImage};
+use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// Why a plot could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Write { path: PathBuf, source: image::ImageError },
+    #[error("drawing the chart `{title}`: {reason}")]
+    Draw { title: String, reason: String },
 }
 
 /// One line of a chart.
@@ -33,185 +36,114 @@ pub struct Chart {
     pub note: Option<String>,
 }
 
-const COLOURS: [[u8; 3]; 10] = [
-    [0, 0, 0],
-    [220, 40, 40],
-    [0, 80, 200],
-    [0, 160, 0],
-    [160, 0, 160],
-    [200, 140, 0],
-    [0, 150, 150],
-    [120, 120, 0],
-    [110, 110, 110],
-    [240, 100, 180],
+const COLOURS: [RGBColor; 10] = [
+    RGBColor(0, 0, 0),
+    RGBColor(220, 40, 40),
+    RGBColor(0, 80, 200),
+    RGBColor(0, 160, 0),
+    RGBColor(160, 0, 160),
+    RGBColor(200, 140, 0),
+    RGBColor(0, 150, 150),
+    RGBColor(120, 120, 0),
+    RGBColor(110, 110, 110),
+    RGBColor(240, 100, 180),
 ];
-const WHITE: Rgb<u8> = Rgb([255, 255, 255]);
-const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
-const GRID: Rgb<u8> = Rgb([225, 225, 225]);
 
-fn put(img: &mut RgbImage, x: i64, y: i64, c: Rgb<u8>) {
-    if x >= 0 && y >= 0 && (x as u32) < img.width() && (y as u32) < img.height() {
-        img.put_pixel(x as u32, y as u32, c);
-    }
-}
-
-/// Text with the 8x8 font, `scale` pixels per font pixel, top-left at (x, y).
-fn text(img: &mut RgbImage, x: i64, y: i64, s: &str, c: Rgb<u8>, scale: i64) {
-    for (i, ch) in s.chars().enumerate() {
-        let glyph = font8x8::legacy::BASIC_LEGACY.get(ch as usize).copied().unwrap_or([0; 8]);
-        for (row, bits) in glyph.iter().enumerate() {
-            for col in 0..8 {
-                if bits >> col & 1 == 1 {
-                    for dy in 0..scale {
-                        for dx in 0..scale {
-                            let px = x + (i as i64 * 8 + col) * scale + dx;
-                            put(img, px, y + row as i64 * scale + dy, c);
-                        }
-                    }
-                }
-            }
+/// The chart font, registered once from the embedded DejaVu Sans.
+fn font_family() -> &'static str {
+    static REGISTERED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    REGISTERED.get_or_init(|| {
+        let ok =
+            plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular()).is_ok();
+        if !ok {
+            tracing::warn!("the embedded chart font did not load; chart text will be missing");
         }
-    }
-}
-
-fn text_width(s: &str, scale: i64) -> i64 {
-    s.chars().count() as i64 * 8 * scale
-}
-
-/// A line `thick` pixels wide; `dash` > 0 draws `dash` on, `dash` off.
-fn line(img: &mut RgbImage, a: (f64, f64), b: (f64, f64), c: Rgb<u8>, thick: i64, dash: usize) {
-    let steps = ((b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil() as usize).max(1);
-    for i in 0..=steps {
-        if dash > 0 && (i / dash) % 2 == 1 {
-            continue;
-        }
-        let t = i as f64 / steps as f64;
-        let (x, y) = ((a.0 + (b.0 - a.0) * t).round() as i64, (a.1 + (b.1 - a.1) * t).round() as i64);
-        for dy in 0..thick {
-            for dx in 0..thick {
-                put(img, x + dx - thick / 2, y + dy - thick / 2, c);
-            }
-        }
-    }
-}
-
-/// About five round tick values covering `lo..=hi`.
-fn ticks(lo: f64, hi: f64) -> Vec<f64> {
-    let span = (hi - lo).max(1e-9);
-    let raw = span / 5.0;
-    let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].iter().map(|m| m * mag).find(|s| span / s <= 8.0).unwrap_or(10.0 * mag);
-    let mut v = (lo / step).floor() * step;
-    let mut out = Vec::new();
-    while v <= hi + step * 1e-6 {
-        if v >= lo - step * 1e-6 {
-            out.push(v);
-        }
-        v += step;
-    }
-    out
-}
-
-fn tick_label(v: f64, step: f64) -> String {
-    if step >= 1.0 || v == 0.0 {
-        format!("{v:.0}")
-    } else {
-        let digits = (-step.log10()).ceil().max(1.0) as usize;
-        format!("{v:.digits$}")
-    }
+        ok
+    });
+    "sans-serif"
 }
 
 impl Chart {
     /// Draws the chart into a `width × height` image.
-    pub fn render(&self, width: u32, height: u32) -> RgbImage {
-        let mut img = RgbImage::from_pixel(width, height, WHITE);
-        let note_w = self.note.as_deref().map(|n| text_width(n, 1) - 30).unwrap_or(0);
-        let legend_w =
-            self.series.iter().map(|s| text_width(&s.name, 1)).max().unwrap_or(0).max(60).max(note_w) + 50;
-        let (l, r, t, b) = (70.0, width as f64 - legend_w as f64, 50.0, height as f64 - 50.0);
-        let xs: Vec<f64> = self.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).collect();
-        let ys: Vec<f64> = self
-            .series
-            .iter()
-            .flat_map(|s| s.points.iter().map(|p| p.1).chain(s.level))
-            .filter(|v| v.is_finite())
-            .collect();
+    pub fn render(&self, width: u32, height: u32) -> Result<RgbImage, PlotError> {
+        let mut buffer = vec![255u8; width as usize * height as usize * 3];
+        self.draw(&mut buffer, width, height)
+            .map_err(|reason| PlotError::Draw { title: self.title.clone(), reason })?;
+        RgbImage::from_raw(width, height, buffer)
+            .ok_or_else(|| PlotError::Draw { title: self.title.clone(), reason: "buffer size".into() })
+    }
+
+    fn draw(&self, buffer: &mut [u8], width: u32, height: u32) -> Result<(), String> {
+        let err = |e: &dyn std::fmt::Display| e.to_string();
+        let family = font_family();
+        // x on a log2 axis is drawn as log2(x) on a linear one, labelled 2^v.
         let fx = |x: f64| if self.log2_x { x.max(1e-9).log2() } else { x };
-        let (x0, x1) = match (
-            xs.iter().copied().map(fx).reduce(f64::min),
-            xs.iter().copied().map(fx).reduce(f64::max),
-        ) {
+        let xs: Vec<f64> = self.series.iter().flat_map(|s| s.points.iter().map(|p| fx(p.0))).collect();
+        let (x0, x1) = match (xs.iter().copied().reduce(f64::min), xs.iter().copied().reduce(f64::max)) {
             (Some(a), Some(b)) if b > a => (a, b),
             (Some(a), _) => (a - 1.0, a + 1.0),
             _ => (0.0, 1.0),
         };
-        let y1 = ys.iter().copied().reduce(f64::max).unwrap_or(1.0).max(1e-6) * 1.05;
-        let y_ticks = ticks(0.0, y1);
-        let y1 = y_ticks.last().copied().unwrap_or(y1).max(y1);
-        let px = |x: f64| l + (fx(x) - x0) / (x1 - x0) * (r - l);
-        let py = |y: f64| b - y / y1 * (b - t);
-
-        // Grid, ticks and labels.
-        let step = if y_ticks.len() > 1 { y_ticks[1] - y_ticks[0] } else { 1.0 };
-        for &v in &y_ticks {
-            let y = py(v);
-            line(&mut img, (l, y), (r, y), GRID, 1, 0);
-            line(&mut img, (l - 5.0, y), (l, y), BLACK, 1, 0);
-            let s = tick_label(v, step);
-            text(&mut img, l as i64 - 8 - text_width(&s, 1), y as i64 - 4, &s, BLACK, 1);
+        let y1 = self
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.1).chain(s.level))
+            .filter(|v| v.is_finite())
+            .reduce(f64::max)
+            .unwrap_or(1.0)
+            .max(1e-6)
+            * 1.08;
+        let root = BitMapBackend::with_buffer(buffer, (width, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(&self.title, (family, 22))
+            .margin(12)
+            .x_label_area_size(42)
+            .y_label_area_size(56)
+            .build_cartesian_2d(x0..x1, 0.0..y1)
+            .map_err(|e| err(&e))?;
+        let log2 = self.log2_x;
+        let x_label = move |v: &f64| if log2 { format!("{}", 2f64.powf(*v).round()) } else { format!("{v}") };
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc(self.x_label.as_str())
+            .y_desc(self.y_label.as_str())
+            .x_label_formatter(&x_label)
+            .label_style((family, 14))
+            .axis_desc_style((family, 15))
+            .light_line_style(RGBColor(235, 235, 235));
+        if log2 {
+            mesh.x_labels((x1 - x0).round() as usize + 1);
         }
-        let mut x_ticks: Vec<f64> = if self.log2_x {
-            let mut v = xs.clone();
-            v.sort_by(|a, b| a.total_cmp(b));
-            v.dedup();
-            v
-        } else {
-            ticks(x0, x1)
-        };
-        x_ticks.retain(|v| fx(*v) >= x0 - 1e-9 && fx(*v) <= x1 + 1e-9);
-        let x_step = if x_ticks.len() > 1 { x_ticks[1] - x_ticks[0] } else { 1.0 };
-        for &v in &x_ticks {
-            let x = px(v);
-            line(&mut img, (x, b), (x, b + 5.0), BLACK, 1, 0);
-            let s = tick_label(v, if self.log2_x { 1.0 } else { x_step });
-            text(&mut img, x as i64 - text_width(&s, 1) / 2, b as i64 + 10, &s, BLACK, 1);
-        }
-        line(&mut img, (l, b), (r, b), BLACK, 1, 0);
-        line(&mut img, (l, t), (l, b), BLACK, 1, 0);
-        text(&mut img, 10, 10, &self.title, BLACK, 2);
-        text(
-            &mut img,
-            ((l + r) / 2.0) as i64 - text_width(&self.x_label, 1) / 2,
-            b as i64 + 28,
-            &self.x_label,
-            BLACK,
-            1,
-        );
-        text(&mut img, 10, t as i64 - 16, &self.y_label, BLACK, 1);
-
-        // Series and legend.
+        mesh.draw().map_err(|e| err(&e))?;
         for (n, s) in self.series.iter().enumerate() {
-            let c = Rgb(COLOURS[n % COLOURS.len()]);
-            let pts: Vec<(f64, f64)> =
-                s.points.iter().filter(|p| p.1.is_finite()).map(|&(x, y)| (px(x), py(y))).collect();
-            for w in pts.windows(2) {
-                line(&mut img, w[0], w[1], c, 2, 0);
+            let colour = COLOURS[n % COLOURS.len()];
+            let points: Vec<(f64, f64)> =
+                s.points.iter().filter(|p| p.1.is_finite()).map(|&(x, y)| (fx(x), y)).collect();
+            chart
+                .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
+                .map_err(|e| err(&e))?
+                .label(s.name.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 22, y)], colour.stroke_width(2)));
+            chart
+                .draw_series(points.iter().map(|&p| Circle::new(p, 3, colour.filled())))
+                .map_err(|e| err(&e))?;
+            if let Some(level) = s.level.filter(|v| v.is_finite()) {
+                chart
+                    .draw_series(DashedLineSeries::new(vec![(x0, level), (x1, level)], 6, 5, colour.into()))
+                    .map_err(|e| err(&e))?;
             }
-            for &p in &pts {
-                line(&mut img, (p.0 - 2.0, p.1), (p.0 + 2.0, p.1), c, 4, 0);
-            }
-            if let Some(v) = s.level.filter(|v| v.is_finite()) {
-                line(&mut img, (l, py(v)), (r, py(v)), c, 1, 6);
-            }
-            let ly = t + 10.0 + 18.0 * n as f64;
-            line(&mut img, (r + 12.0, ly), (r + 36.0, ly), c, 2, 0);
-            text(&mut img, r as i64 + 42, ly as i64 - 4, &s.name, c, 1);
         }
+        let mut legend = chart.configure_series_labels();
+        legend
+            .position(SeriesLabelPosition::UpperRight)
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK);
+        legend.label_font((family, 13)).draw().map_err(|e| err(&e))?;
         if let Some(note) = &self.note {
-            let ly = t + 10.0 + 18.0 * self.series.len() as f64 + 8.0;
-            text(&mut img, r as i64 + 12, ly as i64, note, BLACK, 1);
+            root.draw(&Text::new(note.as_str(), (70, height as i32 - 18), (family, 13).into_font()))
+                .map_err(|e| err(&e))?;
         }
-        img
+        root.present().map_err(|e| err(&e))
     }
 }
 
@@ -310,12 +242,12 @@ pub fn write_plots(report: &EvalReport, path: &Path) -> Result<Vec<PathBuf>, Plo
     };
     let mut written = Vec::new();
     if let Some(chart) = anytime_chart(report) {
-        save(&chart.render(900, 560), path)?;
+        save(&chart.render(900, 560)?, path)?;
         written.push(path.to_path_buf());
     }
     if let Some((epe, iters)) = budget_charts(report) {
-        let (a, b) = (epe.render(800, 500), iters.render(800, 500));
-        let mut img = RgbImage::from_pixel(1600, 500, WHITE);
+        let (a, b) = (epe.render(800, 500)?, iters.render(800, 500)?);
+        let mut img = RgbImage::from_pixel(1600, 500, Rgb([255, 255, 255]));
         image::imageops::replace(&mut img, &a, 0, 0);
         image::imageops::replace(&mut img, &b, 800, 0);
         let p = budget_path(path);
@@ -330,27 +262,33 @@ mod tests {
     use super::*;
 
     #[test]
-    fn ticks_are_round_and_cover_the_range() {
-        assert_eq!(ticks(0.0, 10.0), vec![0.0, 2.0, 4.0, 6.0, 8.0, 10.0]);
-        let t = ticks(0.0, 3.3);
-        assert_eq!(t.first(), Some(&0.0));
-        assert!(t.len() >= 4 && t.len() <= 7, "{t:?}");
-        assert_eq!(tick_label(0.5, 0.5), "0.5");
-    }
-
-    #[test]
     fn a_chart_draws_its_series_and_text() {
         let chart = Chart {
             title: "T".into(),
             x_label: "x".into(),
             y_label: "y".into(),
             log2_x: true,
-            series: vec![Series { name: "a".into(), points: vec![(1.0, 2.0), (8.0, 1.0)], level: Some(1.5) }],
-            note: None,
+            series: vec![
+                Series { name: "a".into(), points: vec![(1.0, 2.0), (8.0, 1.0)], level: Some(1.5) },
+                Series { name: "b".into(), points: vec![(1.0, 1.0), (8.0, 0.5)], level: None },
+            ],
+            note: Some("dashed: pre-fill alone".into()),
         };
-        let img = chart.render(400, 300);
-        let red = img.pixels().filter(|p| p.0 == COLOURS[0]).count();
-        assert!(red > 100, "black axes, text and the first series are drawn");
-        assert!(img.pixels().filter(|p| p.0 == [255, 255, 255]).count() > 400 * 300 / 2);
+        let img = chart.render(400, 300).unwrap();
+        let count = |c: [u8; 3]| img.pixels().filter(|p| p.0 == c).count();
+        assert!(count([220, 40, 40]) > 100, "the second series is drawn in its colour");
+        assert!(count([0, 0, 0]) > 300, "black axes, text and the first series");
+        assert!(count([255, 255, 255]) > 400 * 300 / 2, "mostly background");
+        // Text is drawn: a chart without any label text has far fewer dark pixels.
+        let plain = Chart {
+            title: String::new(),
+            x_label: String::new(),
+            y_label: String::new(),
+            note: None,
+            ..chart
+        };
+        let plain = plain.render(400, 300).unwrap();
+        let dark = |img: &RgbImage| img.pixels().filter(|p| p.0.iter().all(|&v| v < 100)).count();
+        assert!(dark(&img) > dark(&plain) + 50, "title, axis names and the note are drawn");
     }
 }
