@@ -7,7 +7,7 @@ use ort::environment::Environment;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
 /// File name of the ONNX Runtime shared library.
 pub const LIBRARY_NAME: &str = "libonnxruntime.so.1";
@@ -24,12 +24,13 @@ pub enum RuntimeError {
         .searched.join(", ")
     )]
     LibraryNotFound { searched: Vec<String> },
+    /// `reason` is the Debug form of ort's error: only it carries the loader's message.
     #[error("cannot load ONNX Runtime from {path}: {reason}")]
     LibraryLoad { path: String, reason: String },
-    #[error("cannot create the ONNX Runtime environment: {0}")]
-    Environment(String),
-    #[error("cannot load model {path}: {reason}")]
-    Model { path: String, reason: String },
+    #[error("cannot create the ONNX Runtime environment")]
+    Environment(#[source] Arc<ort::Error>),
+    #[error("cannot load model {path}")]
+    Model { path: String, source: Arc<ort::Error> },
 }
 
 /// How sessions are configured. Graph optimisation is always level 3 (NCHWc layouts were ~30%
@@ -97,25 +98,33 @@ fn build_environment() -> Result<Environment, RuntimeError> {
             RuntimeError::LibraryNotFound { searched }
         })?,
     };
-    builder.with_name("graft").build().map_err(|e| RuntimeError::Environment(e.to_string()))
+    builder.with_name("graft").build().map_err(|e| RuntimeError::Environment(Arc::new(e)))
 }
 
 /// Loads one ONNX graph into a session configured by `options`.
 pub fn load_session(model: &Path, options: SessionOptions) -> Result<Session, RuntimeError> {
     let env = environment()?;
-    let fail = |reason: String| RuntimeError::Model { path: model.display().to_string(), reason };
     Session::builder(env)
-        .map_err(|e| fail(e.to_string()))?
+        .map_err(model_error(model))?
         .with_optimization_level(GraphOptimizationLevel::Level3)
-        .map_err(|e| fail(e.to_string()))?
+        .map_err(model_error(model))?
         .with_intra_threads(options.intra_threads.max(1))
-        .map_err(|e| fail(e.to_string()))?
+        .map_err(model_error(model))?
         .with_inter_threads(1)
-        .map_err(|e| fail(e.to_string()))?
+        .map_err(model_error(model))?
         .with_intra_op_spinning(false)
-        .map_err(|e| fail(e.to_string()))?
+        .map_err(model_error(model))?
         .with_config_entry("session.inter_op.allow_spinning", "0")
-        .map_err(|e| fail(e.to_string()))?
+        .map_err(model_error(model))?
         .commit_from_file(model)
-        .map_err(|e| fail(e.to_string()))
+        .map_err(model_error(model))
+}
+
+/// A model-loading error; the builder steps fail with the builder attached
+/// (`Error<SessionBuilder>`), which is dropped.
+fn model_error<R>(model: &Path) -> impl Fn(ort::Error<R>) -> RuntimeError + '_
+where
+    ort::Error: From<ort::Error<R>>,
+{
+    move |e| RuntimeError::Model { path: model.display().to_string(), source: Arc::new(ort::Error::from(e)) }
 }

@@ -28,8 +28,10 @@ pub enum NetworkError {
     Runtime(#[from] RuntimeError),
     #[error(transparent)]
     Spec(#[from] ModelSpecError),
-    #[error("{graph}: {reason}")]
-    Ort { graph: &'static str, reason: String },
+    #[error("ONNX Runtime, {graph} graph")]
+    Ort { graph: &'static str, source: ort::Error },
+    #[error("neural pre-fill")]
+    PrefillSpec(#[source] ModelSpecError),
     #[error("frame {height}x{width} is not a multiple of the model's pad multiple {multiple}")]
     Unpadded { height: usize, width: usize, multiple: usize },
     #[error("these buffers were bound to the sessions of another network")]
@@ -42,7 +44,7 @@ pub enum NetworkError {
 static NEXT_NETWORK_ID: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
 fn ort_err(graph: &'static str) -> impl Fn(ort::Error) -> NetworkError {
-    move |e| NetworkError::Ort { graph, reason: e.to_string() }
+    move |source| NetworkError::Ort { graph, source }
 }
 
 /// The sessions of one model.
@@ -121,7 +123,7 @@ pub(crate) fn run_bound(
         (api.ReleaseStatus)(status.0);
         message
     };
-    Err(NetworkError::Ort { graph, reason })
+    Err(NetworkError::Ort { graph, source: ort::Error::new(reason) })
 }
 
 impl Network {

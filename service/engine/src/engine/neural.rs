@@ -5,6 +5,7 @@
 //! Like [`super::network`], every tensor is allocated and bound once per padded frame size,
 //! and a run goes through the bound IoBinding without allocating.
 
+use super::model::ModelSpecError;
 use super::network::{run_bound, NetworkError};
 use crate::runtime::{self, SessionOptions};
 use ort::memory::Allocator;
@@ -44,33 +45,28 @@ struct Bound {
     binding: IoBinding,
 }
 
-fn ort_err(e: ort::Error) -> NetworkError {
-    NetworkError::Ort { graph: "prefill", reason: e.to_string() }
+fn ort_err(source: ort::Error) -> NetworkError {
+    NetworkError::Ort { graph: "prefill", source }
 }
 
 impl NeuralPrefill {
     /// Loads `dir/prefill.json` and `dir/prefill.onnx`.
     pub fn load(dir: &Path, options: SessionOptions) -> Result<Self, NetworkError> {
         let spec_path = dir.join("prefill.json");
-        let text = std::fs::read_to_string(&spec_path).map_err(|e| NetworkError::Ort {
-            graph: "prefill",
-            reason: format!("cannot read {}: {e}", spec_path.display()),
+        let path = spec_path.display().to_string();
+        let text = std::fs::read_to_string(&spec_path)
+            .map_err(|source| NetworkError::PrefillSpec(ModelSpecError::Io { path: path.clone(), source }))?;
+        let spec: PrefillNetSpec = serde_json::from_str(&text).map_err(|e| {
+            NetworkError::PrefillSpec(ModelSpecError::Parse { path: path.clone(), reason: e.to_string() })
         })?;
-        let spec: PrefillNetSpec = serde_json::from_str(&text).map_err(|e| NetworkError::Ort {
-            graph: "prefill",
-            reason: format!("{}: {e}", spec_path.display()),
-        })?;
-        if spec.format != FORMAT || spec.format_version != 1 || spec.pad_multiple == 0 {
-            return Err(NetworkError::Ort {
-                graph: "prefill",
-                reason: format!(
-                    "{}: format `{}` v{} (pad multiple {}), expected `{FORMAT}` v1",
-                    spec_path.display(),
-                    spec.format,
-                    spec.format_version,
-                    spec.pad_multiple
-                ),
-            });
+        if spec.format != FORMAT || spec.format_version != 1 {
+            let (format, version) = (spec.format, spec.format_version);
+            return Err(NetworkError::PrefillSpec(ModelSpecError::Version { path, format, version }));
+        }
+        if spec.pad_multiple == 0 {
+            return Err(NetworkError::PrefillSpec(ModelSpecError::Inconsistent(format!(
+                "{path}: pad_multiple 0"
+            ))));
         }
         let session = runtime::load_session(&dir.join("prefill.onnx"), options)?;
         Ok(Self { spec, session, bound: None })

@@ -92,7 +92,7 @@ struct Port<
 /// A calibration sample as received: its contents (checked) and the publisher it came from.
 #[derive(Debug)]
 pub struct ReceivedCalibration {
-    pub calibration: Result<StereoCalibration, String>,
+    pub calibration: Result<StereoCalibration, graft_schemas::calib::KittiCalibError>,
     /// iceoryx2's unique id of the publisher that sent it.
     pub origin: u128,
 }
@@ -311,7 +311,7 @@ impl Ingest {
         let mut newest = None;
         while let Ok(Some(sample)) = self.calibration.subscriber.receive() {
             newest = Some(ReceivedCalibration {
-                calibration: sample.payload().to_calibration().map_err(|e| e.to_string()),
+                calibration: sample.payload().to_calibration(),
                 origin: sample.origin().value(),
             });
         }

@@ -76,6 +76,15 @@ struct Core {
     max_frames: Option<u64>,
 }
 
+/// Why a received calibration was not used.
+#[derive(Debug, thiserror::Error)]
+enum CalibrationRejected {
+    #[error("the calibration sample is invalid")]
+    Invalid(#[source] graft_schemas::calib::KittiCalibError),
+    #[error("the engine refused the calibration")]
+    Engine(#[source] graft_engine::engine::EngineError),
+}
+
 /// Who may set the calibration (issue 17 item 4): any same-user process can publish on the
 /// calibration service, so the first one to do so owns it while it stays connected, and a
 /// calibration in graftd.toml pins it for good.
@@ -308,10 +317,13 @@ impl Core {
             }
             _ => {}
         }
-        let checked = received.calibration.and_then(|new| match self.engine.set_calibration(Some(&new)) {
-            Ok(()) => Ok(new),
-            Err(e) => Err(e.to_string()),
-        });
+        // Checked twice: the wire form's own checks, then the engine's (which keeps it).
+        let checked = match received.calibration {
+            Ok(new) => {
+                self.engine.set_calibration(Some(&new)).map(|()| new).map_err(CalibrationRejected::Engine)
+            }
+            Err(e) => Err(CalibrationRejected::Invalid(e)),
+        };
         match checked {
             Ok(new) => {
                 match &self.calibration {
@@ -336,7 +348,7 @@ impl Core {
             }
             Err(e) => {
                 self.stats.calibrations_rejected += 1;
-                tracing::warn!(error = %e, "invalid calibration rejected; keeping the previous one")
+                tracing::warn!(error = %ErrorChain(&e), "invalid calibration rejected; keeping the previous one")
             }
         }
     }
