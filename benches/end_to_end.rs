@@ -106,6 +106,8 @@ fn main() -> Result<()> {
 
     let mut latency_us = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
     let mut iterations = std::collections::BTreeMap::<u32, u64>::new();
+    // Which results missed, by iterations done (0: the pre-fill, e.g. after a late encoder).
+    let mut missed_at = std::collections::BTreeMap::<u32, u64>::new();
     let mut stages: [Vec<u32>; 6] = Default::default();
     let (mut received, mut missed) = (0u64, 0u64);
     let mut last_seen = Instant::now();
@@ -128,7 +130,10 @@ fn main() -> Result<()> {
         ]) {
             v.push(x);
         }
-        missed += (!h.deadline_held()) as u64;
+        if !h.deadline_held() {
+            missed += 1;
+            *missed_at.entry(h.iterations).or_default() += 1;
+        }
         received += 1;
     }
     rig.join().expect("rig thread")?;
@@ -194,7 +199,9 @@ fn main() -> Result<()> {
         q(0.999),
         latency_us.max() as f64 / 1e3
     );
-    println!("deadline misses: {missed} ({miss_rate:.2}%); iterations: median {iter_median}, distribution {iterations:?}");
+    println!(
+        "deadline misses: {missed} ({miss_rate:.2}%, by iterations {missed_at:?}); iterations: median {iter_median}, distribution {iterations:?}"
+    );
     println!(
         "stage medians (ms): {}",
         stage_medians.iter().map(|(n, v)| format!("{n} {v:.1}")).collect::<Vec<_>>().join(", ")
@@ -208,6 +215,7 @@ fn main() -> Result<()> {
             "frames_sent": args.frames, "frames_received": received, "budget_ms": args.budget_ms, "load": args.load,
             "latency_ms": {"p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p999": q(0.999), "max": latency_us.max() as f64 / 1e3},
             "deadline_misses": missed, "miss_rate_percent": miss_rate,
+            "misses_by_iterations": missed_at.iter().map(|(k, v)| (k.to_string(), *v)).collect::<std::collections::BTreeMap<_, _>>(),
             "iterations": iterations.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
             "iterations_median": iter_median,
             "stage_medians_ms": stage_medians.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),

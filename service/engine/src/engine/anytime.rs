@@ -56,17 +56,23 @@ pub struct CostEstimate {
     mean_s: f64,
     var_s2: f64,
     samples: u64,
+    /// The recent worst overrun of the mean (s), decaying by [`Self::EXCESS_DECAY`] per
+    /// observation: a spike (a preempted ONNX Runtime thread on a loaded machine) lies in the
+    /// tail that mean + k sigma of an EWMA underestimates, and one such spike per frame is what
+    /// the plan must absorb.
+    excess_s: f64,
 }
 
 impl CostEstimate {
     /// Weight of a new observation.
     const ALPHA: f64 = 0.1;
+    const EXCESS_DECAY: f64 = 0.97;
 
     /// An estimate seeded with a prior guess (used until real observations arrive).
     pub fn with_prior(prior: Duration) -> Self {
         let mean = prior.as_secs_f64();
         // An unmeasured cost is uncertain; the first observation replaces the prior outright.
-        Self { mean_s: mean, var_s2: (mean * 0.1).powi(2), samples: 0 }
+        Self { mean_s: mean, var_s2: (mean * 0.1).powi(2), samples: 0, excess_s: 0.0 }
     }
 
     pub fn observe(&mut self, cost: Duration) {
@@ -78,6 +84,7 @@ impl CostEstimate {
         } else {
             // West's incremental EWMA variance.
             let diff = x - self.mean_s;
+            self.excess_s = diff.max(self.excess_s * Self::EXCESS_DECAY).max(0.0);
             let incr = Self::ALPHA * diff;
             self.mean_s += incr;
             self.var_s2 = (1.0 - Self::ALPHA) * (self.var_s2 + diff * incr);
@@ -109,7 +116,11 @@ impl CostEstimate {
     pub fn upper_of_sum(stages: &[&CostEstimate], sigmas: f32) -> Duration {
         let mean: f64 = stages.iter().map(|s| s.mean_s).sum();
         let var: f64 = stages.iter().map(|s| s.var_s2.max(0.0)).sum();
-        let planned = mean + f64::from(sigmas.max(0.0)) * var.sqrt();
+        let sigmas = f64::from(sigmas.max(0.0));
+        // The spread of the sum, or one stage at its recent worst, whichever is more.
+        let spike = stages.iter().map(|s| s.excess_s).fold(0.0, f64::max);
+        let margin = if sigmas > 0.0 { (sigmas * var.sqrt()).max(spike) } else { 0.0 };
+        let planned = mean + margin;
         // Finite config and observations give a finite plan; anything else plans "never fits".
         if planned.is_finite() {
             Duration::from_secs_f64(planned.clamp(0.0, 3600.0))
@@ -124,6 +135,7 @@ impl CostEstimate {
         let rate = f64::from(rate.clamp(0.0, 1.0));
         self.mean_s += rate * (baseline.mean_s - self.mean_s);
         self.var_s2 += rate * (baseline.var_s2 - self.var_s2);
+        self.excess_s += rate * (baseline.excess_s - self.excess_s);
     }
 }
 
@@ -225,6 +237,26 @@ mod tests {
         let hostile = StopPolicy { margin_sigmas: f32::INFINITY, reserve_ms: f32::NAN, ..Default::default() };
         let now = Instant::now();
         assert!(!hostile.fits(now, now + Duration::from_secs(1), &[&a, &b]));
+    }
+
+    #[test]
+    fn a_recent_spike_widens_the_plan_then_fades() {
+        let mut step = CostEstimate::with_prior(Duration::from_millis(6));
+        let mut finish = CostEstimate::with_prior(Duration::from_millis(4));
+        for i in 0..100 {
+            step.observe(Duration::from_micros(6_000 + (i % 2) * 200));
+            finish.observe(Duration::from_micros(4_000 + (i % 2) * 200));
+        }
+        let calm = CostEstimate::upper_of_sum(&[&step, &finish], 3.0);
+        step.observe(Duration::from_millis(14)); // one preempted step
+        let after = CostEstimate::upper_of_sum(&[&step, &finish], 3.0);
+        // The 8 ms overrun is planned for (mean + 3 sigma alone would add ~2.4 ms).
+        assert!(after >= step.mean() + finish.mean() + Duration::from_millis(7), "{after:?}");
+        for i in 0..200 {
+            step.observe(Duration::from_micros(6_000 + (i % 2) * 200));
+        }
+        let faded = CostEstimate::upper_of_sum(&[&step, &finish], 3.0);
+        assert!(faded < calm + Duration::from_micros(300), "{faded:?} vs {calm:?}");
     }
 
     /// A step that sleeps a fixed time and halves its update each call.
