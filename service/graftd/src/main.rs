@@ -199,6 +199,10 @@ struct InferArgs {
     /// Output KITTI disparity PNG (uint16, value/256); a colourised `<out>.color.png` beside it.
     #[arg(long)]
     out: PathBuf,
+    /// Also write the disparity exactly: raw little-endian float32, row-major, width × height
+    /// (the PNG keeps 1/256 px; tests compare other paths against this one).
+    #[arg(long)]
+    raw_out: Option<PathBuf>,
 }
 
 fn infer(args: InferArgs) -> Result<()> {
@@ -302,6 +306,11 @@ fn infer(args: InferArgs) -> Result<()> {
         print_stage_table(&runs, &iterations);
     }
     graft_dataset::write_png16_values(&args.out, &disparity, w, h)?;
+    if let Some(raw) = &args.raw_out {
+        let bytes: Vec<u8> = disparity.iter().flat_map(|d| d.to_le_bytes()).collect();
+        std::fs::write(raw, bytes).with_context(|| format!("cannot write {}", raw.display()))?;
+        println!("wrote {}", raw.display());
+    }
     let color = args.out.with_extension("color.png");
     graft_dataset::viz::save_png(&color, &graft_dataset::viz::colorize_disparity(&disparity, w, h, 96.0))?;
     println!("wrote {} and {}", args.out.display(), color.display());

@@ -1,0 +1,489 @@
+//! Between graft's wire types and ROS 2 messages.
+
+use crate::msg::{
+    Calibration, CameraInfo, DisparityImage, Header, Image, PointCloud2, PointField, Quaternion,
+    RegionOfInterest, Status, Time, Transform, TransformStamped, Vector3,
+};
+use graft_client::schemas::{DisparityHeader, Guidance, LidarPoint, PixelEncoding, StereoCalibration};
+use nalgebra::{Isometry3, Matrix3, Matrix3x4, Matrix4, Translation3, UnitQuaternion};
+
+/// The ROS `encoding` string of a graft pixel encoding.
+pub fn encoding_name(encoding: PixelEncoding) -> &'static str {
+    match encoding {
+        PixelEncoding::Rgb8 => "rgb8",
+        PixelEncoding::Bgr8 => "bgr8",
+        PixelEncoding::Mono8 => "mono8",
+    }
+}
+
+/// The graft pixel encoding of a ROS `encoding` string (the three graftd takes).
+pub fn encoding_from_name(name: &str) -> Option<PixelEncoding> {
+    match name {
+        "rgb8" => Some(PixelEncoding::Rgb8),
+        "bgr8" => Some(PixelEncoding::Bgr8),
+        "mono8" => Some(PixelEncoding::Mono8),
+        _ => None,
+    }
+}
+
+/// A tightly packed camera image, ready for graftd.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CameraImage {
+    pub encoding: PixelEncoding,
+    pub width: u32,
+    pub height: u32,
+    pub pixels: Vec<u8>,
+}
+
+/// Why a message cannot be used (the caller adds the topic and message index).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Unusable {
+    #[error("encoding `{0}` is not one graftd takes (rgb8, bgr8, mono8)")]
+    Encoding(String),
+    #[error("{0}")]
+    Layout(String),
+    #[error("PointCloud2 without float32 `{0}` (fields: {1})")]
+    MissingField(&'static str, String),
+}
+
+/// Checks an Image and packs its rows (drops any row padding of `step`).
+pub fn camera_image(img: &Image) -> Result<CameraImage, Unusable> {
+    let encoding =
+        encoding_from_name(&img.encoding).ok_or_else(|| Unusable::Encoding(img.encoding.clone()))?;
+    let row = img.width as usize * encoding.bytes_per_pixel() as usize;
+    let step = img.step as usize;
+    if img.width == 0 || img.height == 0 {
+        return Err(Unusable::Layout(format!("empty image {}x{}", img.width, img.height)));
+    }
+    if step < row {
+        return Err(Unusable::Layout(format!("step {step} is less than a row of {row} bytes")));
+    }
+    let needed = step * (img.height as usize - 1) + row;
+    if img.data.len() < needed {
+        return Err(Unusable::Layout(format!(
+            "{}x{} {} needs {needed} bytes, the message has {}",
+            img.width,
+            img.height,
+            img.encoding,
+            img.data.len()
+        )));
+    }
+    let pixels = if step == row {
+        img.data[..row * img.height as usize].to_vec()
+    } else {
+        img.data.chunks(step).take(img.height as usize).flat_map(|r| &r[..row]).copied().collect()
+    };
+    Ok(CameraImage { encoding, width: img.width, height: img.height, pixels })
+}
+
+/// A ROS Image of tightly packed pixels.
+pub fn ros_image(header: Header, encoding: PixelEncoding, width: u32, height: u32, pixels: &[u8]) -> Image {
+    Image {
+        header,
+        height,
+        width,
+        encoding: encoding_name(encoding).into(),
+        is_bigendian: 0,
+        step: width * encoding.bytes_per_pixel(),
+        data: pixels.to_vec(),
+    }
+}
+
+/// The points of a PointCloud2: float32 `x`, `y`, `z` (required) and `intensity` (float32,
+/// optional, else 0); other fields are ignored. Points with a non-finite coordinate (the
+/// holes of an organised cloud) are left out and counted in the second value.
+pub fn lidar_points(cloud: &PointCloud2) -> Result<(Vec<LidarPoint>, usize), Unusable> {
+    let names = || cloud.fields.iter().map(|f| f.name.as_str()).collect::<Vec<_>>().join(", ");
+    let float_field = |name: &'static str| {
+        cloud.fields.iter().find(|f| f.name == name && f.datatype == PointField::FLOAT32 && f.count >= 1)
+    };
+    let offset = |name: &'static str| {
+        float_field(name).map(|f| f.offset as usize).ok_or_else(|| Unusable::MissingField(name, names()))
+    };
+    let (ox, oy, oz) = (offset("x")?, offset("y")?, offset("z")?);
+    let oi = float_field("intensity").map(|f| f.offset as usize);
+    let step = cloud.point_step as usize;
+    let max_end = [ox, oy, oz, oi.unwrap_or(0)].into_iter().max().unwrap_or(0) + 4;
+    if step < max_end {
+        return Err(Unusable::Layout(format!(
+            "point_step {step} is shorter than its fields ({max_end} bytes)"
+        )));
+    }
+    let (width, height) = (cloud.width as usize, cloud.height as usize);
+    let row_step = if cloud.row_step == 0 { step * width } else { cloud.row_step as usize };
+    if row_step < step * width {
+        return Err(Unusable::Layout(format!(
+            "row_step {row_step} is less than {width} points of {step} bytes"
+        )));
+    }
+    let needed = if height == 0 || width == 0 { 0 } else { row_step * (height - 1) + step * width };
+    if cloud.data.len() < needed {
+        return Err(Unusable::Layout(format!(
+            "{width}x{height} points of {step} bytes need {needed} bytes, the message has {}",
+            cloud.data.len()
+        )));
+    }
+    let big = cloud.is_bigendian;
+    let read = |at: usize| {
+        let b: [u8; 4] = cloud.data[at..at + 4].try_into().expect("4 bytes, bounds checked above");
+        if big {
+            f32::from_be_bytes(b)
+        } else {
+            f32::from_le_bytes(b)
+        }
+    };
+    let mut points = Vec::with_capacity(width * height);
+    let mut non_finite = 0;
+    for r in 0..height {
+        for c in 0..width {
+            let base = r * row_step + c * step;
+            let p = LidarPoint {
+                x: read(base + ox),
+                y: read(base + oy),
+                z: read(base + oz),
+                intensity: oi.map(|o| read(base + o)).unwrap_or(0.0),
+            };
+            if p.x.is_finite() && p.y.is_finite() && p.z.is_finite() {
+                points.push(p);
+            } else {
+                non_finite += 1;
+            }
+        }
+    }
+    Ok((points, non_finite))
+}
+
+/// A PointCloud2 of graft LiDAR points: float32 x, y, z, intensity (16 bytes a point, the
+/// layout of `LidarPoint`), one row.
+pub fn lidar_cloud(header: Header, points: &[LidarPoint]) -> PointCloud2 {
+    let mut data = Vec::with_capacity(points.len() * 16);
+    for p in points {
+        for v in [p.x, p.y, p.z, p.intensity] {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    PointCloud2 {
+        header,
+        height: 1,
+        width: points.len() as u32,
+        fields: vec![
+            PointField::float32("x", 0),
+            PointField::float32("y", 4),
+            PointField::float32("z", 8),
+            PointField::float32("intensity", 12),
+        ],
+        is_bigendian: false,
+        point_step: 16,
+        row_step: 16 * points.len() as u32,
+        data,
+        is_dense: points.iter().all(LidarPoint::is_finite),
+    }
+}
+
+fn row_major_3x4(m: &Matrix3x4<f64>) -> [f64; 12] {
+    std::array::from_fn(|i| m[(i / 4, i % 4)])
+}
+
+fn row_major_3x3(m: &Matrix3<f64>) -> [f64; 9] {
+    std::array::from_fn(|i| m[(i / 3, i % 3)])
+}
+
+/// graft's exact calibration message.
+pub fn calibration_msg(header: Header, calib: &StereoCalibration) -> Calibration {
+    Calibration {
+        header,
+        p_left: row_major_3x4(&calib.p_left),
+        p_right: row_major_3x4(&calib.p_right),
+        r0_rect: row_major_3x3(&calib.r0_rect),
+        velo_to_cam: row_major_3x4(&calib.velo_to_cam),
+    }
+}
+
+/// The calibration of graft's calibration message.
+pub fn calibration_from_msg(msg: &Calibration) -> StereoCalibration {
+    StereoCalibration {
+        p_left: Matrix3x4::from_row_slice(&msg.p_left),
+        p_right: Matrix3x4::from_row_slice(&msg.p_right),
+        r0_rect: Matrix3::from_row_slice(&msg.r0_rect),
+        velo_to_cam: Matrix3x4::from_row_slice(&msg.velo_to_cam),
+    }
+}
+
+/// Standard CameraInfo messages for both cameras: rectified images (no distortion), `P` the
+/// projections, `R` KITTI's `R0_rect` (the rotation from the camera frame, the frame of the
+/// LiDAR transform, into the rectified frame), `K` the left 3x3 of `P`.
+pub fn camera_infos(
+    left: Header,
+    right: Header,
+    calib: &StereoCalibration,
+    width: u32,
+    height: u32,
+) -> (CameraInfo, CameraInfo) {
+    let info = |header: Header, p: &Matrix3x4<f64>| CameraInfo {
+        header,
+        height,
+        width,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: row_major_3x3(&p.fixed_view::<3, 3>(0, 0).into_owned()),
+        r: row_major_3x3(&calib.r0_rect),
+        p: row_major_3x4(p),
+        binning_x: 0,
+        binning_y: 0,
+        roi: RegionOfInterest::default(),
+    };
+    (info(left, &calib.p_left), info(right, &calib.p_right))
+}
+
+/// The LiDAR → camera transform as a `/tf_static` entry: the pose of the LiDAR frame in the
+/// camera frame (the nearest rigid motion to KITTI's `Tr_velo_to_cam`).
+pub fn lidar_transform(header: Header, lidar_frame: &str, calib: &StereoCalibration) -> TransformStamped {
+    let rotation = calib.velo_to_cam.fixed_view::<3, 3>(0, 0).into_owned();
+    let q = UnitQuaternion::from_matrix(&rotation);
+    let t = calib.velo_to_cam.column(3);
+    TransformStamped {
+        header,
+        child_frame_id: lidar_frame.into(),
+        transform: Transform {
+            translation: Vector3 { x: t[0], y: t[1], z: t[2] },
+            rotation: Quaternion { x: q.i, y: q.j, z: q.k, w: q.w },
+        },
+    }
+}
+
+/// Why the calibration cannot be built from the ROS messages.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum CalibrationError {
+    #[error("no chain of /tf_static transforms links `{from}` to `{to}` (transforms: {known})")]
+    NoTransform { from: String, to: String, known: String },
+    #[error("{0}")]
+    Invalid(String),
+}
+
+fn isometry(t: &Transform) -> Isometry3<f64> {
+    let q = nalgebra::Quaternion::new(t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z);
+    Isometry3::from_parts(
+        Translation3::new(t.translation.x, t.translation.y, t.translation.z),
+        UnitQuaternion::from_quaternion(q),
+    )
+}
+
+/// The transform mapping points of frame `from` into frame `to`, chained through the static
+/// transforms (either direction of each), breadth first.
+pub fn lookup_transform(
+    transforms: &[TransformStamped],
+    from: &str,
+    to: &str,
+) -> Result<Isometry3<f64>, CalibrationError> {
+    // Each node: the transform from `from` into it.
+    let mut reached: Vec<(String, Isometry3<f64>)> = vec![(from.to_string(), Isometry3::identity())];
+    let mut frontier = 0;
+    while frontier < reached.len() {
+        let (frame, to_frame) = reached[frontier].clone();
+        if frame == to {
+            return Ok(to_frame);
+        }
+        for t in transforms {
+            let (parent, child) =
+                (t.header.frame_id.trim_start_matches('/'), t.child_frame_id.trim_start_matches('/'));
+            // parent_T_child maps child points into the parent.
+            let next = if child == frame {
+                Some((parent, isometry(&t.transform) * to_frame))
+            } else if parent == frame {
+                Some((child, isometry(&t.transform).inverse() * to_frame))
+            } else {
+                None
+            };
+            if let Some((name, iso)) = next {
+                if !reached.iter().any(|(n, _)| n == name) {
+                    reached.push((name.to_string(), iso));
+                }
+            }
+        }
+        frontier += 1;
+    }
+    let known = transforms
+        .iter()
+        .map(|t| format!("{} -> {}", t.header.frame_id, t.child_frame_id))
+        .collect::<Vec<_>>()
+        .join(", ");
+    Err(CalibrationError::NoTransform { from: from.into(), to: to.into(), known })
+}
+
+/// The stereo calibration from both CameraInfos (`P`, and the left `R` as the rectifying
+/// rotation) and the LiDAR → left camera transform.
+pub fn calibration_from_ros(
+    left: &CameraInfo,
+    right: &CameraInfo,
+    lidar_to_camera: &Isometry3<f64>,
+) -> Result<StereoCalibration, CalibrationError> {
+    let m: Matrix4<f64> = lidar_to_camera.to_homogeneous();
+    let r =
+        if left.r.iter().all(|&v| v == 0.0) { Matrix3::identity() } else { Matrix3::from_row_slice(&left.r) };
+    let calib = StereoCalibration {
+        p_left: Matrix3x4::from_row_slice(&left.p),
+        p_right: Matrix3x4::from_row_slice(&right.p),
+        r0_rect: r,
+        velo_to_cam: m.fixed_view::<3, 4>(0, 0).into_owned(),
+    };
+    calib.check().map_err(|e| CalibrationError::Invalid(format!("camera_info P: {e}")))?;
+    Ok(calib)
+}
+
+/// graftd's result as a `stereo_msgs/DisparityImage` (`image` 32FC1, little endian).
+pub fn disparity_image(header: Header, h: &DisparityHeader, disparity: &[f32]) -> DisparityImage {
+    let mut data = Vec::with_capacity(disparity.len() * 4);
+    for d in disparity {
+        data.extend_from_slice(&d.to_le_bytes());
+    }
+    let w = &h.valid_window;
+    DisparityImage {
+        header: header.clone(),
+        image: Image {
+            header,
+            height: h.height,
+            width: h.width,
+            encoding: "32FC1".into(),
+            is_bigendian: 0,
+            step: h.width * 4,
+            data,
+        },
+        f: h.focal_px,
+        t: h.baseline_m,
+        valid_window: RegionOfInterest {
+            x_offset: w.x_offset,
+            y_offset: w.y_offset,
+            height: w.height,
+            width: w.width,
+            do_rectify: false,
+        },
+        min_disparity: h.min_disparity,
+        max_disparity: h.max_disparity,
+        delta_d: h.delta_d,
+    }
+}
+
+/// graftd's result header as graft's Status message.
+pub fn status(header: Header, h: &DisparityHeader, latency_us: u32) -> Status {
+    let t = &h.timings;
+    Status {
+        header,
+        frame_id: h.frame_id,
+        iterations: h.iterations,
+        status_bits: h.status.bits,
+        status_flags: h.status.names().map(str::to_string).collect(),
+        deadline_held: h.deadline_held(),
+        guidance: h.guidance().map(Guidance::name).unwrap_or("unknown").into(),
+        lidar_points_used: h.lidar_points_used,
+        preprocess_us: t.preprocess_us,
+        projection_us: t.projection_us,
+        prefill_us: t.prefill_us,
+        encoder_us: t.encoder_us,
+        iterations_us: t.iterations_us,
+        upsample_us: t.upsample_us,
+        publish_us: t.publish_us,
+        total_us: t.total_us,
+        latency_us,
+    }
+}
+
+/// The dense result back-projected into the left camera frame (every `stride`-th pixel of
+/// every `stride`-th row with a valid disparity): float32 x, y, z.
+pub fn disparity_points(
+    header: Header,
+    h: &DisparityHeader,
+    disparity: &[f32],
+    calib: &StereoCalibration,
+    stride: u32,
+) -> PointCloud2 {
+    let stride = stride.max(1) as usize;
+    let (f, fy) = (calib.p_left[(0, 0)], calib.p_left[(1, 1)]);
+    let (cx, cy) = calib.principal_point();
+    let fb = f64::from(h.focal_px) * f64::from(h.baseline_m);
+    let (w, hgt) = (h.width as usize, h.height as usize);
+    let mut data = Vec::new();
+    let mut count = 0u32;
+    for v in (0..hgt).step_by(stride) {
+        for u in (0..w).step_by(stride) {
+            let d = f64::from(disparity[v * w + u]);
+            if !(d > 0.0 && d.is_finite()) {
+                continue;
+            }
+            let z = fb / d;
+            let x = (u as f64 - cx) * z / f;
+            let y = (v as f64 - cy) * z / fy;
+            for c in [x, y, z] {
+                data.extend_from_slice(&(c as f32).to_le_bytes());
+            }
+            count += 1;
+        }
+    }
+    PointCloud2 {
+        header,
+        height: 1,
+        width: count,
+        fields: vec![PointField::float32("x", 0), PointField::float32("y", 4), PointField::float32("z", 8)],
+        is_bigendian: false,
+        point_step: 12,
+        row_step: 12 * count,
+        data,
+        is_dense: true,
+    }
+}
+
+/// A header stamped `stamp_ns` in frame `frame_id`.
+pub fn header(stamp_ns: u64, frame_id: &str) -> Header {
+    Header { stamp: Time::from_ns(stamp_ns), frame_id: frame_id.into() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn transforms_chain_through_a_common_parent_in_either_direction() {
+        let kitti = StereoCalibration::kitti_default();
+        let base = |child: &str, x: f64| TransformStamped {
+            header: header(0, "base_link"),
+            child_frame_id: child.into(),
+            transform: Transform {
+                translation: Vector3 { x, y: 0.0, z: 0.0 },
+                rotation: Quaternion { w: 1.0, ..Default::default() },
+            },
+        };
+        let tfs = vec![base("lidar", 1.0), base("camera", 3.0)];
+        let iso = lookup_transform(&tfs, "lidar", "camera").unwrap();
+        let p = iso * nalgebra::Point3::new(0.0, 0.0, 0.0);
+        assert!((p.x - -2.0).abs() < 1e-12, "{p}");
+        assert!(lookup_transform(&tfs, "lidar", "nowhere").is_err());
+        // The KITTI transform survives the trip through a quaternion (nearly: Tr is rounded).
+        let t = lidar_transform(header(0, "camera"), "velodyne", &kitti);
+        let back = lookup_transform(&[t], "velodyne", "camera").unwrap().to_homogeneous();
+        let diff = (back.fixed_view::<3, 4>(0, 0) - kitti.velo_to_cam).abs().max();
+        assert!(diff < 1e-4, "{diff}");
+    }
+
+    #[test]
+    fn clouds_with_extra_fields_and_padding_read_back() {
+        let pts = [LidarPoint { x: 1.0, y: 2.0, z: 3.0, intensity: 0.5 }];
+        let mut cloud = lidar_cloud(Header::default(), &pts);
+        assert_eq!(lidar_points(&cloud).unwrap(), (pts.to_vec(), 0));
+        cloud.fields.retain(|f| f.name != "z");
+        assert!(matches!(lidar_points(&cloud), Err(Unusable::MissingField("z", _))));
+    }
+
+    #[test]
+    fn padded_image_rows_are_packed() {
+        let img = Image {
+            width: 2,
+            height: 2,
+            encoding: "mono8".into(),
+            step: 4,
+            data: vec![1, 2, 0, 0, 3, 4],
+            ..Default::default()
+        };
+        assert_eq!(camera_image(&img).unwrap().pixels, vec![1, 2, 3, 4]);
+        let bad = Image { encoding: "yuv422".into(), ..img };
+        assert_eq!(camera_image(&bad), Err(Unusable::Encoding("yuv422".into())));
+    }
+}

@@ -1,0 +1,34 @@
+//! `graft-bag`: ROS 2 bags (MCAP, CDR) in and out of graftd.
+//!
+//! - [`read`]: a bag of standard `sensor_msgs` (left/right rectified `Image`, `CameraInfo`,
+//!   `PointCloud2`) and `/tf_static` into graft input frames, every unusable message counted
+//!   with its topic, index and reason;
+//! - [`write`]: MCAP files of ROS 2 messages with their `ros2msg` schemas embedded;
+//! - [`convert`]: graft's wire types to and from those messages (results as
+//!   `stereo_msgs/DisparityImage`, a back-projected `PointCloud2` and `graft_msgs/Status`);
+//! - [`msg`], [`schema`]: the message structs (CDR through the `cdr` crate) and definitions.
+//!
+//! The `graft-bag` binary drives them: `replay`, `from-kitti` and `record`.
+
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
+
+pub mod convert;
+pub mod msg;
+pub mod read;
+pub mod schema;
+pub mod write;
+
+/// Topics graft-bag writes results to.
+pub mod topics {
+    pub const DISPARITY: &str = "/graft/disparity";
+    pub const POINTS: &str = "/graft/points";
+    pub const STATUS: &str = "/graft/status";
+}
+
+/// Frame ids graft-bag gives the messages it creates (`from-kitti`, `record`).
+pub mod frames {
+    /// The left camera; in KITTI terms rectified camera 0's frame, the frame `P` projects from.
+    pub const CAMERA_LEFT: &str = "camera_left";
+    pub const CAMERA_RIGHT: &str = "camera_right";
+    pub const LIDAR: &str = "lidar";
+}

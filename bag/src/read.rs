@@ -1,0 +1,492 @@
+//! Reading a ROS 2 bag (MCAP, CDR) into graft's input frames.
+//!
+//! The file is read into memory whole and scanned once in log-time order (MCAP's linear
+//! stream, chunks decompressed as they come); each message is decoded as it is read, so peak
+//! memory is the file plus the decoded frames.
+
+use crate::convert::{self, CameraImage, Unusable};
+use crate::msg::{self, CameraInfo, Image, PointCloud2, TfMessage, TransformStamped};
+use crate::schema;
+use graft_client::schemas::{LidarPoint, StereoCalibration};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The topics replay reads (each overridable on the command line).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Topics {
+    pub left: String,
+    pub right: String,
+    pub left_info: String,
+    pub right_info: String,
+    pub lidar: String,
+    pub tf_static: String,
+    /// graft's exact calibration (`graft_msgs/msg/Calibration`), written by graft-bag.
+    pub calibration: String,
+}
+
+impl Default for Topics {
+    fn default() -> Self {
+        Self {
+            left: "/camera/left/image_rect".into(),
+            right: "/camera/right/image_rect".into(),
+            left_info: "/camera/left/camera_info".into(),
+            right_info: "/camera/right/camera_info".into(),
+            lidar: "/lidar/points".into(),
+            tf_static: "/tf_static".into(),
+            calibration: "/graft/calibration".into(),
+        }
+    }
+}
+
+/// How a bag is read.
+#[derive(Debug, Clone)]
+pub struct ReadOptions {
+    pub topics: Topics,
+    /// Left and right images whose stamps differ by at most this form a pair.
+    pub pair_tolerance_ns: u64,
+    /// The scan nearest to a pair's stamp is its LiDAR if within this.
+    pub lidar_tolerance_ns: u64,
+    /// Use `/graft/calibration` when the bag has it (else CameraInfo + `/tf_static`).
+    pub graft_calibration: bool,
+    /// Replay what precedes the damage of a truncated file instead of refusing it.
+    pub allow_truncated: bool,
+}
+
+impl Default for ReadOptions {
+    fn default() -> Self {
+        Self {
+            topics: Topics::default(),
+            pair_tolerance_ns: 5_000_000,
+            lidar_tolerance_ns: 50_000_000,
+            graft_calibration: true,
+            allow_truncated: false,
+        }
+    }
+}
+
+/// Why a bag cannot be replayed at all.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("{path} is not an MCAP file: {source}")]
+    NotMcap { path: PathBuf, source: mcap::McapError },
+    #[error(
+        "{path} is truncated or damaged after {read} messages ({last}): {detail}; \
+         pass --allow-truncated to replay the messages before it"
+    )]
+    Truncated { path: PathBuf, read: usize, last: String, detail: String },
+    #[error("no message on {topic} ({kind}); topics in the bag: {available} (choose others with --{flag})")]
+    MissingTopic { topic: String, kind: &'static str, flag: &'static str, available: String },
+    #[error("{topic} carries `{found}` in `{encoding}`, expected {expected} in cdr")]
+    WrongType { topic: String, found: String, encoding: String, expected: &'static str },
+    #[error("no calibration: {0}")]
+    Calibration(String),
+}
+
+/// A message that was read but cannot be used, and why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Skipped {
+    pub topic: String,
+    /// 0-based index of the message on its topic.
+    pub index: usize,
+    /// A short class of the reason (counted in the summary).
+    pub kind: &'static str,
+    pub reason: String,
+}
+
+impl std::fmt::Display for Skipped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} message #{}: {}", self.topic, self.index, self.reason)
+    }
+}
+
+/// One camera image of the bag.
+#[derive(Debug, Clone)]
+pub struct StampedImage {
+    pub index: usize,
+    pub stamp_ns: u64,
+    pub frame_id: String,
+    pub image: CameraImage,
+}
+
+/// One LiDAR scan of the bag.
+#[derive(Debug, Clone)]
+pub struct StampedScan {
+    pub index: usize,
+    pub stamp_ns: u64,
+    pub frame_id: String,
+    pub points: Vec<LidarPoint>,
+    /// Points left out for a non-finite coordinate.
+    pub non_finite: usize,
+}
+
+/// A left/right pair with the scan nearest in time (if one is near enough).
+#[derive(Debug, Clone)]
+pub struct InputFrame {
+    pub left: StampedImage,
+    pub right: StampedImage,
+    pub lidar: Option<StampedScan>,
+}
+
+/// Where the calibration came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CalibrationSource {
+    /// `--calib`, a KITTI calib.txt.
+    File,
+    /// graft's own `/graft/calibration` message.
+    Graft,
+    /// CameraInfo `P` (and `R`) of both cameras and the `/tf_static` chain.
+    Ros,
+}
+
+/// Everything replay takes from a bag.
+#[derive(Debug)]
+pub struct BagInputs {
+    pub frames: Vec<InputFrame>,
+    pub calibration: StereoCalibration,
+    pub calibration_source: CalibrationSource,
+    /// Messages read but not used, each with its reason.
+    pub skipped: Vec<Skipped>,
+    /// Messages per topic, with their type.
+    pub topics: BTreeMap<String, (String, usize)>,
+    /// Set when the file was truncated and `allow_truncated` let it through.
+    pub truncated: Option<String>,
+}
+
+#[derive(Default)]
+struct Collected {
+    lefts: Vec<StampedImage>,
+    rights: Vec<StampedImage>,
+    scans: Vec<StampedScan>,
+    left_info: Option<CameraInfo>,
+    right_info: Option<CameraInfo>,
+    transforms: Vec<TransformStamped>,
+    graft_calibration: Option<StereoCalibration>,
+    skipped: Vec<Skipped>,
+    topics: BTreeMap<String, (String, usize)>,
+}
+
+fn decode_or_skip<T: for<'de> serde::Deserialize<'de>>(
+    data: &[u8],
+    topic: &str,
+    index: usize,
+    skipped: &mut Vec<Skipped>,
+) -> Option<T> {
+    match msg::decode(data) {
+        Ok(m) => Some(m),
+        Err(e) => {
+            skipped.push(Skipped { topic: topic.into(), index, kind: "undecodable", reason: e.to_string() });
+            None
+        }
+    }
+}
+
+/// Reads `path` (an MCAP file of ROS 2 messages) into frames; `calib` (from `--calib`) wins
+/// over any calibration in the bag.
+pub fn read_bag(
+    path: &Path,
+    options: &ReadOptions,
+    calib: Option<StereoCalibration>,
+) -> Result<BagInputs, ReadError> {
+    let buf = std::fs::read(path).map_err(|source| ReadError::Io { path: path.into(), source })?;
+    let t = &options.topics;
+    let expected: [(&str, &'static str); 7] = [
+        (&t.left, schema::IMAGE.name),
+        (&t.right, schema::IMAGE.name),
+        (&t.left_info, schema::CAMERA_INFO.name),
+        (&t.right_info, schema::CAMERA_INFO.name),
+        (&t.lidar, schema::POINT_CLOUD2.name),
+        (&t.tf_static, schema::TF_MESSAGE.name),
+        (&t.calibration, schema::CALIBRATION.name),
+    ];
+    let mut c = Collected::default();
+    let mut truncated = None;
+    let stream = mcap::MessageStream::new_with_options(&buf, mcap::read::Options::IgnoreEndMagic.into())
+        .map_err(|source| ReadError::NotMcap { path: path.into(), source })?;
+    let mut read = 0usize;
+    let mut last = String::from("none read");
+    let mut damage = None;
+    for message in stream {
+        let message = match message {
+            Ok(m) => m,
+            Err(e) => {
+                damage = Some(e.to_string());
+                break;
+            }
+        };
+        read += 1;
+        let topic = message.channel.topic.as_str();
+        let type_name = message.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
+        let entry = c.topics.entry(topic.to_string()).or_insert((type_name.clone(), 0));
+        let index = entry.1;
+        entry.1 += 1;
+        last = format!("the last one #{index} on {topic}");
+        let Some(&(_, want)) = expected.iter().find(|(name, _)| *name == topic) else { continue };
+        // ROS 2 writes `sensor_msgs/msg/Image`; ROS 1 style `sensor_msgs/Image` is accepted too.
+        let same_type = type_name == want || type_name == want.replace("/msg/", "/");
+        if !same_type || message.channel.message_encoding != "cdr" {
+            return Err(ReadError::WrongType {
+                topic: topic.into(),
+                found: type_name,
+                encoding: message.channel.message_encoding.clone(),
+                expected: want,
+            });
+        }
+        let data = &message.data;
+        let skipped = &mut c.skipped;
+        if topic == t.left || topic == t.right {
+            let Some(img) = decode_or_skip::<Image>(data, topic, index, skipped) else { continue };
+            match convert::camera_image(&img) {
+                Ok(image) => {
+                    let stamped = StampedImage {
+                        index,
+                        stamp_ns: img.header.stamp.as_ns(),
+                        frame_id: img.header.frame_id,
+                        image,
+                    };
+                    if topic == t.left {
+                        c.lefts.push(stamped)
+                    } else {
+                        c.rights.push(stamped)
+                    }
+                }
+                Err(e) => skipped.push(Skipped {
+                    topic: topic.into(),
+                    index,
+                    kind: unusable_kind(&e),
+                    reason: e.to_string(),
+                }),
+            }
+        } else if topic == t.lidar {
+            let Some(cloud) = decode_or_skip::<PointCloud2>(data, topic, index, skipped) else { continue };
+            match convert::lidar_points(&cloud) {
+                Ok((points, non_finite)) => c.scans.push(StampedScan {
+                    index,
+                    stamp_ns: cloud.header.stamp.as_ns(),
+                    frame_id: cloud.header.frame_id,
+                    points,
+                    non_finite,
+                }),
+                Err(e) => skipped.push(Skipped {
+                    topic: topic.into(),
+                    index,
+                    kind: unusable_kind(&e),
+                    reason: e.to_string(),
+                }),
+            }
+        } else if topic == t.left_info || topic == t.right_info {
+            let Some(info) = decode_or_skip::<CameraInfo>(data, topic, index, skipped) else { continue };
+            let slot = if topic == t.left_info { &mut c.left_info } else { &mut c.right_info };
+            slot.get_or_insert(info);
+        } else if topic == t.tf_static {
+            let Some(tf) = decode_or_skip::<TfMessage>(data, topic, index, skipped) else { continue };
+            c.transforms.extend(tf.transforms);
+        } else if topic == t.calibration {
+            let Some(cal) = decode_or_skip::<msg::Calibration>(data, topic, index, skipped) else { continue };
+            c.graft_calibration.get_or_insert(convert::calibration_from_msg(&cal));
+        }
+    }
+    const MAGIC_LEN: usize = 8;
+    let ends_well = buf.len() >= 2 * MAGIC_LEN && buf[buf.len() - MAGIC_LEN..] == *mcap::MAGIC;
+    if damage.is_some() || !ends_well {
+        let detail = damage.unwrap_or_else(|| "the file ends without its footer".into());
+        let what = format!("{path:?} truncated after {read} messages ({last}): {detail}");
+        if !options.allow_truncated {
+            return Err(ReadError::Truncated { path: path.into(), read, last, detail });
+        }
+        truncated = Some(what);
+    }
+    assemble(c, options, calib, truncated)
+}
+
+fn unusable_kind(e: &Unusable) -> &'static str {
+    match e {
+        Unusable::Encoding(_) => "unknown encoding",
+        Unusable::Layout(_) => "bad layout",
+        Unusable::MissingField(..) => "no float32 x/y/z",
+    }
+}
+
+fn missing(
+    topic: &str,
+    kind: &'static str,
+    flag: &'static str,
+    topics: &BTreeMap<String, (String, usize)>,
+) -> ReadError {
+    let available = if topics.is_empty() {
+        "none".to_string()
+    } else {
+        topics.iter().map(|(t, (ty, n))| format!("{t} ({ty}, {n})")).collect::<Vec<_>>().join(", ")
+    };
+    ReadError::MissingTopic { topic: topic.into(), kind, flag, available }
+}
+
+fn assemble(
+    mut c: Collected,
+    options: &ReadOptions,
+    calib: Option<StereoCalibration>,
+    truncated: Option<String>,
+) -> Result<BagInputs, ReadError> {
+    let t = &options.topics;
+    let present = |topic: &str| c.topics.get(topic).is_some_and(|(_, n)| *n > 0);
+    for (topic, kind, flag) in [
+        (&t.left, "sensor_msgs/msg/Image", "left-topic"),
+        (&t.right, "sensor_msgs/msg/Image", "right-topic"),
+        (&t.lidar, "sensor_msgs/msg/PointCloud2", "lidar-topic"),
+    ] {
+        if !present(topic) {
+            return Err(missing(topic, kind, flag, &c.topics));
+        }
+    }
+    let (calibration, source) = match (calib, c.graft_calibration.take()) {
+        (Some(file), _) => (file, CalibrationSource::File),
+        (None, Some(graft)) if options.graft_calibration => (graft, CalibrationSource::Graft),
+        _ => {
+            let Some(left) = &c.left_info else {
+                return Err(missing(
+                    &t.left_info,
+                    "sensor_msgs/msg/CameraInfo",
+                    "left-info-topic",
+                    &c.topics,
+                ));
+            };
+            let Some(right) = &c.right_info else {
+                return Err(missing(
+                    &t.right_info,
+                    "sensor_msgs/msg/CameraInfo",
+                    "right-info-topic",
+                    &c.topics,
+                ));
+            };
+            if !present(&t.tf_static) {
+                return Err(missing(&t.tf_static, "tf2_msgs/msg/TFMessage", "tf-topic", &c.topics));
+            }
+            let camera_frame = if left.header.frame_id.is_empty() {
+                c.lefts.first().map(|l| l.frame_id.clone())
+            } else {
+                Some(left.header.frame_id.clone())
+            };
+            let camera_frame = camera_frame.unwrap_or_default();
+            let lidar_frame = c.scans.first().map(|s| s.frame_id.clone()).unwrap_or_default();
+            let iso = convert::lookup_transform(&c.transforms, &lidar_frame, &camera_frame)
+                .map_err(|e| ReadError::Calibration(format!("{} (from {}): {e}", t.tf_static, t.lidar)))?;
+            let cal = convert::calibration_from_ros(left, right, &iso)
+                .map_err(|e| ReadError::Calibration(format!("{} / {}: {e}", t.left_info, t.right_info)))?;
+            (cal, CalibrationSource::Ros)
+        }
+    };
+
+    // Pair left and right by stamp; each right image is used once.
+    let mut rights: Vec<Option<StampedImage>> = c.rights.into_iter().map(Some).collect();
+    let mut by_stamp: Vec<(u64, usize)> =
+        rights.iter().enumerate().map(|(i, r)| (r.as_ref().map_or(0, |r| r.stamp_ns), i)).collect();
+    by_stamp.sort_unstable();
+    let mut scans: Vec<(u64, usize)> = c.scans.iter().enumerate().map(|(i, s)| (s.stamp_ns, i)).collect();
+    scans.sort_unstable();
+    let mut scan_used = vec![false; c.scans.len()];
+    let mut frames = Vec::with_capacity(c.lefts.len());
+    let mut skipped = c.skipped;
+    for left in c.lefts {
+        let right = nearest(&by_stamp, left.stamp_ns, options.pair_tolerance_ns, |i| rights[i].is_some())
+            .and_then(|i| rights[i].take());
+        let Some(right) = right else {
+            skipped.push(Skipped {
+                topic: t.left.clone(),
+                index: left.index,
+                kind: "no right image",
+                reason: format!(
+                    "no image on {} within {} ms of its stamp",
+                    t.right,
+                    options.pair_tolerance_ns as f64 / 1e6
+                ),
+            });
+            continue;
+        };
+        let (l, r) = (&left.image, &right.image);
+        if (l.width, l.height) != (r.width, r.height) {
+            skipped.push(Skipped {
+                topic: t.right.clone(),
+                index: right.index,
+                kind: "mismatched sizes",
+                reason: format!(
+                    "{}x{} but its left image ({} #{}) is {}x{}",
+                    r.width, r.height, t.left, left.index, l.width, l.height
+                ),
+            });
+            continue;
+        }
+        if let Err(e) = calibration.check_for_image(l.width as usize, l.height as usize) {
+            skipped.push(Skipped {
+                topic: t.left.clone(),
+                index: left.index,
+                kind: "calibration does not fit",
+                reason: format!("{}x{} image: {e}", l.width, l.height),
+            });
+            continue;
+        }
+        let lidar = nearest(&scans, left.stamp_ns, options.lidar_tolerance_ns, |_| true).map(|i| {
+            scan_used[i] = true;
+            c.scans[i].clone()
+        });
+        frames.push(InputFrame { left, right, lidar });
+    }
+    for right in rights.into_iter().flatten() {
+        skipped.push(Skipped {
+            topic: t.right.clone(),
+            index: right.index,
+            kind: "no left image",
+            reason: format!(
+                "no image on {} within {} ms of its stamp",
+                t.left,
+                options.pair_tolerance_ns as f64 / 1e6
+            ),
+        });
+    }
+    for (scan, used) in c.scans.iter().zip(scan_used) {
+        if !used {
+            skipped.push(Skipped {
+                topic: t.lidar.clone(),
+                index: scan.index,
+                kind: "no image pair near it",
+                reason: format!(
+                    "no image pair within {} ms of its stamp",
+                    options.lidar_tolerance_ns as f64 / 1e6
+                ),
+            });
+        }
+    }
+    Ok(BagInputs { frames, calibration, calibration_source: source, skipped, topics: c.topics, truncated })
+}
+
+/// Index (into the sorted `(stamp, index)` list) of the entry nearest `stamp` within
+/// `tolerance` among those `available`.
+fn nearest(
+    sorted: &[(u64, usize)],
+    stamp: u64,
+    tolerance: u64,
+    available: impl Fn(usize) -> bool,
+) -> Option<usize> {
+    let at = sorted.partition_point(|&(s, _)| s < stamp);
+    let mut best: Option<(u64, usize)> = None;
+    // Walk outwards both ways while within tolerance.
+    let mut consider = |k: usize| {
+        let (s, i) = sorted[k];
+        let diff = s.abs_diff(stamp);
+        if diff <= tolerance && available(i) && best.is_none_or(|(d, _)| diff < d) {
+            best = Some((diff, i));
+        }
+        diff <= tolerance
+    };
+    for k in at..sorted.len() {
+        if !consider(k) {
+            break;
+        }
+    }
+    for k in (0..at).rev() {
+        if !consider(k) {
+            break;
+        }
+    }
+    best.map(|(_, i)| i)
+}
