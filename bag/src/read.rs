@@ -416,15 +416,6 @@ fn assemble(
             });
             continue;
         }
-        if let Err(e) = calibration.check_for_image(l.width as usize, l.height as usize) {
-            skipped.push(Skipped {
-                topic: t.left.clone(),
-                index: left.index,
-                kind: "calibration does not fit",
-                reason: format!("{}x{} image: {e}", l.width, l.height),
-            });
-            continue;
-        }
         let lidar = nearest(&scans, left.stamp_ns, options.lidar_tolerance_ns, |_| true).map(|i| {
             scan_used[i] = true;
             c.scans[i].clone()
