@@ -368,6 +368,8 @@ struct Tally {
     flags: BTreeMap<&'static str, u64>,
     deadline_held: u64,
     foreign: u64,
+    /// Frames graftd skipped because a newer one was complete first.
+    superseded: u64,
 }
 
 /// Turns graftd's results into the output bag's messages.
@@ -512,6 +514,14 @@ fn replay(args: ReplayArgs) -> Result<()> {
                 Some(s) => {
                     out.write(&result, s.ros, Some(s.at.elapsed()))?;
                     progress.inc(1);
+                    // graftd answers in order: an older frame still waiting was dropped by
+                    // its frame sync (the newest complete set wins) and will not come.
+                    let older: Vec<u64> = sent.keys().copied().filter(|&k| k < id).collect();
+                    for k in older {
+                        sent.remove(&k);
+                        out.tally.superseded += 1;
+                        progress.inc(1);
+                    }
                     Ok(Some(id))
                 }
                 None => {
@@ -585,10 +595,15 @@ fn replay(args: ReplayArgs) -> Result<()> {
             }
         }
     }
-    // The results still under way.
+    // The results still under way: until all came, the timeout passed, or graftd has been
+    // quiet for 3 s (it drops a frame only for a newer one, so a quiet graftd is done).
     let deadline = Instant::now() + timeout;
-    while !sent.is_empty() && Instant::now() < deadline && !interrupted {
-        receive(&mut out, &mut sent, Duration::from_millis(50))?;
+    let mut last_result = Instant::now();
+    let quiet = timeout.min(Duration::from_secs(3));
+    while !sent.is_empty() && Instant::now() < deadline && last_result.elapsed() < quiet && !interrupted {
+        if receive(&mut out, &mut sent, Duration::from_millis(50))?.is_some() {
+            last_result = Instant::now();
+        }
         interrupted = stop_requested(&node, Duration::ZERO);
     }
     let no_result = timed_out + sent.len() as u64;
@@ -613,8 +628,14 @@ fn replay(args: ReplayArgs) -> Result<()> {
     println!("  frames in: {} (image pairs assembled from the bag)", inputs.frames.len());
     println!("  frames published: {published} ({without_lidar} without a LiDAR scan)");
     println!("  frames out: {} in {:.2} s -> {}", tally.results, elapsed.as_secs_f64(), args.out.display());
-    let dropped = no_result + publish_failed.len() as u64;
+    let dropped = no_result + tally.superseded + publish_failed.len() as u64;
     println!("  frames dropped: {dropped}");
+    if tally.superseded > 0 {
+        println!(
+            "    {}: skipped by graftd, a newer frame was complete first (replay slower: --rate 0.5, or max)",
+            tally.superseded
+        );
+    }
     if no_result > 0 {
         println!(
             "    {no_result}: no result from graftd within {:.1} s (dropped by its sync, or too slow)",

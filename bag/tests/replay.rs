@@ -42,19 +42,18 @@ fn infer(kitti: &Path, name: &str, dir: &Path) -> Vec<f32> {
     read_f32(&raw)
 }
 
-fn replay(domain: &ShmDomain, dir: &Path, input: &Path, out: &Path, extra: &[&str]) -> String {
+fn replay(domain: &ShmDomain, dir: &Path, input: &Path, out: &Path, rate: &str) -> String {
     let output = run_ok(
         Command::new(graft_bag())
             .arg("replay")
             .arg(input)
             .arg("--out")
             .arg(out)
-            .args(["--rate", "max", "--shm-prefix", domain.prefix()])
+            .args(["--rate", rate, "--shm-prefix", domain.prefix()])
             .arg("--graftd")
             .arg(workspace_bin("graftd"))
             .arg("--config")
-            .arg(graftd_config(domain, dir))
-            .args(extra),
+            .arg(graftd_config(domain, dir)),
     );
     String::from_utf8_lossy(&output.stdout).into_owned()
 }
@@ -82,7 +81,7 @@ fn replayed_disparity_equals_graftd_infer_and_python_decodes_every_message() {
 
     let domain = ShmDomain::new("bag_replay");
     let out = dir.join("out.mcap");
-    let summary = replay(&domain, &dir, &input, &out, &[]);
+    let summary = replay(&domain, &dir, &input, &out, "max");
     assert!(summary.contains(&format!("frames out: {FRAMES}")), "{summary}");
     assert!(summary.contains("frames dropped: 0"), "{summary}");
     finish(domain);
@@ -130,7 +129,8 @@ fn a_bag_written_by_python_from_the_standard_definitions_replays() {
 
     let domain = ShmDomain::new("bag_python");
     let out = dir.join("out.mcap");
-    let summary = replay(&domain, &dir, &input, &out, &[]);
+    // At twice the recorded rate (frames 50 ms apart), paced by the bag's stamps.
+    let summary = replay(&domain, &dir, &input, &out, "2");
     assert!(summary.contains("frames out: 2"), "{summary}");
     assert!(
         summary.contains("frames dropped: 0") && summary.contains("(0 without a LiDAR scan)"),
