@@ -42,17 +42,36 @@ enum Cmd {
 /// Which graft deployment to talk to.
 #[derive(Args, Clone)]
 struct Connection {
-    /// Service name prefix (graftd's `service.prefix`).
-    #[arg(long, default_value = "graft")]
-    prefix: String,
-    /// iceoryx2 domain (graftd's `service.shm_prefix`); default iceoryx2's own.
+    /// Service name prefix (graftd's `service.prefix`) [default: graft, or the --config's].
+    #[arg(long)]
+    prefix: Option<String>,
+    /// iceoryx2 domain (graftd's `service.shm_prefix`) [default: the --config's, else
+    /// iceoryx2's own].
     #[arg(long)]
     shm_prefix: Option<String>,
 }
 
 impl Connection {
+    fn prefix(&self) -> &str {
+        self.prefix.as_deref().unwrap_or("graft")
+    }
+
+    /// Takes the prefixes this command was not given from a graftd.toml's `[service]`.
+    fn or_from_config(mut self, config: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(config).with_context(|| format!("cannot read {}", config.display()))?;
+        let value: toml::Table =
+            toml::from_str(&text).with_context(|| format!("{} is not TOML", config.display()))?;
+        let service = value.get("service");
+        let field =
+            |name: &str| service.and_then(|s| s.get(name)).and_then(|v| v.as_str()).map(str::to_string);
+        self.prefix = self.prefix.or_else(|| field("prefix"));
+        self.shm_prefix = self.shm_prefix.or_else(|| field("shm_prefix"));
+        Ok(self)
+    }
+
     fn node(&self, name: &str) -> Result<GraftNode> {
-        let mut builder = GraftNode::builder().prefix(&self.prefix).name(name);
+        let mut builder = GraftNode::builder().prefix(self.prefix()).name(name);
         if let Some(shm) = &self.shm_prefix {
             builder = builder.shm_prefix(shm);
         }
@@ -107,7 +126,8 @@ struct ReplayArgs {
     /// Start this graftd binary (`graftd run`) for the replay instead of using a running one.
     #[arg(long)]
     graftd: Option<PathBuf>,
-    /// graftd.toml for the started graftd (its prefixes are overridden by this command's).
+    /// graftd.toml for the started graftd; its `[service]` prefixes apply unless --prefix /
+    /// --shm-prefix are given (which then override the file's).
     #[arg(long, requires = "graftd")]
     config: Option<PathBuf>,
     #[arg(long, default_value = "/camera/left/image_rect")]
@@ -147,6 +167,8 @@ struct ReplayArgs {
 struct FromKittiArgs {
     /// KITTI-layout folder.
     dir: PathBuf,
+    /// The bag to write: both images (rgb8), CameraInfo, the scan as PointCloud2, /tf_static
+    /// and /graft/calibration, on replay's default topics.
     #[arg(long)]
     out: PathBuf,
     /// Convert at most this many frames (sorted by name).
@@ -162,6 +184,7 @@ struct FromKittiArgs {
 
 #[derive(Args)]
 struct RecordArgs {
+    /// The bag to write (standard input topics as replay reads them, plus /graft/calibration).
     #[arg(long)]
     out: PathBuf,
     /// Record the inputs (cameras, LiDAR, calibration); with neither flag, both are recorded.
@@ -173,6 +196,7 @@ struct RecordArgs {
     /// Stop after this many seconds (default: at SIGINT / SIGTERM).
     #[arg(long)]
     duration_s: Option<f64>,
+    /// Back-project every N-th pixel of every N-th row of each result into /graft/points.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..))]
     points_stride: u32,
     #[command(flatten)]
@@ -284,7 +308,7 @@ struct GraftdChild {
 impl GraftdChild {
     fn start(exe: &Path, config: Option<&Path>, conn: &Connection) -> Result<Self> {
         let mut cmd = Command::new(exe);
-        cmd.arg("run").args(["--prefix", &conn.prefix]);
+        cmd.arg("run").args(["--prefix", conn.prefix()]);
         if let Some(config) = config {
             cmd.arg("--config").arg(config);
         }
@@ -351,7 +375,7 @@ fn wait_for_running_graftd(node: &GraftNode, conn: &Connection) -> Result<()> {
         if start.elapsed() > Duration::from_secs(30) || stop_requested(node, Duration::from_millis(50)) {
             bail!(
                 "no graftd is running on prefix `{}`, iceoryx2 domain `{}`: start one, or pass --graftd PATH",
-                conn.prefix,
+                conn.prefix(),
                 conn.shm_prefix.as_deref().unwrap_or("(default)")
             );
         }
@@ -475,14 +499,18 @@ fn replay(args: ReplayArgs) -> Result<()> {
         calib.baseline_m()
     );
 
+    let connection = match &args.config {
+        Some(config) => args.connection.clone().or_from_config(config)?,
+        None => args.connection.clone(),
+    };
     let mut graftd = match &args.graftd {
-        Some(exe) => Some(GraftdChild::start(exe, args.config.as_deref(), &args.connection)?),
+        Some(exe) => Some(GraftdChild::start(exe, args.config.as_deref(), &connection)?),
         None => None,
     };
-    let node = args.connection.node("graft-bag-replay")?;
+    let node = connection.node("graft-bag-replay")?;
     let subscriber = DisparitySubscriber::builder().create(&node)?;
     if graftd.is_none() {
-        wait_for_running_graftd(&node, &args.connection)?;
+        wait_for_running_graftd(&node, &connection)?;
     }
     let max_w = inputs.frames.iter().map(|f| f.left.image.width).max().unwrap_or(1);
     let max_h = inputs.frames.iter().map(|f| f.left.image.height).max().unwrap_or(1);
@@ -725,7 +753,7 @@ fn record(args: RecordArgs) -> Result<()> {
         "graft-bag record ready: {}{}on prefix `{}` -> {}",
         if inputs { "inputs " } else { "" },
         if results { "results " } else { "" },
-        args.connection.prefix,
+        args.connection.prefix(),
         args.out.display()
     );
     let started = Instant::now();
