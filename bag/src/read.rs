@@ -1,8 +1,9 @@
 //! Reading a ROS 2 bag (MCAP, CDR) into graft's input frames.
 //!
-//! The file is read into memory whole and scanned once in log-time order (MCAP's linear
-//! stream, chunks decompressed as they come); each message is decoded as it is read, so peak
-//! memory is the file plus the decoded frames.
+//! The file is read into memory whole and scanned once in file order (MCAP's linear stream,
+//! chunks decompressed as they come); each message is decoded as it is read, so peak memory
+//! is the file plus the decoded frames. Frames are then paired by header stamp and ordered by
+//! the left image's stamp, whatever order the file holds them in.
 
 use crate::convert::{self, CameraImage, Unusable};
 use crate::msg::{self, CameraInfo, Image, PointCloud2, TfMessage, TransformStamped};
@@ -387,6 +388,7 @@ fn assemble(
     let mut scan_used = vec![false; c.scans.len()];
     let mut frames = Vec::with_capacity(c.lefts.len());
     let mut skipped = c.skipped;
+    c.lefts.sort_by_key(|l| l.stamp_ns);
     for left in c.lefts {
         let right = nearest(&by_stamp, left.stamp_ns, options.pair_tolerance_ns, |i| rights[i].is_some())
             .and_then(|i| rights[i].take());
