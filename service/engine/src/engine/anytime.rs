@@ -23,7 +23,9 @@ pub struct StopPolicy {
     /// Safety margin on the step estimate, in standard deviations of the observed step time.
     pub margin_sigmas: f32,
     /// Time kept free after the last step for upsampling and publishing, on top of its
-    /// running estimate, in milliseconds.
+    /// running estimate, in milliseconds. 3 ms: with the census model a frame runs up to its
+    /// deadline, and with the other core busy publishing and waking the subscriber took up
+    /// to ~4 ms more (end-to-end bench `--load`: 1 % late at 1 ms, none at 3 ms).
     pub reserve_ms: f32,
     /// A skipped stage is not measured, so a cost estimate inflated by a load spike would
     /// keep it skipped forever: each frame that skips a stage moves its estimate this
@@ -35,7 +37,7 @@ pub struct StopPolicy {
 impl Default for StopPolicy {
     fn default() -> Self {
         // The shipped default model refines up to ~8 iterations and drifts beyond (model card).
-        Self { max_iters: 8, converge_threshold: 0.0, margin_sigmas: 3.0, reserve_ms: 1.0, relax_rate: 0.05 }
+        Self { max_iters: 8, converge_threshold: 0.0, margin_sigmas: 3.0, reserve_ms: 3.0, relax_rate: 0.05 }
     }
 }
 
@@ -103,6 +105,17 @@ impl CostEstimate {
     /// Mean plus `sigmas` standard deviations: the cost to plan with.
     pub fn upper(&self, sigmas: f32) -> Duration {
         Duration::from_secs_f64((self.mean_s + sigmas as f64 * self.var_s2.max(0.0).sqrt()).max(0.0))
+    }
+
+    /// The recent worst overrun of the mean (decaying).
+    pub fn excess(&self) -> Duration {
+        Duration::from_secs_f64(self.excess_s.clamp(0.0, 3600.0))
+    }
+
+    /// This estimate with a recent worst overrun of at least `excess` (a planning copy).
+    pub fn with_excess_at_least(mut self, excess: Duration) -> Self {
+        self.excess_s = self.excess_s.max(excess.as_secs_f64());
+        self
     }
 
     pub fn samples(&self) -> u64 {

@@ -793,11 +793,16 @@ impl Engine {
         report.encoder = start.elapsed();
         self.encoder_cost.observe(report.encoder);
 
+        // A hiccup of the machine (a preempted ONNX Runtime thread: up to a scheduler slice on
+        // a loaded machine) can hit whichever stage runs last; plan the steps for the largest
+        // recent one of any stage, this frame's encoder included.
+        let hiccup = self.encoder_cost.excess().max(self.step_cost.excess());
+        let finish = self.finish_cost.with_excess_at_least(hiccup);
         let run = self.config.policy.run(
             &mut Step(&mut self.network, &mut frame.net),
             deadline,
             &mut self.step_cost,
-            &self.finish_cost,
+            &finish,
         )?;
         report.iterations = run.iterations;
         report.stop = Some(run.stop);
