@@ -212,7 +212,8 @@ fn correlation_lookup(bencher: divan::Bencher) {
     let corr: Vec<CorrLevel<'_>> =
         pyramid.iter().map(|data| CorrLevel { data, row_len: data.len() / (fh * fw) }).collect();
     let disparity = vec![4.0f32; fh * fw];
-    let mut taps = vec![0.0f32; bound.taps().len()];
+    // The pyramid's taps only (a census model's follow them: `census_lookup`).
+    let mut taps = vec![0.0f32; levels * (2 * radius + 1) * fh * fw];
     bencher.bench_local(|| lookup(&corr, radius, black_box(&disparity), fh, fw, &mut taps));
 }
 
