@@ -623,7 +623,9 @@ fn sigterm_mid_stream_exits_cleanly() {
     let (status, log) = graftd.wait_exit(Duration::from_secs(30));
     assert!(status.success(), "exit {status}:\n{log}");
     assert!(log.contains("exit=Terminated"), "{log}");
-    rig.kill();
+    // The rig stops cleanly too: what is left behind is then graftd's alone (a SIGKILLed rig
+    // relies on the dead-node cleanup of the last node dropped, which raced on a loaded CI).
+    let _ = rig.stop();
     drop((subscriber, node));
     finish(domain);
 }
