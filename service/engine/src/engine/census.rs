@@ -76,8 +76,8 @@ impl CensusTerm {
         assert_eq!(disparity.len(), hc * wc);
         assert_eq!(out.len(), self.channels() * hc * wc);
         let rows = Rows { spec: &self.spec, left: &self.left, right: &self.right, disparity, wc };
-        // The shipped shapes, monomorphised (scores in registers, 8- or 4-lane vectors);
-        // any other one takes the plain loop.
+        // census2 in AVX2 where the CPU has it; the two probed shapes monomorphised
+        // otherwise; any other shape takes the plain loop. All give the same bits.
         match (self.spec.radius, self.spec.cells) {
             #[cfg(target_arch = "x86_64")]
             (2, 8) if std::arch::is_x86_feature_detected!("avx2") => avx2::lookup_r2_cells8(&rows, out),
@@ -103,9 +103,10 @@ struct Rows<'a> {
 /// Tap k of fine pixel b samples at `p = fl(fl(x_b - d) + (k - r))`, rounded as PyTorch
 /// rounds it. Rounding to nearest can lift a floor across an integer but never lower it, so
 /// `floor(p)` is `floor(fl(x_0 - d) - r) + b + k` give or take one: the scores against the
-/// `WIN` right codes from one before that hold every pair a tap can need, and the cell's
-/// popcounts are contiguous vector operations, picked from without a branch. `floor` is one
-/// instruction from SSE4.1 on and `count_ones` one `popcnt`, hence the dispatch.
+/// `WIN` right codes from one before that hold every pair a tap can need, picked from without
+/// a branch. The portable twin of [`avx2`] (the compiler keeps it scalar: ~2.3 ms per census2
+/// step vs 1.0 ms); `floor` is one instruction from SSE4.1 on and `count_ones` one `popcnt`,
+/// hence the dispatch.
 #[multiversion::multiversion(targets(
     "x86_64+avx512f+avx512vl+avx512vpopcntdq+popcnt",
     "x86_64+avx2+popcnt",
@@ -128,8 +129,6 @@ fn lookup_cells<const TAPS: usize, const SCORES: usize, const CELLS: usize, cons
         let (left, right) = (&rows.left[y * w..(y + 1) * w], &rows.right[y * w..(y + 1) * w]);
         let disparity = &rows.disparity[cy * wc..(cy + 1) * wc];
         for (cx, &d) in disparity.iter().enumerate() {
-            // Plain loops over fixed-size arrays, no closures: they vectorise (closures
-            // would not inherit the target features).
             let x0 = cx * CELLS;
             let mut base = [0.0f32; CELLS];
             for (b, v) in base.iter_mut().enumerate() {

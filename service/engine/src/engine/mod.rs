@@ -794,10 +794,9 @@ impl Engine {
         self.encoder_cost.observe(report.encoder);
 
         // A hiccup of the machine (a preempted ONNX Runtime thread: up to a scheduler slice on
-        // a loaded machine) can hit whichever stage runs last; plan the steps for the largest
-        // recent one of any stage, this frame's encoder included.
-        let hiccup = self.encoder_cost.excess().max(self.step_cost.excess());
-        let finish = self.finish_cost.with_excess_at_least(hiccup);
+        // a loaded machine) can hit whichever stage runs last; the step decisions already
+        // plan for the step's and the upsampling's recent worst, add the encoder's.
+        let finish = self.finish_cost.with_excess_at_least(self.encoder_cost.excess());
         let run = self.config.policy.run(
             &mut Step(&mut self.network, &mut frame.net),
             deadline,
