@@ -17,6 +17,7 @@ use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
 use graft_engine::engine::census::CensusTerm;
 use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
+use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatcher};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::{CensusSpec, ModelSpec};
 use graft_engine::engine::network::{Bound, Network};
@@ -137,6 +138,43 @@ fn census_lookup(bencher: divan::Bencher) {
     let disparity: Vec<f32> = (0..hc * wc).map(|i| 0.5 + 4.0 * (i / wc) as f32 / hc as f32).collect();
     let mut taps = vec![0.0f32; term.channels() * hc * wc];
     bencher.bench_local(|| term.lookup(black_box(&disparity), hc, wc, &mut taps));
+}
+
+/// The full-resolution local match's per-frame part (at load): both images' grey and 5x5
+/// census codes from the camera bytes, the left image's texture mask.
+#[divan::bench]
+fn local_match_codes(bencher: divan::Bencher) {
+    let f = frame();
+    let (w, h) = size();
+    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h).expect("default config");
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
+    let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
+    bencher.bench_local(|| {
+        matcher.load_images((&left, black_box(f.left.as_raw())), (&right, black_box(f.right.as_raw())))
+    });
+}
+
+/// The local match's search after upsampling (radius 3, 9x9 aggregation) around an answer off
+/// the truth by a smooth ±1.5 px, codes already computed.
+#[divan::bench]
+fn local_match_search(bencher: divan::Bencher) {
+    let f = frame();
+    let (w, h) = size();
+    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h).expect("default config");
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
+    matcher.load_images(
+        (&layout(CameraId::Left), f.left.as_raw()),
+        (&layout(CameraId::Right), f.right.as_raw()),
+    );
+    let truth = f.truth.as_ref().expect("sim frames have truth");
+    let answer: Vec<f32> = (truth.disparity.as_slice().iter().enumerate())
+        .map(|(i, &d)| d + 1.5 * ((i % w) as f32 / 37.0).sin() * ((i / w) as f32 / 23.0).cos())
+        .collect();
+    let mut out = answer.clone();
+    bencher.bench_local(|| {
+        out.copy_from_slice(&answer);
+        matcher.refine(black_box(&mut out))
+    });
 }
 
 /// The network's start at the feature grid from the same 300 points, as graftd's default

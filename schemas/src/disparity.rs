@@ -134,7 +134,8 @@ pub struct StageTimings {
     pub encoder_us: u32,
     /// All update iterations together (lookup + update graph).
     pub iterations_us: u32,
-    /// Convex upsampling to full resolution.
+    /// Convex upsampling to full resolution, and the full-resolution local match after it
+    /// (when `engine.local_match` is on).
     pub upsample_us: u32,
     /// Writing the result into shared memory and sending it.
     pub publish_us: u32,

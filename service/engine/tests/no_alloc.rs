@@ -72,7 +72,8 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     assert!(load.projection.is_some_and(|p| p.kept > 250), "{:?}", load.projection);
     assert!(load.grid.is_some(), "the feature-grid pre-fill ran");
-    engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
+    let refined = engine.refine(Instant::now() + Duration::from_secs(10), &mut out).unwrap();
+    assert!(refined.local_match_stats.is_some(), "the local match (on by default) ran");
     let n_load = allocations_during(|| {
         engine.load_frame((&left, &pixels), (&right, &pixels), Some(&points), engine.guidance()).unwrap();
     });

@@ -182,6 +182,9 @@ struct InferArgs {
     /// Run exactly this many iterations (no deadline).
     #[arg(long)]
     iters: Option<u32>,
+    /// The full-resolution census match after upsampling: census or off.
+    #[arg(long, default_value = "census")]
+    local_match: graft_engine::engine::local_match::LocalMatchMethod,
     /// Guidance: none, naive, ipbasic or neural.
     #[arg(long, default_value = "ipbasic")]
     guidance: graft_schemas::Guidance,
@@ -248,6 +251,7 @@ fn infer(args: InferArgs) -> Result<()> {
     if let Some(iters) = args.iters {
         config.policy.max_iters = iters;
     }
+    config.local_match.method = args.local_match;
     let budget = match (args.budget_ms, args.iters) {
         (Some(ms), _) => Duration::from_secs_f64(ms / 1e3),
         (None, Some(_)) => Duration::from_secs(3600),
@@ -259,7 +263,7 @@ fn infer(args: InferArgs) -> Result<()> {
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let ms = |d: Duration| d.as_secs_f64() * 1e3;
-    let mut runs: Vec<[f64; 7]> = Vec::with_capacity(args.repeat.max(1));
+    let mut runs: Vec<[f64; 8]> = Vec::with_capacity(args.repeat.max(1));
     let mut iterations = Vec::with_capacity(args.repeat.max(1));
     let mut disparity = vec![0.0; w as usize * h as usize];
     for run in 0..args.repeat.max(1) {
@@ -275,6 +279,7 @@ fn infer(args: InferArgs) -> Result<()> {
             refined.encoder,
             refined.iterations_time,
             refined.upsample,
+            refined.local_match,
             total,
         ];
         runs.push(stages.map(ms));
@@ -282,7 +287,8 @@ fn infer(args: InferArgs) -> Result<()> {
         if run == 0 {
             println!(
                 "{}x{}: guidance {:?}, {} iterations ({:?}); preprocess {:.1} ms, projection {:.1} ms, \
-                 prefill {:.1} ms, encoder {:.1} ms, iterations {:.1} ms, upsample {:.1} ms, total {:.1} ms",
+                 prefill {:.1} ms, encoder {:.1} ms, iterations {:.1} ms, upsample {:.1} ms, \
+                 local match {:.1} ms, total {:.1} ms",
                 w,
                 h,
                 load.guidance.map(|g| g.name()).unwrap_or("none"),
@@ -294,6 +300,7 @@ fn infer(args: InferArgs) -> Result<()> {
                 ms(refined.encoder),
                 ms(refined.iterations_time),
                 ms(refined.upsample),
+                ms(refined.local_match),
                 ms(total)
             );
         }
@@ -314,9 +321,9 @@ fn infer(args: InferArgs) -> Result<()> {
 }
 
 /// Median and 90th percentile of each stage over repeated runs of one frame.
-fn print_stage_table(runs: &[[f64; 7]], iterations: &[u32]) {
-    const NAMES: [&str; 7] =
-        ["preprocess", "projection", "pre-fill", "encoder", "iterations", "upsample", "total"];
+fn print_stage_table(runs: &[[f64; 8]], iterations: &[u32]) {
+    const NAMES: [&str; 8] =
+        ["preprocess", "projection", "pre-fill", "encoder", "iterations", "upsample", "local match", "total"];
     let quantile = |mut v: Vec<f64>, q: f64| {
         v.sort_by(f64::total_cmp);
         v[((v.len() - 1) as f64 * q).round() as usize]
@@ -406,6 +413,9 @@ struct EvalArgs {
     /// Where the loop starts under ipbasic guidance: feature_grid or frame_prefill.
     #[arg(long, default_value = "feature_grid")]
     network_init: graft_engine::engine::NetworkInit,
+    /// The full-resolution census match after upsampling: census or off.
+    #[arg(long, default_value = "census")]
+    local_match: graft_engine::engine::local_match::LocalMatchMethod,
     /// A reference method to score beside graftd: NAME=DIR, DIR holding one KITTI 16-bit
     /// disparity PNG per frame (e.g. models/tools/sgbm_reference.py's); repeatable.
     #[arg(long, value_parser = parse_reference)]
@@ -438,6 +448,7 @@ fn eval(args: EvalArgs) -> Result<()> {
         threads: args.threads,
         progress: true,
         network_init: args.network_init,
+        local_match: args.local_match,
         references: args.reference,
         ..Default::default()
     };

@@ -122,6 +122,17 @@ impl CostEstimate {
         self.samples
     }
 
+    /// The estimate of this stage followed by `next`, planned as one: means and variances
+    /// add, the recent worst overrun is the larger.
+    pub fn then(&self, next: &CostEstimate) -> CostEstimate {
+        CostEstimate {
+            mean_s: self.mean_s + next.mean_s,
+            var_s2: self.var_s2.max(0.0) + next.var_s2.max(0.0),
+            samples: self.samples.min(next.samples),
+            excess_s: self.excess_s.max(next.excess_s),
+        }
+    }
+
     /// The cost to plan with for stages run one after the other: their means added, plus
     /// `sigmas` standard deviations of the sum (variances add). Adding each stage's own
     /// `upper` instead would count the spread `sigmas` times per stage, which on a slow or
@@ -230,6 +241,25 @@ impl StopPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_stage_then_another_plans_like_both_listed() {
+        let mut upsample = CostEstimate::with_prior(Duration::from_millis(3));
+        let mut local = CostEstimate::with_prior(Duration::from_millis(6));
+        for i in 0..20u64 {
+            upsample.observe(Duration::from_micros(3000 + 100 * (i % 3)));
+            local.observe(Duration::from_micros(6000 + 400 * (i % 4)));
+        }
+        local.observe(Duration::from_millis(9)); // a spike
+        let step = CostEstimate::with_prior(Duration::from_millis(5));
+        let both = upsample.then(&local);
+        assert_eq!(
+            CostEstimate::upper_of_sum(&[&step, &both], 3.0),
+            CostEstimate::upper_of_sum(&[&step, &upsample, &local], 3.0)
+        );
+        assert_eq!(both.excess(), local.excess());
+        assert!(both.mean() > local.mean() + upsample.mean() - Duration::from_micros(1));
+    }
 
     #[test]
     fn stages_in_sequence_plan_their_spread_once() {

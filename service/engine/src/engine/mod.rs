@@ -21,6 +21,7 @@ pub mod anytime;
 pub mod census;
 pub mod convex;
 pub mod image;
+pub mod local_match;
 pub mod lookup;
 pub mod model;
 pub mod network;
@@ -36,6 +37,7 @@ use crate::runtime::SessionOptions;
 use anytime::{CostEstimate, RefinementStep, StopPolicy, StopReason};
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
 use image::Padding;
+use local_match::{LocalMatchConfig, LocalMatchConfigError, LocalMatchMethod, LocalMatchStats, LocalMatcher};
 use model::ModelSpec;
 use network::{Bound, Network, NetworkError};
 use neural::NeuralPrefill;
@@ -109,10 +111,13 @@ pub struct EngineConfig {
     pub top_k: usize,
     /// When to stop iterating.
     pub policy: StopPolicy,
+    /// The full-resolution census match around the network's answer ([`local_match`]).
+    pub local_match: LocalMatchConfig,
     /// Prior guesses for the first frame, before costs are measured (milliseconds).
     pub encoder_prior_ms: f64,
     pub step_prior_ms: f64,
     pub finish_prior_ms: f64,
+    pub local_match_prior_ms: f64,
     /// Frame size to allocate and measure at start-up, so the first frame is not late;
     /// `[0, 0]` skips it (the first frame of each size warms up instead).
     pub warm_up_size: [u32; 2],
@@ -130,9 +135,11 @@ impl Default for EngineConfig {
             max_depth_m: ProjectionConfig::default().max_depth_m,
             top_k: 1000,
             policy: StopPolicy::default(),
+            local_match: LocalMatchConfig::default(),
             encoder_prior_ms: 40.0,
             step_prior_ms: 7.0,
             finish_prior_ms: 8.0,
+            local_match_prior_ms: 8.0,
             warm_up_size: [1242, 375],
         }
     }
@@ -147,6 +154,8 @@ pub enum EngineConfigError {
     MaxDepth(f64),
     #[error("engine.{name} must be within 0..={max}, got {value}")]
     OutOfRange { name: &'static str, value: f64, max: f64 },
+    #[error(transparent)]
+    LocalMatch(#[from] LocalMatchConfigError),
 }
 
 impl EngineConfig {
@@ -174,6 +183,8 @@ impl EngineConfig {
         bounded("encoder_prior_ms", self.encoder_prior_ms, 60_000.0)?;
         bounded("step_prior_ms", self.step_prior_ms, 60_000.0)?;
         bounded("finish_prior_ms", self.finish_prior_ms, 60_000.0)?;
+        bounded("local_match_prior_ms", self.local_match_prior_ms, 60_000.0)?;
+        self.local_match.check()?;
         Ok(())
     }
 }
@@ -250,6 +261,10 @@ pub struct Refinement {
     pub encoder: Duration,
     pub iterations_time: Duration,
     pub upsample: Duration,
+    /// The full-resolution census match after upsampling (zero when it is off or no step ran).
+    pub local_match: Duration,
+    /// What it changed (None when it did not run).
+    pub local_match_stats: Option<LocalMatchStats>,
     /// The full-resolution pre-fill run at the end because it was the answer (only with
     /// [`NetworkInit::FeatureGrid`]; zero otherwise).
     pub deferred_prefill: Duration,
@@ -260,6 +275,7 @@ pub struct Refinement {
 pub struct NetworkFit {
     pub encoder: Duration,
     pub step: Duration,
+    /// Upsampling, and the local match after it when that is on.
     pub upsample: Duration,
     /// Encoder + one step + upsampling with the policy's margin (spread counted once) and
     /// its reserve: what the planner needs before it starts the encoder.
@@ -286,7 +302,7 @@ impl std::fmt::Display for NetworkFit {
         let ms = |d: Duration| d.as_secs_f64() * 1e3;
         write!(
             f,
-            "measured encoder {:.1} ms, step {:.1} ms, upsampling {:.1} ms; planned with margin {:.1} ms \
+            "measured encoder {:.1} ms, step {:.1} ms, upsampling (+ local match) {:.1} ms; planned with margin {:.1} ms \
              + {:.1} ms before the network, budget {:.1} ms: ",
             ms(self.encoder),
             ms(self.step),
@@ -321,8 +337,19 @@ pub struct Engine {
     encoder_cost: CostEstimate,
     step_cost: CostEstimate,
     finish_cost: CostEstimate,
+    /// The full-resolution local match after upsampling (when configured).
+    local_cost: CostEstimate,
     /// The costs measured at warm-up (idle), which skipped stages relax back to.
-    idle_costs: Option<[CostEstimate; 3]>,
+    idle_costs: Option<IdleCosts>,
+}
+
+/// The stage costs measured at warm-up (idle).
+#[derive(Debug, Clone, Copy)]
+struct IdleCosts {
+    encoder: CostEstimate,
+    step: CostEstimate,
+    finish: CostEstimate,
+    local: CostEstimate,
 }
 
 /// The calibration, and its projector and early-fusion inputs at the frame size (made at
@@ -375,7 +402,28 @@ struct FrameBuffers {
     /// The full-resolution pre-fill not run yet: from this sparse depth, with this `f·b`.
     deferred: Option<(SparseSource, f32)>,
     padded_scratch: Vec<f32>,
+    /// The full-resolution census match (None when the config turns it off).
+    local_match: Option<LocalMatcher>,
     loaded: bool,
+}
+
+impl FrameBuffers {
+    /// Upsamples the network's answer into `out` and, when configured and `local`, matches it
+    /// once more at full resolution (the census codes were computed at load).
+    fn finish_into(
+        &mut self,
+        network: &mut Network,
+        out: &mut [f32],
+        local: bool,
+    ) -> Result<(Duration, Option<(Duration, LocalMatchStats)>), NetworkError> {
+        let t = Instant::now();
+        network.upsample_into(&mut self.net, &self.padding, out)?;
+        let upsample = t.elapsed();
+        let Some(matcher) = self.local_match.as_mut().filter(|_| local) else { return Ok((upsample, None)) };
+        let t = Instant::now();
+        let stats = matcher.refine(out);
+        Ok((upsample, Some((t.elapsed(), stats))))
+    }
 }
 
 struct Step<'a>(&'a mut Network, &'a mut Bound);
@@ -413,6 +461,7 @@ impl Engine {
             encoder_cost: CostEstimate::with_prior(ms(config.encoder_prior_ms)),
             step_cost: CostEstimate::with_prior(ms(config.step_prior_ms)),
             finish_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
+            local_cost: CostEstimate::with_prior(ms(config.local_match_prior_ms)),
             idle_costs: None,
             network,
             frame: None,
@@ -438,7 +487,8 @@ impl Engine {
     /// warm-up (idle), leaving `before_network` for what runs before it (ingest, camera
     /// input, projection, the network's start). None before a warm-up.
     pub fn network_fit(&self, budget: Duration, before_network: Duration) -> Option<NetworkFit> {
-        let [e, s, f] = self.idle_costs.as_ref()?;
+        let IdleCosts { encoder: e, step: s, finish: f, local } = self.idle_costs.as_ref()?;
+        let f = &if self.local_match_on() { f.then(local) } else { *f };
         let policy = &self.config.policy;
         let planned = CostEstimate::upper_of_sum(&[e, s, f], policy.margin_sigmas) + policy.reserve();
         let needed = planned + before_network;
@@ -590,6 +640,9 @@ impl Engine {
                 )))
             })?;
             image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
+        }
+        if let Some(matcher) = frame.local_match.as_mut() {
+            matcher.load_images(left, right);
         }
         Ok((width, height, start.elapsed()))
     }
@@ -764,17 +817,20 @@ impl Engine {
 
     /// [`Self::refine`]'s loop; writes `out` only when a step ran and upsampling succeeded.
     fn refine_into(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
+        let local_on = self.local_match_on();
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let mut report = Refinement::default();
         let start = Instant::now();
         // The network runs only if the encoder, one step and the upsampling fit together:
-        // an encoder whose answer cannot be published in time is wasted work.
-        let encoder_fits = self.config.policy.fits(
-            start,
-            deadline,
-            &[&self.encoder_cost, &self.step_cost, &self.finish_cost],
-        );
-        let relax = self.config.policy.relax_rate;
+        // an encoder whose answer cannot be published in time is wasted work. The local match
+        // is planned in when it fits too; when only it does not, the frame degrades to the
+        // network's answer without it (the skipped stage relaxes to its idle cost).
+        let policy = &self.config.policy;
+        let costs = (&self.encoder_cost, &self.step_cost);
+        let with_local = self.finish_cost.then(&self.local_cost);
+        let local = local_on && policy.fits(start, deadline, &[costs.0, costs.1, &with_local]);
+        let encoder_fits = local || policy.fits(start, deadline, &[costs.0, costs.1, &self.finish_cost]);
+        let relax = policy.relax_rate;
         if !encoder_fits {
             tracing::debug!(
                 left_ms = deadline.saturating_duration_since(start).as_secs_f64() * 1e3,
@@ -783,11 +839,21 @@ impl Engine {
                 upsample_ms = self.finish_cost.mean().as_secs_f64() * 1e3,
                 "network skipped: encoder + one step + upsampling do not fit before the deadline"
             );
-            if let Some([encoder, _, finish]) = &self.idle_costs {
-                self.encoder_cost.relax_towards(encoder, relax);
-                self.finish_cost.relax_towards(finish, relax);
+            if let Some(idle) = &self.idle_costs {
+                self.encoder_cost.relax_towards(&idle.encoder, relax);
+                self.finish_cost.relax_towards(&idle.finish, relax);
+                self.local_cost.relax_towards(&idle.local, relax);
             }
             return Ok(report);
+        }
+        if local_on && !local {
+            tracing::debug!(
+                local_match_ms = self.local_cost.mean().as_secs_f64() * 1e3,
+                "local match skipped: it does not fit beside the encoder, one step and upsampling"
+            );
+            if let Some(idle) = &self.idle_costs {
+                self.local_cost.relax_towards(&idle.local, relax);
+            }
         }
         self.network.encode(&mut frame.net)?;
         report.encoder = start.elapsed();
@@ -796,7 +862,8 @@ impl Engine {
         // A hiccup of the machine (a preempted ONNX Runtime thread: up to a scheduler slice on
         // a loaded machine) can hit whichever stage runs last; the step decisions already
         // plan for the step's and the upsampling's recent worst, add the encoder's.
-        let finish = self.finish_cost.with_excess_at_least(self.encoder_cost.excess());
+        let finish = if local { self.finish_cost.then(&self.local_cost) } else { self.finish_cost };
+        let finish = finish.with_excess_at_least(self.encoder_cost.excess());
         let run = self.config.policy.run(
             &mut Step(&mut self.network, &mut frame.net),
             deadline,
@@ -807,17 +874,25 @@ impl Engine {
         report.stop = Some(run.stop);
         report.iterations_time = run.steps_time;
         if run.iterations == 0 {
-            if let Some([_, step, finish]) = &self.idle_costs {
-                self.step_cost.relax_towards(step, relax);
-                self.finish_cost.relax_towards(finish, relax);
+            if let Some(idle) = &self.idle_costs {
+                self.step_cost.relax_towards(&idle.step, relax);
+                self.finish_cost.relax_towards(&idle.finish, relax);
             }
             return Ok(report);
         }
-        let t = Instant::now();
-        self.network.upsample_into(&mut frame.net, &frame.padding, out)?;
-        report.upsample = t.elapsed();
-        self.finish_cost.observe(report.upsample);
+        let (upsample, matched) = frame.finish_into(&mut self.network, out, local)?;
+        report.upsample = upsample;
+        self.finish_cost.observe(upsample);
+        if let Some((time, stats)) = matched {
+            (report.local_match, report.local_match_stats) = (time, Some(stats));
+            self.local_cost.observe(time);
+        }
         Ok(report)
+    }
+
+    /// Whether the config turns the full-resolution local match on.
+    fn local_match_on(&self) -> bool {
+        self.config.local_match.method != LocalMatchMethod::Off
     }
 
     /// Refines the loaded frame for exactly `max(checkpoints)` iterations, ignoring the
@@ -858,9 +933,11 @@ impl Engine {
             self.network.step(&mut frame.net)?;
             self.step_cost.observe(t.elapsed());
             if checkpoints.contains(&i) {
-                let t = Instant::now();
-                self.network.upsample_into(&mut frame.net, &frame.padding, out)?;
-                self.finish_cost.observe(t.elapsed());
+                let (upsample, matched) = frame.finish_into(&mut self.network, out, true)?;
+                self.finish_cost.observe(upsample);
+                if let Some((time, _)) = matched {
+                    self.local_cost.observe(time);
+                }
                 report(i, out);
             }
         }
@@ -949,6 +1026,13 @@ impl Engine {
             ),
             deferred: None,
             padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],
+            local_match: match self.config.local_match.method {
+                LocalMatchMethod::Off => None,
+                LocalMatchMethod::Census => Some(
+                    LocalMatcher::new(self.config.local_match, width, height)
+                        .map_err(EngineConfigError::from)?,
+                ),
+            },
             loaded: false,
         });
         self.warm_up()
@@ -965,12 +1049,20 @@ impl Engine {
     }
 
     fn measure_costs(&mut self, frame: &mut FrameBuffers) -> Result<(), EngineError> {
-        let (net, padding, out) = (&mut frame.net, &frame.padding, &mut frame.prefill_disparity);
         // One unmeasured run of each graph pays the one-time costs; the next few give the
-        // mean and spread the policy plans the first real frame with.
-        self.network.encode(net)?;
-        self.network.step(net)?;
-        self.network.upsample_into(net, padding, out)?;
+        // mean and spread the policy plans the first real frame with. The t = 0 buffer
+        // doubles as the output (the next load rewrites it).
+        let mut out = std::mem::take(&mut frame.prefill_disparity);
+        let measured = self.measure_costs_into(frame, &mut out);
+        frame.prefill_disparity = out;
+        measured
+    }
+
+    fn measure_costs_into(&mut self, frame: &mut FrameBuffers, out: &mut [f32]) -> Result<(), EngineError> {
+        self.network.encode(&mut frame.net)?;
+        self.network.step(&mut frame.net)?;
+        frame.finish_into(&mut self.network, out, true)?;
+        let net = &mut frame.net;
         if let Some(neural) = &mut self.neural {
             neural.run()?;
         }
@@ -985,16 +1077,24 @@ impl Engine {
             self.step_cost.observe(t.elapsed());
         }
         for _ in 0..3 {
-            let t = Instant::now();
-            self.network.upsample_into(net, padding, out)?;
-            self.finish_cost.observe(t.elapsed());
+            let (upsample, matched) = frame.finish_into(&mut self.network, out, true)?;
+            self.finish_cost.observe(upsample);
+            if let Some((time, _)) = matched {
+                self.local_cost.observe(time);
+            }
         }
-        net.disparity_mut().fill(0.0);
-        self.idle_costs = Some([self.encoder_cost, self.step_cost, self.finish_cost]);
+        frame.net.disparity_mut().fill(0.0);
+        self.idle_costs = Some(IdleCosts {
+            encoder: self.encoder_cost,
+            step: self.step_cost,
+            finish: self.finish_cost,
+            local: self.local_cost,
+        });
         tracing::debug!(
             encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
             step_ms = self.step_cost.mean().as_secs_f64() * 1e3,
             upsample_ms = self.finish_cost.mean().as_secs_f64() * 1e3,
+            local_match_ms = self.local_cost.mean().as_secs_f64() * 1e3,
             "engine warmed up"
         );
         Ok(())

@@ -234,6 +234,8 @@ mod tests {
             ("[engine.policy]\nreserve_ms = inf", "policy.reserve_ms"),
             ("[engine.policy]\nmargin_sigmas = 1e30", "policy.margin_sigmas"),
             ("[engine]\nencoder_prior_ms = -5.0", "encoder_prior_ms"),
+            ("[engine.local_match]\naggregation = 8", "local_match.aggregation"),
+            ("[engine.local_match]\nmin_texture = nan", "local_match.min_texture"),
         ] {
             let err = GraftdConfig::from_toml(toml).unwrap_err();
             assert!(matches!(err, ConfigError::OutOfRange { .. } | ConfigError::Engine(_)), "{toml}: {err}");

@@ -512,7 +512,7 @@ impl Core {
             prefill_us: micros(load.prefill_time + refined.deferred_prefill),
             encoder_us: micros(refined.encoder),
             iterations_us: micros(refined.iterations_time),
-            upsample_us: micros(refined.upsample),
+            upsample_us: micros(refined.upsample + refined.local_match),
             publish_us: 0,
             total_us: 0,
         };

@@ -1,0 +1,781 @@
+//! A fixed, full-resolution sub-pixel match around the network's answer (issue 16).
+//!
+//! The GRU grid is 1/16 of the frame and the convex upsampling only blends its cells, so the
+//! network's answer is rarely off by more than a few pixels but often by more than one: Bad1 is
+//! lost at full resolution. This stage searches `±radius` px around the answer with a 5x5 census
+//! cost, aggregates it over an `aggregation × aggregation` box and fits a parabola through the
+//! best candidate and its neighbours. Nothing is learned: it is the classical local matcher,
+//! started where the network ends (measured on the shared KITTI frames and held-out sim in
+//! models/MODEL_CARD.md).
+//!
+//! Candidates are whole-pixel shifts of the rounded answer, `d = round(D) + k`. Because the
+//! aggregation window mixes pixels whose `round(D)` differ, candidate `k` at pixel `q` stands
+//! for the offset `k + (round(D_q) - D_q)` from the answer; the window's mean of that rounding is
+//! added back, so the result is `D + k* + mean(round(D) - D)` (without it, the rounding of the
+//! centre alone adds up to ±0.5 px of noise). A pixel keeps the answer when its best candidate
+//! is at the edge of the search (the answer is farther off than the search: nothing better is
+//! known), when its window has too little texture (`min_texture`: on a plain surface a local
+//! match follows shading and noise, and the network knows better), or when it has no
+//! disparity (`<= 0`). The census codes and the texture mask are computed once per frame, at
+//! load, from the camera bytes; the search runs on the upsampled answer.
+//!
+//! Rows are streamed through a ring of `aggregation + 1` rows of horizontal box sums with a
+//! running vertical sum (edges replicated), so the work is `O(pixels · candidates)` and the
+//! scratch stays in cache. Every buffer is made at the frame size: nothing is allocated per frame.
+
+use graft_schemas::{FrameLayout, PixelEncoding};
+use serde::{Deserialize, Serialize};
+
+/// Census window (5x5: 24 bits, one u32 per pixel).
+const WINDOW: usize = 5;
+const NBITS: u16 = (WINDOW * WINDOW - 1) as u16;
+/// The rounding offset's fixed point (1/64 px per pixel; its box sum fits u16, 13² · 64).
+const OFFSET_ONE: f32 = 64.0;
+
+/// Whether and how the published answer is matched once more at full resolution.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LocalMatchMethod {
+    /// The network's upsampled answer is published as it is.
+    Off,
+    /// 5x5 census, box aggregation, parabola sub-pixel fit (this module).
+    #[default]
+    Census,
+}
+
+impl LocalMatchMethod {
+    pub const ALL: [LocalMatchMethod; 2] = [LocalMatchMethod::Off, LocalMatchMethod::Census];
+
+    /// Its name in `graftd.toml` and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            LocalMatchMethod::Off => "off",
+            LocalMatchMethod::Census => "census",
+        }
+    }
+}
+
+impl std::str::FromStr for LocalMatchMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|m| m.name() == s)
+            .ok_or_else(|| format!("local match `{s}` is not one of off, census"))
+    }
+}
+
+/// The `[engine.local_match]` table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LocalMatchConfig {
+    pub method: LocalMatchMethod,
+    /// Candidates `round(D) - radius ..= round(D) + radius` (px).
+    pub radius: usize,
+    /// Side of the square the costs are summed over (odd, px).
+    pub aggregation: usize,
+    /// The least texture, the window's mean |horizontal grey step| (grey = R + G + B, 0..765;
+    /// steps capped at 255), for the match to replace the answer: on a plain surface a local
+    /// match follows shading and noise, and the network's answer is the better one.
+    pub min_texture: f32,
+}
+
+impl Default for LocalMatchConfig {
+    fn default() -> Self {
+        // Measured on the two shared KITTI frames and 12 held-out sim frames (MODEL_CARD.md):
+        // radius 2 leaves KITTI Bad1 ~3 points higher, 4 gains little over 3; aggregation 7 is
+        // worse, 11 about equal to 9; without the texture gate sim Bad1 rises 6 points (plain
+        // rendered surfaces), at 10 it does not, and KITTI keeps most of its gain.
+        Self { method: LocalMatchMethod::Census, radius: 3, aggregation: 9, min_texture: 10.0 }
+    }
+}
+
+/// Why a [`LocalMatchConfig`] was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LocalMatchConfigError {
+    #[error("engine.local_match.radius must be within 1..={max}, got {0}", max = MAX_RADIUS)]
+    Radius(usize),
+    #[error("engine.local_match.aggregation must be odd and within 1..={max}, got {0}", max = MAX_AGGREGATION)]
+    Aggregation(usize),
+    #[error("engine.local_match.min_texture must be within 0..=255, got {0}")]
+    MinTexture(f32),
+}
+
+const MAX_RADIUS: usize = 7;
+/// Sums of `aggregation²` costs of at most NBITS must fit 12 bits (the argmin packs a lane
+/// index below them): 13² · 24 < 4096.
+const MAX_AGGREGATION: usize = 13;
+
+impl LocalMatchConfig {
+    pub fn check(&self) -> Result<(), LocalMatchConfigError> {
+        if !(1..=MAX_RADIUS).contains(&self.radius) {
+            return Err(LocalMatchConfigError::Radius(self.radius));
+        }
+        if self.aggregation.is_multiple_of(2) || !(1..=MAX_AGGREGATION).contains(&self.aggregation) {
+            return Err(LocalMatchConfigError::Aggregation(self.aggregation));
+        }
+        if !(0.0..=255.0).contains(&self.min_texture) {
+            return Err(LocalMatchConfigError::MinTexture(self.min_texture));
+        }
+        Ok(())
+    }
+}
+
+/// What one [`LocalMatcher::refine`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct LocalMatchStats {
+    /// Pixels whose disparity was replaced by the local match.
+    pub matched: usize,
+    /// Pixels that kept the network's answer (no usable disparity, too little texture, or the
+    /// best candidate at the edge of the search).
+    pub kept: usize,
+}
+
+/// Candidates per pixel are held as one lane each of a `[u16; L]` (unused lanes hold the
+/// worst cost), so that box sums add whole vectors: `L = 8` up to radius 3, 16 up to 7.
+fn lanes_for(radius: usize) -> usize {
+    // The candidates and the offset lane: 2r + 1 + 1 <= L.
+    if 2 * radius + 1 < 8 {
+        8
+    } else {
+        16
+    }
+}
+
+/// The local matcher's buffers for one frame size.
+#[derive(Debug, Clone)]
+pub struct LocalMatcher {
+    config: LocalMatchConfig,
+    width: usize,
+    height: usize,
+    lanes: usize,
+    /// Grey (R + G + B) with WINDOW / 2 replicated pixels around it (scratch).
+    grey: Vec<u16>,
+    left: Vec<u32>,
+    right: Vec<u32>,
+    /// Whether each left pixel's window has `min_texture` ([`texture_mask`]), and scratch.
+    textured: Vec<bool>,
+    texture_rows: Vec<u16>,
+    texture_step: Vec<u16>,
+    /// The answer being matched (a copy: the output is written in place).
+    source: Vec<f32>,
+    /// One row's raw costs, `[width][lanes]` (the last lane: the rounding offset, OFFSET_ONE
+    /// fixed point).
+    raw: Vec<u16>,
+    /// Each pixel's right index for lane 0 (scratch).
+    first: Vec<i32>,
+    /// Ring of `aggregation + 1` rows of horizontal box sums, `[slot][width][lanes]`.
+    ring: Vec<u16>,
+    /// Running vertical sums of the window around the current output row.
+    column: Vec<u16>,
+}
+
+impl LocalMatcher {
+    /// Buffers for `width × height` frames.
+    pub fn new(config: LocalMatchConfig, width: usize, height: usize) -> Result<Self, LocalMatchConfigError> {
+        config.check()?;
+        let lanes = lanes_for(config.radius);
+        let slots = config.aggregation + 1;
+        let r = WINDOW / 2;
+        Ok(Self {
+            config,
+            width,
+            height,
+            lanes,
+            grey: vec![0; (width + 2 * r) * (height + 2 * r)],
+            left: vec![0; width * height],
+            right: vec![0; width * height],
+            textured: vec![false; width * height],
+            texture_rows: vec![0; width * height],
+            texture_step: vec![0; width + 2 * (config.aggregation / 2)],
+            source: vec![0.0; width * height],
+            raw: vec![0; width * lanes],
+            first: vec![0; width],
+            ring: vec![0; slots * width * lanes],
+            column: vec![0; width * lanes],
+        })
+    }
+
+    pub fn config(&self) -> &LocalMatchConfig {
+        &self.config
+    }
+
+    /// Both images' census codes and the left image's texture mask, from the camera bytes
+    /// (once per frame, at load: the bytes are 1/4 of the network's float planes to read).
+    /// The layouts must be the matcher's size (the engine checked them).
+    pub fn load_images(&mut self, left: (&FrameLayout, &[u8]), right: (&FrameLayout, &[u8])) {
+        let (w, h) = (self.width, self.height);
+        camera_grey(right.0, right.1, w, h, &mut self.grey);
+        census(&self.grey, w, h, &mut self.right);
+        camera_grey(left.0, left.1, w, h, &mut self.grey);
+        census(&self.grey, w, h, &mut self.left);
+        let area = self.config.aggregation * self.config.aggregation;
+        // Sums of at most 255 · 13² fit u16.
+        let least = (self.config.min_texture * area as f32).ceil().min(f32::from(u16::MAX)) as u16;
+        texture_mask(
+            &self.grey,
+            w,
+            h,
+            self.config.aggregation / 2,
+            least,
+            &mut self.texture_step,
+            &mut self.texture_rows,
+            &mut self.textured,
+        );
+    }
+
+    /// The codes of the last [`Self::load_images`] (tests).
+    pub fn codes(&self) -> (&[u32], &[u32]) {
+        (&self.left, &self.right)
+    }
+
+    /// Matches `disparity` (`width × height`, px, `<= 0` = none) in place.
+    pub fn refine(&mut self, disparity: &mut [f32]) -> LocalMatchStats {
+        assert_eq!(disparity.len(), self.width * self.height, "the matcher was made for another size");
+        self.source.copy_from_slice(disparity);
+        match self.lanes {
+            8 => self.refine_lanes::<8>(disparity),
+            _ => self.refine_lanes::<16>(disparity),
+        }
+    }
+
+    fn refine_lanes<const L: usize>(&mut self, disparity: &mut [f32]) -> LocalMatchStats {
+        let (w, h) = (self.width, self.height);
+        let half = self.config.aggregation / 2;
+        let slots = self.config.aggregation + 1;
+        // Rows clamp(y - half ..= y + half) are summed for output row y (edges replicated):
+        // the first window holds row 0 `half + 1` times.
+        for y in 0..=half.min(h - 1) {
+            self.row_sums::<L>(y, y % slots);
+        }
+        self.column.fill(0);
+        for j in 0..=2 * half {
+            let row = j.saturating_sub(half).min(h - 1);
+            self.slide(row % slots, None);
+        }
+        let mut stats = LocalMatchStats::default();
+        for y in 0..h {
+            if y > 0 {
+                // Row clamp(y + half) enters, clamp(y - half - 1) leaves.
+                let enter = (y + half).min(h - 1);
+                if y + half < h {
+                    self.row_sums::<L>(enter, enter % slots);
+                }
+                let leave = y.saturating_sub(half + 1).min(h - 1);
+                self.slide(enter % slots, Some(leave % slots));
+            }
+            let row = y * w..(y + 1) * w;
+            let c = &self.config;
+            let s = choose_row::<L>(
+                &self.source[row.clone()],
+                &self.column,
+                &self.textured[row.clone()],
+                c.radius,
+                c.aggregation,
+                &mut disparity[row],
+            );
+            stats.matched += s.matched;
+            stats.kept += s.kept;
+        }
+        stats
+    }
+
+    /// Adds ring slot `enter` to the running vertical sums, and removes slot `leave`.
+    fn slide(&mut self, enter: usize, leave: Option<usize>) {
+        let n = self.column.len();
+        let entering = &self.ring[enter * n..(enter + 1) * n];
+        slide_sums(&mut self.column, entering, leave.map(|l| &self.ring[l * n..(l + 1) * n]));
+    }
+
+    /// Row `y`'s raw costs, boxed horizontally into ring slot `slot`.
+    fn row_sums<const L: usize>(&mut self, y: usize, slot: usize) {
+        let w = self.width;
+        let rows = y * w..(y + 1) * w;
+        let (source, left, right) = (&self.source[rows.clone()], &self.left[rows.clone()], &self.right[rows]);
+        row_costs::<L>(source, left, right, self.config.radius, &mut self.first, &mut self.raw);
+        let half = self.config.aggregation / 2;
+        let n = w * L;
+        box_row::<L>(&self.raw, half, &mut self.ring[slot * n..(slot + 1) * n]);
+    }
+}
+
+/// The vector targets the pixel loops are compiled for beside the baseline (popcnt is one
+/// instruction only with its feature; the loops over u16 lanes want AVX2).
+macro_rules! pixel_loop {
+    ($item:item) => {
+        #[multiversion::multiversion(targets(
+            "x86_64+avx512f+avx512bw+avx512vl+avx512vpopcntdq+avx2+popcnt",
+            "x86_64+avx2+popcnt",
+            "x86_64+sse4.1+popcnt"
+        ))]
+        $item
+    };
+}
+
+pixel_loop! {
+/// One row's raw costs `[width][L]`: lane c is disparity round(D) + c - radius, i.e. right
+/// pixel x - round(D) - c + radius (right pixels outside the row cost NBITS); the last lane
+/// is the rounding offset `round(D) - D + 1/2` in OFFSET_ONE fixed point, so that the box sums
+/// carry it too. No disparity (or a hostile one) is matched around 0 and kept at the end anyway.
+/// The float work runs first over the whole row (`first`: each pixel's right index for lane
+/// 0), so that it vectorises apart from the per-pixel windows.
+fn row_costs<const L: usize>(
+    source: &[f32],
+    left: &[u32],
+    right: &[u32],
+    radius: usize,
+    first: &mut [i32],
+    raw: &mut [u16],
+) {
+    let w = source.len();
+    let k = 2 * radius + 1;
+    for (x, ((f, costs), &d0)) in first.iter_mut().zip(raw.chunks_exact_mut(L)).zip(source).enumerate() {
+        let usable = d0 > 0.0 && d0 < w as f32;
+        // round half up of a positive value, without libm's roundf
+        let base = if usable { (d0 + 0.5) as i32 } else { 0 };
+        let offset = if usable { base as f32 - d0 + 0.5 } else { 0.5 };
+        *f = (x + radius) as i32 - base;
+        costs[L - 1] = (offset * OFFSET_ONE + 0.5) as u16;
+    }
+    for ((costs, &code), &start) in raw.chunks_exact_mut(L).zip(left).zip(first.iter()) {
+        let start = start as isize;
+        if start + 1 >= L as isize && start < w as isize {
+            // All but the last lane from one contiguous window of right codes: a few vector
+            // instructions (lanes past the candidates are overwritten below).
+            let mut window = [0u32; L];
+            window.copy_from_slice(&right[(start as usize + 1 - L)..=start as usize]);
+            let mut lanes = [0u16; L];
+            for (c, lane) in lanes.iter_mut().enumerate() {
+                *lane = (code ^ window[L - 1 - c]).count_ones() as u16;
+            }
+            costs[..L - 1].copy_from_slice(&lanes[..L - 1]);
+        } else {
+            for (c, cost) in costs[..k].iter_mut().enumerate() {
+                let xr = start - c as isize;
+                *cost = if (0..w as isize).contains(&xr) {
+                    (code ^ right[xr as usize]).count_ones() as u16
+                } else {
+                    NBITS
+                };
+            }
+        }
+        costs[k..L - 1].fill(NBITS);
+    }
+}
+}
+
+pixel_loop! {
+/// One output row from the window's sums: the first best candidate, the parabola through it
+/// and its neighbours, the rounding offsets' mean. Sixteen pixels at a time, transposed so that
+/// each candidate is one vector, and without a branch (which pixels keep their answer is data,
+/// not a pattern to predict). Lanes past the candidates hold the worst possible sum, so a
+/// strict `<` over all `L - 1` cost lanes never picks one.
+fn choose_row<const L: usize>(
+    source: &[f32],
+    column: &[u16],
+    textured: &[bool],
+    radius: usize,
+    aggregation: usize,
+    out: &mut [f32],
+) -> LocalMatchStats {
+    const B: usize = 16;
+    let w = source.len();
+    let mut matched = 0;
+    let blocks = w / B * B;
+    for x0 in (0..blocks).step_by(B) {
+        let mut planes = [[0u16; B]; L];
+        let pixels = &column[x0 * L..(x0 + B) * L];
+        for (i, pixel) in pixels.chunks_exact(L).enumerate() {
+            for (c, &v) in pixel.iter().enumerate() {
+                planes[c][i] = v;
+            }
+        }
+        let mut d0 = [0f32; B];
+        d0.copy_from_slice(&source[x0..x0 + B]);
+        let mut texture = [false; B];
+        texture.copy_from_slice(&textured[x0..x0 + B]);
+        let mut d = [0f32; B];
+        matched += choose_pixels::<L, B>(&planes, &d0, &texture, w, radius, aggregation, &mut d);
+        out[x0..x0 + B].copy_from_slice(&d);
+    }
+    for x in blocks..w {
+        let mut planes = [[0u16; 1]; L];
+        for (c, plane) in planes.iter_mut().enumerate() {
+            plane[0] = column[x * L + c];
+        }
+        let mut d = [0f32; 1];
+        matched += choose_pixels::<L, 1>(&planes, &[source[x]], &[textured[x]], w, radius, aggregation, &mut d);
+        out[x] = d[0];
+    }
+    LocalMatchStats { matched, kept: w - matched }
+}
+}
+
+/// [`choose_row`] of `B` pixels (`planes[c][i]`: candidate c's sum at pixel i; the last plane
+/// the offsets'): writes each one's answer (matched or kept) into `out`, returns how many
+/// matched.
+#[inline(always)]
+fn choose_pixels<const L: usize, const B: usize>(
+    planes: &[[u16; B]; L],
+    d0: &[f32; B],
+    textured: &[bool; B],
+    width: usize,
+    radius: usize,
+    aggregation: usize,
+    out: &mut [f32; B],
+) -> usize {
+    let k = 2 * radius + 1;
+    let width = width as f32;
+    let (mut best, mut best_cost) = ([0u16; B], planes[0]);
+    let (mut before, mut after) = ([0u16; B], [0u16; B]);
+    let mut last = planes[0];
+    let mut pending = [u16::MAX; B]; // all ones: the best was at the previous candidate
+    for (c, plane) in planes.iter().enumerate().take(L - 1).skip(1) {
+        for i in 0..B {
+            let v = plane[i];
+            after[i] = (v & pending[i]) | (after[i] & !pending[i]);
+            let better = if v < best_cost[i] { u16::MAX } else { 0 };
+            best_cost[i] = (v & better) | (best_cost[i] & !better);
+            best[i] = (c as u16 & better) | (best[i] & !better);
+            before[i] = (last[i] & better) | (before[i] & !better);
+            pending[i] = better;
+            last[i] = v;
+        }
+    }
+    let area = (aggregation * aggregation) as f32;
+    let mut matched = 0;
+    for i in 0..B {
+        let (c0, c1, c2) = (f32::from(before[i]), f32::from(best_cost[i]), f32::from(after[i]));
+        let curvature = c0 - 2.0 * c1 + c2;
+        let sub = 0.5 * (c0 - c2) / curvature.max(f32::MIN_POSITIVE);
+        let sub = if curvature > 0.0 { sub } else { 0.0 };
+        let offset = f32::from(planes[L - 1][i]) / (OFFSET_ONE * area) - 0.5;
+        let d = d0[i] + (f32::from(best[i]) - radius as f32) + sub + offset;
+        let inner = best[i] > 0 && usize::from(best[i]) < k - 1;
+        let usable = d0[i] > 0.0 && d0[i] < width;
+        let ok = usable && textured[i] && inner && d > 0.0 && d.is_finite();
+        out[i] = if ok { d } else { d0[i] };
+        matched += usize::from(ok);
+    }
+    matched
+}
+
+pixel_loop! {
+/// `column += entering - leaving`, lane by lane (wrapping: the window's sum never overflows).
+fn slide_sums(column: &mut [u16], entering: &[u16], leaving: Option<&[u16]>) {
+    match leaving {
+        None => column.iter_mut().zip(entering).for_each(|(c, &e)| *c = c.wrapping_add(e)),
+        Some(leaving) => {
+            for ((c, &e), &l) in column.iter_mut().zip(entering).zip(leaving) {
+                *c = c.wrapping_add(e).wrapping_sub(l);
+            }
+        }
+    }
+}
+}
+
+pixel_loop! {
+/// Horizontal box sums of a row of `[u16; L]` pixels, edges replicated:
+/// `out[x] = Σ_{j=-half..=half} row[clamp(x + j)]`, lane by lane (wrapping: no sum overflows,
+/// see MAX_AGGREGATION), as a running sum of whole pixels.
+fn box_row<const L: usize>(row: &[u16], half: usize, out: &mut [u16]) {
+    let w = row.len() / L;
+    let pixel = |x: isize| -> &[u16] {
+        let x = x.clamp(0, w as isize - 1) as usize;
+        &row[x * L..(x + 1) * L]
+    };
+    let mut sum = [0u16; L];
+    for j in -(half as isize)..=half as isize {
+        sum.iter_mut().zip(pixel(j)).for_each(|(s, &v)| *s = s.wrapping_add(v));
+    }
+    out[..L].copy_from_slice(&sum);
+    for (x, o) in out.chunks_exact_mut(L).enumerate().skip(1) {
+        let (enter, leave) = (pixel(x as isize + half as isize), pixel(x as isize - half as isize - 1));
+        for ((s, &e), &l) in sum.iter_mut().zip(enter).zip(leave) {
+            *s = s.wrapping_add(e).wrapping_sub(l);
+        }
+        o.copy_from_slice(&sum);
+    }
+}
+}
+
+pixel_loop! {
+/// The grey image (R + G + B in 0..765; MONO8 counts its value three times, the same scale)
+/// of a camera frame, with WINDOW / 2 replicated pixels around it.
+fn camera_grey(layout: &FrameLayout, pixels: &[u8], w: usize, h: usize, grey: &mut [u16]) {
+    assert_eq!((layout.width as usize, layout.height as usize), (w, h), "the matcher was made for another size");
+    let r = WINDOW / 2;
+    let gw = w + 2 * r;
+    let stride = layout.row_stride as usize;
+    for y in 0..h {
+        let src = &pixels[y * stride..];
+        let row = &mut grey[(y + r) * gw..(y + r + 1) * gw];
+        let interior = &mut row[r..r + w];
+        match layout.encoding {
+            PixelEncoding::Rgb8 | PixelEncoding::Bgr8 => {
+                for (g, px) in interior.iter_mut().zip(src[..3 * w].chunks_exact(3)) {
+                    *g = u16::from(px[0]) + u16::from(px[1]) + u16::from(px[2]);
+                }
+            }
+            PixelEncoding::Mono8 => {
+                for (g, &v) in interior.iter_mut().zip(&src[..w]) {
+                    *g = 3 * u16::from(v);
+                }
+            }
+        }
+        let (first, last) = (row[r], row[r + w - 1]);
+        row[..r].fill(first);
+        row[r + w..].fill(last);
+    }
+    // Rows above and below: copies of the first and last.
+    let (top, rest) = grey.split_at_mut(r * gw);
+    let first = &rest[..gw];
+    top.chunks_exact_mut(gw).for_each(|row| row.copy_from_slice(first));
+    let (body, bottom) = grey.split_at_mut((h + r) * gw);
+    let last = &body[(h + r - 1) * gw..];
+    bottom.chunks_exact_mut(gw).for_each(|row| row.copy_from_slice(last));
+}
+}
+
+pixel_loop! {
+/// `textured[p]`: the `(2·half + 1)²` window around `p` sums at least `least` of
+/// `min(|grey(x + 1) - grey(x)|, 255)` (edges replicated; the last column's step is 0).
+/// Separable: each row's horizontal window sums into `rows`, then the vertical sums of
+/// `2·half + 1` rows, each pass adding shifted slices (vector adds).
+#[allow(clippy::too_many_arguments)]
+fn texture_mask(
+    grey: &[u16],
+    w: usize,
+    h: usize,
+    half: usize,
+    least: u16,
+    step: &mut [u16],
+    rows: &mut [u16],
+    textured: &mut [bool],
+) {
+    let r = WINDOW / 2;
+    let gw = w + 2 * r;
+    for y in 0..h {
+        let g = &grey[(y + r) * gw + r..(y + r) * gw + r + w];
+        let steps = &mut step[half..half + w];
+        for (s, pair) in steps.iter_mut().zip(g.windows(2)) {
+            *s = pair[0].abs_diff(pair[1]).min(255);
+        }
+        steps[w - 1] = 0;
+        let (first, last) = (step[half], step[half + w - 1]);
+        step[..half].fill(first);
+        step[half + w..].fill(last);
+        let out = &mut rows[y * w..(y + 1) * w];
+        out.copy_from_slice(&step[..w]);
+        for j in 1..=2 * half {
+            out.iter_mut().zip(&step[j..j + w]).for_each(|(o, &s)| *o += s);
+        }
+    }
+    let sum = &mut step[..w];
+    for y in 0..h {
+        let row = |j: usize| {
+            let r = (y + j).saturating_sub(half).min(h - 1);
+            &rows[r * w..(r + 1) * w]
+        };
+        sum.copy_from_slice(row(0));
+        for j in 1..=2 * half {
+            sum.iter_mut().zip(row(j)).for_each(|(s, &v)| *s += v);
+        }
+        let out = &mut textured[y * w..(y + 1) * w];
+        out.iter_mut().zip(sum.iter()).for_each(|(o, &s)| *o = s >= least);
+    }
+}
+}
+
+pixel_loop! {
+/// 5x5 census codes: bit `i` (neighbours in row-major order, centre skipped) set when the
+/// neighbour is brighter than the centre. Sixteen pixels at a time, all 24 comparisons in
+/// registers (one write per code).
+fn census(grey: &[u16], w: usize, h: usize, codes: &mut [u32]) {
+    const N: usize = 16;
+    let r = WINDOW / 2;
+    let gw = w + 2 * r;
+    for y in 0..h {
+        let rows: [&[u16]; WINDOW] = std::array::from_fn(|dy| &grey[(y + dy) * gw..(y + dy + 1) * gw]);
+        let out = &mut codes[y * w..(y + 1) * w];
+        let chunks = w / N * N;
+        for x0 in (0..chunks).step_by(N) {
+            census_pixels::<N>(&rows, x0, &mut out[x0..x0 + N]);
+        }
+        for x in chunks..w {
+            census_pixels::<1>(&rows, x, &mut out[x..x + 1]);
+        }
+    }
+}
+}
+
+/// Codes of `N` pixels from `x0` on (the `rows` of the padded grey around their row).
+#[inline(always)]
+fn census_pixels<const N: usize>(rows: &[&[u16]; WINDOW], x0: usize, out: &mut [u32]) {
+    let r = WINDOW / 2;
+    let mut centre = [0u16; N];
+    centre.copy_from_slice(&rows[r][x0 + r..x0 + r + N]);
+    let mut code = [0u32; N];
+    let mut bit = 0;
+    for (dy, row) in rows.iter().enumerate() {
+        for dx in 0..WINDOW {
+            if dy == r && dx == r {
+                continue;
+            }
+            let mut neighbour = [0u16; N];
+            neighbour.copy_from_slice(&row[x0 + dx..x0 + dx + N]);
+            for i in 0..N {
+                code[i] |= u32::from(neighbour[i] > centre[i]) << bit;
+            }
+            bit += 1;
+        }
+    }
+    out.copy_from_slice(&code);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use graft_schemas::CameraId;
+
+    /// A textured pair with an exact sub-pixel disparity: left(x, y) = T(x, y) and
+    /// right(x, y) = T(x + d, y) for a smooth analytic T (several sinusoids), grey in MONO8.
+    fn pair(w: usize, h: usize, d: f32) -> (Vec<u8>, Vec<u8>) {
+        let t = |u: f32, v: f32| {
+            128.0
+                + 40.0 * (0.9 * u + 0.3 * v).sin()
+                + 30.0 * (0.37 * u - 0.8 * v + 1.0).sin()
+                + 25.0 * (1.7 * u + 0.1 * v + 2.0).sin()
+                + 20.0 * (0.13 * u + 1.1 * v).sin()
+        };
+        let image = |shift: f32| -> Vec<u8> {
+            (0..w * h)
+                .map(|i| t((i % w) as f32 + shift, (i / w) as f32).round().clamp(0.0, 255.0) as u8)
+                .collect()
+        };
+        (image(0.0), image(d))
+    }
+
+    fn matcher(config: LocalMatchConfig, w: usize, h: usize, left: &[u8], right: &[u8]) -> LocalMatcher {
+        let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Mono8, w as u32, h as u32);
+        let mut m = LocalMatcher::new(config, w, h).expect("valid config");
+        m.load_images((&layout(CameraId::Left), left), (&layout(CameraId::Right), right));
+        m
+    }
+
+    /// Mean |error| over the interior (the search needs the right pixels to exist).
+    fn interior_error(d: &[f32], truth: f32, w: usize, h: usize) -> f32 {
+        let mut sum = 0.0;
+        let mut n = 0;
+        for y in 6..h - 6 {
+            for x in 40..w - 8 {
+                sum += (d[y * w + x] - truth).abs();
+                n += 1;
+            }
+        }
+        sum / n as f32
+    }
+
+    #[test]
+    fn recovers_a_sub_pixel_disparity_from_an_answer_off_by_more_than_a_pixel() {
+        let (w, h, truth) = (192, 64, 20.3f32);
+        let (left, right) = pair(w, h, truth);
+        // A wavy answer, and one off by a constant that rounds away from the truth (whose
+        // rounding offset the result must take back: without it the error is 0.25 px).
+        for (radius, off_by, constant, within) in
+            [(3, 1.4f32, 0.0f32, 0.12), (5, 3.4, 0.0, 0.2), (3, 0.0, 0.45, 0.12)]
+        {
+            let config = LocalMatchConfig { radius, ..Default::default() };
+            let mut m = matcher(config, w, h, &left, &right);
+            let answer: Vec<f32> = (0..w * h)
+                .map(|i| {
+                    truth + constant + off_by * ((i % w) as f32 / 11.0).sin() * ((i / w) as f32 / 7.0).cos()
+                })
+                .collect();
+            let mut d = answer.clone();
+            let stats = m.refine(&mut d);
+            let (before, after) = (interior_error(&answer, truth, w, h), interior_error(&d, truth, w, h));
+            assert!(before > 0.4, "radius {radius}: the answer starts {before} px off");
+            assert!(after < within, "radius {radius}: mean error {before} -> {after} px");
+            assert!(stats.matched > w * h * 3 / 4, "radius {radius}: {stats:?}");
+            assert_eq!(stats.matched + stats.kept, w * h);
+        }
+    }
+
+    #[test]
+    fn a_plain_surface_keeps_the_answer() {
+        let (w, h) = (96, 40);
+        let plain = vec![90u8; w * h];
+        let mut m = matcher(LocalMatchConfig::default(), w, h, &plain, &plain);
+        let answer: Vec<f32> = (0..w * h).map(|i| 10.0 + (i % 7) as f32 * 0.3).collect();
+        let mut d = answer.clone();
+        let stats = m.refine(&mut d);
+        assert_eq!(stats.matched, 0);
+        assert_eq!(d, answer);
+    }
+
+    #[test]
+    fn hostile_or_missing_disparities_are_kept_and_nothing_non_finite_appears() {
+        let (w, h, truth) = (128, 48, 12.6f32);
+        let (left, right) = pair(w, h, truth);
+        let mut m = matcher(LocalMatchConfig::default(), w, h, &left, &right);
+        let hostile = [0.0, -3.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, w as f32, 1e-30];
+        let answer: Vec<f32> = (0..w * h)
+            .map(|i| if i % 5 == 0 { hostile[(i / 5) % hostile.len()] } else { truth + 0.8 })
+            .collect();
+        let mut d = answer.clone();
+        m.refine(&mut d);
+        for (i, (&a, &b)) in answer.iter().zip(&d).enumerate() {
+            if !(a > 0.0 && a < w as f32) {
+                assert!(a.to_bits() == b.to_bits(), "pixel {i}: {a} became {b}");
+            } else {
+                assert!(b.is_finite() && b > 0.0, "pixel {i}: {a} became {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_config_is_checked() {
+        let ok = LocalMatchConfig::default();
+        assert_eq!(ok.check(), Ok(()));
+        let bad = [
+            LocalMatchConfig { radius: 0, ..ok },
+            LocalMatchConfig { radius: MAX_RADIUS + 1, ..ok },
+            LocalMatchConfig { aggregation: 8, ..ok },
+            LocalMatchConfig { aggregation: MAX_AGGREGATION + 2, ..ok },
+            LocalMatchConfig { min_texture: f32::NAN, ..ok },
+            LocalMatchConfig { min_texture: -1.0, ..ok },
+        ];
+        for config in bad {
+            assert!(config.check().is_err(), "{config:?} passed");
+            assert!(LocalMatcher::new(config, 16, 16).is_err());
+        }
+    }
+
+    #[test]
+    fn census_codes_follow_their_definition() {
+        let (w, h) = (9, 7);
+        let grey: Vec<u8> = (0..w * h).map(|i| ((i * 37 + i / w * 11) % 200) as u8).collect();
+        let m = matcher(LocalMatchConfig::default(), w, h, &grey, &grey);
+        let at = |x: isize, y: isize| {
+            let (x, y) = (x.clamp(0, w as isize - 1) as usize, y.clamp(0, h as isize - 1) as usize);
+            grey[y * w + x]
+        };
+        for y in 0..h as isize {
+            for x in 0..w as isize {
+                let mut code = 0u32;
+                let mut bit = 0;
+                for dy in -2..=2 {
+                    for dx in -2..=2 {
+                        if dy == 0 && dx == 0 {
+                            continue;
+                        }
+                        code |= u32::from(at(x + dx, y + dy) > at(x, y)) << bit;
+                        bit += 1;
+                    }
+                }
+                assert_eq!(m.codes().0[y as usize * w + x as usize], code, "({x}, {y})");
+            }
+        }
+    }
+}
