@@ -24,7 +24,7 @@ pub mod plot;
 pub mod report;
 
 use dataset::{Dataset, DatasetError, Format, Sparsity};
-use graft_engine::engine::local_match::LocalMatchMethod;
+use graft_engine::engine::local_match::LocalMatchConfig;
 use graft_engine::engine::{Engine, EngineConfig, EngineError, NetworkInit, SparseGuidance};
 use graft_schemas::{CameraId, FrameLayout, Guidance, PixelEncoding};
 use metrics::MeanScores;
@@ -98,7 +98,7 @@ pub struct EvalConfig {
     /// Where the loop starts from under `ipbasic` guidance.
     pub network_init: NetworkInit,
     /// The full-resolution census match after upsampling (the engine's default: on).
-    pub local_match: LocalMatchMethod,
+    pub local_match: LocalMatchConfig,
     /// Reference methods (no network): `(name, folder)`, the folder holding one KITTI 16-bit
     /// disparity PNG per frame (`<frame name>.png`), e.g. `models/tools/sgbm_reference.py`'s.
     /// Each is scored against the held-out truth of every guided run.
@@ -124,7 +124,7 @@ impl Default for EvalConfig {
             threads: 2,
             progress: false,
             network_init: NetworkInit::default(),
-            local_match: LocalMatchMethod::default(),
+            local_match: LocalMatchConfig::default(),
             references: Vec::new(),
         }
     }
@@ -279,7 +279,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
         warm_up_size: [0, 0],
         ..Default::default()
     };
-    engine_config.local_match.method = config.local_match;
+    engine_config.local_match = config.local_match;
     engine_config.policy.max_iters = config.budget_max_iters;
     let mut engine = Engine::new(engine_config)?;
 

@@ -416,6 +416,15 @@ struct EvalArgs {
     /// The full-resolution census match after upsampling: census or off.
     #[arg(long, default_value = "census")]
     local_match: graft_engine::engine::local_match::LocalMatchMethod,
+    /// Its search radius (px; default as graftd's `engine.local_match`).
+    #[arg(long)]
+    local_match_radius: Option<usize>,
+    /// Its aggregation window (odd, px).
+    #[arg(long)]
+    local_match_aggregation: Option<usize>,
+    /// Its texture gate (mean |horizontal grey step| of the window, R + G + B units).
+    #[arg(long)]
+    local_match_min_texture: Option<f32>,
     /// A reference method to score beside graftd: NAME=DIR, DIR holding one KITTI 16-bit
     /// disparity PNG per frame (e.g. models/tools/sgbm_reference.py's); repeatable.
     #[arg(long, value_parser = parse_reference)]
@@ -448,7 +457,15 @@ fn eval(args: EvalArgs) -> Result<()> {
         threads: args.threads,
         progress: true,
         network_init: args.network_init,
-        local_match: args.local_match,
+        local_match: {
+            let d = graft_engine::engine::local_match::LocalMatchConfig::default();
+            graft_engine::engine::local_match::LocalMatchConfig {
+                method: args.local_match,
+                radius: args.local_match_radius.unwrap_or(d.radius),
+                aggregation: args.local_match_aggregation.unwrap_or(d.aggregation),
+                min_texture: args.local_match_min_texture.unwrap_or(d.min_texture),
+            }
+        },
         references: args.reference,
         ..Default::default()
     };
