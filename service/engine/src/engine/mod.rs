@@ -4,9 +4,9 @@
 //! One frame is two calls. [`Engine::load_frame`] copies the images out of shared memory into
 //! the padded network inputs, projects the scan and pre-fills the initial disparity — after it
 //! the caller may release its input samples. [`Engine::refine`] runs the encoder, then update
-//! steps while [`anytime::StopPolicy`] says another one fits, then convex upsampling; when not
-//! even the encoder fits, the pre-fill itself is the answer. [`Engine::disparity`] is the result
-//! at the frame's own resolution.
+//! steps while [`anytime::StopPolicy`] says another one fits, then convex upsampling and the
+//! full-resolution local match, into the caller's buffer at the frame's own resolution; when not
+//! even the encoder fits, the pre-fill itself is the answer.
 //!
 //! | module | job |
 //! |---|---|
@@ -15,6 +15,8 @@
 //! | [`network`] | the three ONNX graphs, bound once per frame size, zero allocation per step |
 //! | [`lookup`] | RAFT-Stereo's correlation lookup, in Rust |
 //! | [`census`] | the fixed census matching term: codes once per frame, lookup per step |
+//! | [`local_match`] | the full-resolution census match after upsampling: codes at load, one search per frame |
+//! | [`convex`] | RAFT-Stereo's convex upsampling in Rust, from `mask.onnx`'s logits |
 //! | [`anytime`] | one bounded step vs. when to stop: the deadline policy and cost estimates |
 
 pub mod anytime;
