@@ -344,11 +344,13 @@ fn row_costs<const L: usize>(
             // instructions (lanes past the candidates are overwritten below).
             let mut window = [0u32; L];
             window.copy_from_slice(&right[(start as usize + 1 - L)..=start as usize]);
-            let mut lanes = [0u16; L];
-            for (c, lane) in lanes.iter_mut().enumerate() {
-                *lane = (code ^ window[L - 1 - c]).count_ones() as u16;
+            let mut counts = [0u32; L];
+            for (n, &r) in counts.iter_mut().zip(&window) {
+                *n = (code ^ r).count_ones();
             }
-            costs[..L - 1].copy_from_slice(&lanes[..L - 1]);
+            for (c, cost) in costs[..L - 1].iter_mut().enumerate() {
+                *cost = counts[L - 1 - c] as u16;
+            }
         } else {
             for (c, cost) in costs[..k].iter_mut().enumerate() {
                 let xr = start - c as isize;
