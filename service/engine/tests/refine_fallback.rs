@@ -47,3 +47,49 @@ fn a_frame_without_steps_publishes_its_own_prefill_not_the_previous_answer() {
     assert_ne!(out, answer_a, "not frame A's answer");
     assert!(out.iter().all(|d| d.is_finite() && *d > 0.0), "dense and finite");
 }
+
+/// When the network gets no step but the local match fits, the published pre-fill gets the
+/// full-resolution match (here: `max_iters = 0`, a generous deadline); turned off, it is the
+/// pre-fill exactly.
+#[test]
+fn the_local_match_corrects_a_published_prefill_when_it_fits() {
+    use graft_engine::engine::anytime::StopPolicy;
+    use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatchMethod};
+    let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(3)).unwrap();
+    let f = sim.render(2);
+    let (w, h) = (f.width(), f.height());
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+    let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+    let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
+    for method in [LocalMatchMethod::Census, LocalMatchMethod::Off] {
+        let mut engine = Engine::new(EngineConfig {
+            model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
+            intra_threads: 1,
+            warm_up_size: [w, h],
+            policy: StopPolicy { max_iters: 0, ..Default::default() },
+            local_match: LocalMatchConfig { method, ..Default::default() },
+            ..Default::default()
+        })
+        .unwrap();
+        engine.set_calibration(Some(&f.calib)).unwrap();
+        engine
+            .load_frame((&ll, f.left.as_raw()), (&rl, f.right.as_raw()), Some(&points), engine.guidance())
+            .unwrap();
+        let mut out = vec![0.0; (w * h) as usize];
+        let report = engine.refine(Instant::now() + Duration::from_secs(30), &mut out).unwrap();
+        assert_eq!(report.iterations, 0, "{report:?}");
+        let prefill = engine.prefill_disparity().unwrap().to_vec();
+        match method {
+            LocalMatchMethod::Census => {
+                let stats = report.local_match_stats.expect("the local match ran");
+                assert!(stats.matched > (w * h) as usize / 10, "{stats:?}");
+                assert_ne!(out, prefill);
+            }
+            LocalMatchMethod::Off => {
+                assert_eq!(report.local_match_stats, None);
+                assert_eq!(out, prefill);
+            }
+        }
+        assert!(out.iter().all(|d| d.is_finite() && *d > 0.0), "dense and finite");
+    }
+}

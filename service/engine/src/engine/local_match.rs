@@ -737,6 +737,22 @@ mod tests {
     }
 
     #[test]
+    fn tiny_frames_are_matched_without_panicking() {
+        for (w, h) in [(1, 1), (2, 1), (3, 2), (7, 5), (9, 1), (17, 3)] {
+            let (left, right) = pair(w, h, 1.3);
+            for radius in [1, 3, 7] {
+                let config =
+                    LocalMatchConfig { radius, aggregation: 13, min_texture: 0.0, ..Default::default() };
+                let mut m = matcher(config, w, h, &left, &right);
+                let mut d = vec![1.5f32; w * h];
+                let stats = m.refine(&mut d);
+                assert_eq!(stats.matched + stats.kept, w * h);
+                assert!(d.iter().all(|v| v.is_finite() && *v > 0.0), "{w}x{h} r{radius}: {d:?}");
+            }
+        }
+    }
+
+    #[test]
     fn the_config_is_checked() {
         let ok = LocalMatchConfig::default();
         assert_eq!(ok.check(), Ok(()));

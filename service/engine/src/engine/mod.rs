@@ -783,7 +783,8 @@ impl Engine {
     /// frame resolution (disparity in px, 0 = invalid) into `out`, the caller's buffer:
     /// graftd hands it the loaned result sample, so nothing is copied after. Whatever
     /// happens, `out` then holds this frame's answer: the refined disparity, or the
-    /// pre-fill when no step fitted or the network failed (the error is still returned).
+    /// pre-fill when no step fitted (with the local match when that still fits) or the
+    /// network failed (the error is still returned).
     pub fn refine(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
         let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
         let (width, height) = (frame.padding.width, frame.padding.height);
@@ -801,9 +802,19 @@ impl Engine {
             out.fill(0.0); // 0 = no disparity: nothing stale goes out
             return Err(e);
         }
-        let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         out.copy_from_slice(&frame.prefill_disparity);
-        result.map(|r| Refinement { deferred_prefill: t.elapsed(), ..r })
+        let mut report = Refinement { deferred_prefill: t.elapsed(), ..result? };
+        // The network did not fit; the local match may still (it is a fraction of its cost):
+        // the published pre-fill then gets the same full-resolution correction.
+        let fits = self.config.policy.fits(Instant::now(), deadline, &[&self.local_cost]);
+        if let Some(matcher) = frame.local_match.as_mut().filter(|_| fits) {
+            let t = Instant::now();
+            report.local_match_stats = Some(matcher.refine(out));
+            report.local_match = t.elapsed();
+            self.local_cost.observe(report.local_match);
+        }
+        Ok(report)
     }
 
     /// Runs the deferred full-resolution pre-fill of the loaded frame, if any, into
