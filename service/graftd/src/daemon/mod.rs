@@ -599,15 +599,21 @@ fn check_shared_memory(config: &GraftdConfig) -> Result<(), shm::ShmTooSmall> {
 /// 2-vCPU VM (`cargo bench --bench micro`), with room for a machine 2-3x slower.
 pub const BEFORE_NETWORK: Duration = Duration::from_millis(6);
 
-/// Degrade by design: when the encoder, one step and the upsampling measured at warm-up do
-/// not fit the budget on this machine, say so once, with the numbers and the budget that
-/// would fit (the pre-fill alone, flagged, is what subscribers will get). Returns whether
-/// it fits (true when nothing was measured).
+/// Degrade by design: when the encoder, one step and the upsampling (and the local match)
+/// measured at warm-up do not fit the budget on this machine, say so once, with the numbers
+/// and the budget that would fit (the pre-fill alone, flagged, or the network's answer
+/// without the local match, is what subscribers will get). Returns whether the network fits
+/// (true when nothing was measured).
 fn report_network_fit(engine: &Engine, budget_ms: f64) -> bool {
     let budget = Duration::from_secs_f64(budget_ms.max(0.0) / 1e3);
     let Some(fit) = engine.network_fit(budget, BEFORE_NETWORK) else { return true };
-    if fit.fits() {
+    if fit.expected_iterations > 0 {
         tracing::info!(expected_iterations = fit.expected_iterations, "{fit}");
+    } else if fit.fits() {
+        tracing::warn!(
+            budget_that_fits_all_ms = fit.budget_that_fits_all_ms(),
+            "the local match does not fit beside the network on this machine: {fit}"
+        );
     } else {
         tracing::warn!(
             budget_that_fits_ms = fit.budget_that_fits_ms(),
