@@ -14,6 +14,7 @@ pub mod stats;
 pub mod sync;
 
 use config::GraftdConfig;
+use graft_engine::engine::local_match::LocalMatchMethod;
 use graft_engine::engine::{Engine, EngineError};
 use graft_schemas::time::monotonic_ns;
 use graft_schemas::{
@@ -376,6 +377,7 @@ impl Core {
             calibrations_rejected = s.calibrations_rejected,
             calibrations_ignored = s.calibrations_ignored,
             dead_nodes_cleaned = s.dead_nodes_cleaned,
+            local_match_skipped = s.local_match_skipped,
             network_fits = s.network_fits,
             dropped = s.dropped,
             rejected = s.rejected,
@@ -495,6 +497,10 @@ impl Core {
         }
         if refined.iterations == 0 {
             status.insert(ResultStatus::PREFILL_ONLY);
+        }
+        let local_match_on = self.config.engine.local_match.method != LocalMatchMethod::Off;
+        if local_match_on && refined.local_match_stats.is_none() {
+            self.stats.local_match_skipped += 1;
         }
         let non_finite = loan.zero_non_finite();
         if non_finite > 0 {

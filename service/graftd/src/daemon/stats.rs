@@ -51,6 +51,8 @@ pub struct Stats {
     pub calibrations_ignored: u64,
     /// Dead peers' iceoryx2 resources graftd removed.
     pub dead_nodes_cleaned: u64,
+    /// Results published without the configured local match because it did not fit.
+    pub local_match_skipped: u64,
     /// Whether the network fits the budget on this machine, as measured at start (false:
     /// results are the pre-fill alone, see `Engine::network_fit`).
     pub network_fits: bool,
@@ -83,6 +85,7 @@ impl Default for Stats {
             calibrations_rejected: 0,
             calibrations_ignored: 0,
             dead_nodes_cleaned: 0,
+            local_match_skipped: 0,
             drops: Default::default(),
             rejected: Default::default(),
             gaps: Default::default(),
@@ -111,6 +114,7 @@ pub struct Summary {
     pub calibrations_rejected: u64,
     pub calibrations_ignored: u64,
     pub dead_nodes_cleaned: u64,
+    pub local_match_skipped: u64,
     pub dropped: u64,
     pub rejected: u64,
     /// Frame ids skipped, all streams.
@@ -203,6 +207,7 @@ impl Stats {
             calibrations_rejected: self.calibrations_rejected,
             calibrations_ignored: self.calibrations_ignored,
             dead_nodes_cleaned: self.dead_nodes_cleaned,
+            local_match_skipped: self.local_match_skipped,
             dropped: self.drops.iter().flatten().sum(),
             rejected: self.rejected.iter().flatten().sum(),
             gaps: self.gaps.iter().sum(),
