@@ -23,9 +23,11 @@ pub struct StopPolicy {
     /// Safety margin on the step estimate, in standard deviations of the observed step time.
     pub margin_sigmas: f32,
     /// Time kept free after the last step for upsampling and publishing, on top of its
-    /// running estimate, in milliseconds. 3 ms: with the census model a frame runs up to its
+    /// running estimate, in milliseconds. 4 ms: with the census model a frame runs up to its
     /// deadline, and with the other core busy publishing and waking the subscriber took up
-    /// to ~4 ms more (end-to-end bench `--load`: 1 % late at 1 ms, none at 3 ms).
+    /// to ~4 ms more (end-to-end bench `--load`: 1 % late at 1 ms, none at 3 ms; with the
+    /// local match after upsampling 1 in 900 at 3 ms, 2026-12-18, a busier machine). The
+    /// local match stops at the deadline less this reserve.
     pub reserve_ms: f32,
     /// A skipped stage is not measured, so a cost estimate inflated by a load spike would
     /// keep it skipped forever: each frame that skips a stage moves its estimate this
@@ -37,7 +39,7 @@ pub struct StopPolicy {
 impl Default for StopPolicy {
     fn default() -> Self {
         // The shipped default model refines up to ~8 iterations and drifts beyond (model card).
-        Self { max_iters: 8, converge_threshold: 0.0, margin_sigmas: 3.0, reserve_ms: 3.0, relax_rate: 0.05 }
+        Self { max_iters: 8, converge_threshold: 0.0, margin_sigmas: 3.0, reserve_ms: 4.0, relax_rate: 0.05 }
     }
 }
 

@@ -25,6 +25,7 @@
 
 use graft_schemas::{FrameLayout, PixelEncoding};
 use serde::{Deserialize, Serialize};
+use std::time::Instant;
 
 /// Census window (5x5: 24 bits, one u32 per pixel).
 const WINDOW: usize = 5;
@@ -82,10 +83,11 @@ pub struct LocalMatchConfig {
 
 impl Default for LocalMatchConfig {
     fn default() -> Self {
-        // Measured on the two shared KITTI frames and 12 held-out sim frames (MODEL_CARD.md):
-        // radius 2 leaves KITTI Bad1 ~3 points higher, 4 gains little over 3; aggregation 7 is
-        // worse, 11 about equal to 9; without the texture gate sim Bad1 rises 6 points (plain
-        // rendered surfaces), at 10 it does not, and KITTI keeps most of its gain.
+        // Measured on the two shared KITTI frames and 12 held-out sim frames
+        // (scripts/local-match-sweep.sh, MODEL_CARD.md): radius 2 leaves KITTI Bad1 ~2 points
+        // higher, 4 gains half a point for twice the lanes; aggregation 7 is worse, 11 about
+        // equal to 9; without the texture gate sim Bad1 rises 6 points (plain rendered
+        // surfaces), at 10 it does not, and KITTI keeps most of its gain.
         Self { method: LocalMatchMethod::Census, radius: 3, aggregation: 9, min_texture: 10.0 }
     }
 }
@@ -102,8 +104,8 @@ pub enum LocalMatchConfigError {
 }
 
 const MAX_RADIUS: usize = 7;
-/// Sums of `aggregation²` costs of at most NBITS must fit 12 bits (the argmin packs a lane
-/// index below them): 13² · 24 < 4096.
+/// Every window sum is a u16: the texture's (steps capped at 255: 255 · 13² < 65536), the
+/// rounding offsets' (OFFSET_ONE · 13²) and the costs' (NBITS · 13²).
 const MAX_AGGREGATION: usize = 13;
 
 impl LocalMatchConfig {
@@ -126,13 +128,16 @@ impl LocalMatchConfig {
 pub struct LocalMatchStats {
     /// Pixels whose disparity was replaced by the local match.
     pub matched: usize,
-    /// Pixels that kept the network's answer (no usable disparity, too little texture, or the
-    /// best candidate at the edge of the search).
+    /// Pixels that kept the network's answer (no usable disparity, too little texture, the
+    /// best candidate at the edge of the search, or a row not reached).
     pub kept: usize,
+    /// Whether every row was matched (false: stopped at the time it was given).
+    pub complete: bool,
 }
 
 /// Candidates per pixel are held as one lane each of a `[u16; L]` (unused lanes hold the
-/// worst cost), so that box sums add whole vectors: `L = 8` up to radius 3, 16 up to 7.
+/// worst cost; the last lane the rounding offset), so that box sums add whole vectors:
+/// `L = 8` up to radius 3, 16 up to 7.
 fn lanes_for(radius: usize) -> usize {
     // The candidates and the offset lane: 2r + 1 + 1 <= L.
     if 2 * radius + 1 < 8 {
@@ -231,15 +236,26 @@ impl LocalMatcher {
 
     /// Matches `disparity` (`width × height`, px, `<= 0` = none) in place.
     pub fn refine(&mut self, disparity: &mut [f32]) -> LocalMatchStats {
+        self.refine_until(disparity, None)
+    }
+
+    /// [`Self::refine`], stopping at the first row boundary (checked every 16 rows) past
+    /// `stop_at`: rows are written in place top down, so the rows not reached keep the
+    /// answer they had, and the result is valid whenever it stops (`stats.complete` says).
+    pub fn refine_until(&mut self, disparity: &mut [f32], stop_at: Option<Instant>) -> LocalMatchStats {
         assert_eq!(disparity.len(), self.width * self.height, "the matcher was made for another size");
         self.source.copy_from_slice(disparity);
         match self.lanes {
-            8 => self.refine_lanes::<8>(disparity),
-            _ => self.refine_lanes::<16>(disparity),
+            8 => self.refine_lanes::<8>(disparity, stop_at),
+            _ => self.refine_lanes::<16>(disparity, stop_at),
         }
     }
 
-    fn refine_lanes<const L: usize>(&mut self, disparity: &mut [f32]) -> LocalMatchStats {
+    fn refine_lanes<const L: usize>(
+        &mut self,
+        disparity: &mut [f32],
+        stop_at: Option<Instant>,
+    ) -> LocalMatchStats {
         let (w, h) = (self.width, self.height);
         let half = self.config.aggregation / 2;
         let slots = self.config.aggregation + 1;
@@ -253,8 +269,13 @@ impl LocalMatcher {
             let row = j.saturating_sub(half).min(h - 1);
             self.slide(row % slots, None);
         }
-        let mut stats = LocalMatchStats::default();
+        let mut stats = LocalMatchStats { complete: true, ..Default::default() };
         for y in 0..h {
+            if y % 16 == 0 && stop_at.is_some_and(|t| Instant::now() >= t) {
+                stats.kept += (h - y) * w;
+                stats.complete = false;
+                break;
+            }
             if y > 0 {
                 // Row clamp(y + half) enters, clamp(y - half - 1) leaves.
                 let enter = (y + half).min(h - 1);
@@ -409,7 +430,7 @@ fn choose_row<const L: usize>(
         matched += choose_pixels::<L, 1>(&planes, &[source[x]], &[textured[x]], w, radius, aggregation, &mut d);
         out[x] = d[0];
     }
-    LocalMatchStats { matched, kept: w - matched }
+    LocalMatchStats { matched, kept: w - matched, complete: true }
 }
 }
 
@@ -702,6 +723,20 @@ mod tests {
             assert!(stats.matched > w * h * 3 / 4, "radius {radius}: {stats:?}");
             assert_eq!(stats.matched + stats.kept, w * h);
         }
+    }
+
+    #[test]
+    fn stopped_early_the_rows_not_reached_keep_the_answer() {
+        let (w, h, truth) = (128, 64, 15.4f32);
+        let (left, right) = pair(w, h, truth);
+        let mut m = matcher(LocalMatchConfig::default(), w, h, &left, &right);
+        let answer = vec![truth + 0.8; w * h];
+        let mut d = answer.clone();
+        let stats = m.refine_until(&mut d, Some(Instant::now()));
+        assert!(!stats.complete && stats.matched == 0, "{stats:?}");
+        assert_eq!(d, answer);
+        let stats = m.refine_until(&mut d, Some(Instant::now() + std::time::Duration::from_secs(60)));
+        assert!(stats.complete && stats.matched > 0, "{stats:?}");
     }
 
     #[test]

@@ -371,7 +371,9 @@ pub struct Engine {
     idle_costs: Option<IdleCosts>,
 }
 
-/// The stage costs measured at warm-up (idle).
+/// Each stage's least cost measured at warm-up (its uncontended cost, as an estimate with a
+/// 10 % spread): what skipped stages relax back to, and what [`Engine::network_fit`] plans
+/// the idle machine with.
 #[derive(Debug, Clone, Copy)]
 struct IdleCosts {
     encoder: CostEstimate,
@@ -443,13 +445,14 @@ impl FrameBuffers {
         network: &mut Network,
         out: &mut [f32],
         local: bool,
+        stop_at: Option<Instant>,
     ) -> Result<(Duration, Option<(Duration, LocalMatchStats)>), NetworkError> {
         let t = Instant::now();
         network.upsample_into(&mut self.net, &self.padding, out)?;
         let upsample = t.elapsed();
         let Some(matcher) = self.local_match.as_mut().filter(|_| local) else { return Ok((upsample, None)) };
         let t = Instant::now();
-        let stats = matcher.refine(out);
+        let stats = matcher.refine_until(out, stop_at);
         Ok((upsample, Some((t.elapsed(), stats))))
     }
 }
@@ -845,9 +848,12 @@ impl Engine {
         let fits = self.config.policy.fits(Instant::now(), deadline, &[&self.local_cost]);
         if let Some(matcher) = frame.local_match.as_mut().filter(|_| fits) {
             let t = Instant::now();
-            report.local_match_stats = Some(matcher.refine(out));
+            let stats = matcher.refine_until(out, deadline.checked_sub(self.config.policy.reserve()));
+            report.local_match_stats = Some(stats);
             report.local_match = t.elapsed();
-            self.local_cost.observe(report.local_match);
+            if stats.complete {
+                self.local_cost.observe(report.local_match);
+            }
         }
         Ok(report)
     }
@@ -928,12 +934,17 @@ impl Engine {
             }
             return Ok(report);
         }
-        let (upsample, matched) = frame.finish_into(&mut self.network, out, local)?;
+        // The local match stops at the deadline less the reserve (a hiccup before it would
+        // otherwise make the frame late): the rows it did not reach keep the network's answer.
+        let stop_at = deadline.checked_sub(self.config.policy.reserve());
+        let (upsample, matched) = frame.finish_into(&mut self.network, out, local, stop_at)?;
         report.upsample = upsample;
         self.finish_cost.observe(upsample);
         if let Some((time, stats)) = matched {
             (report.local_match, report.local_match_stats) = (time, Some(stats));
-            self.local_cost.observe(time);
+            if stats.complete {
+                self.local_cost.observe(time);
+            }
         }
         Ok(report)
     }
@@ -981,7 +992,7 @@ impl Engine {
             self.network.step(&mut frame.net)?;
             self.step_cost.observe(t.elapsed());
             if checkpoints.contains(&i) {
-                let (upsample, matched) = frame.finish_into(&mut self.network, out, true)?;
+                let (upsample, matched) = frame.finish_into(&mut self.network, out, true, None)?;
                 self.finish_cost.observe(upsample);
                 if let Some((time, _)) = matched {
                     self.local_cost.observe(time);
@@ -1109,34 +1120,50 @@ impl Engine {
     fn measure_costs_into(&mut self, frame: &mut FrameBuffers, out: &mut [f32]) -> Result<(), EngineError> {
         self.network.encode(&mut frame.net)?;
         self.network.step(&mut frame.net)?;
-        frame.finish_into(&mut self.network, out, true)?;
+        frame.finish_into(&mut self.network, out, true, None)?;
         let net = &mut frame.net;
         if let Some(neural) = &mut self.neural {
             neural.run()?;
         }
+        // The least of each stage's runs is its uncontended cost: what a skipped stage relaxes
+        // back to. A warm-up on a busy machine measures means far above it, and relaxing to
+        // those would keep a stage that does fit skipped for good.
+        let mut least = [Duration::MAX; 4];
         for _ in 0..3 {
             let t = Instant::now();
             self.network.encode(net)?;
+            least[0] = least[0].min(t.elapsed());
             self.encoder_cost.observe(t.elapsed());
         }
         for _ in 0..5 {
             let t = Instant::now();
             self.network.step(net)?;
+            least[1] = least[1].min(t.elapsed());
             self.step_cost.observe(t.elapsed());
         }
         for _ in 0..3 {
-            let (upsample, matched) = frame.finish_into(&mut self.network, out, true)?;
+            let (upsample, matched) = frame.finish_into(&mut self.network, out, true, None)?;
+            least[2] = least[2].min(upsample);
             self.finish_cost.observe(upsample);
             if let Some((time, _)) = matched {
+                least[3] = least[3].min(time);
                 self.local_cost.observe(time);
             }
         }
         frame.net.disparity_mut().fill(0.0);
+        let baseline = |least: Duration, measured: &CostEstimate| {
+            if least == Duration::MAX {
+                return *measured;
+            }
+            let mut b = CostEstimate::with_prior(least);
+            b.observe(least);
+            b
+        };
         self.idle_costs = Some(IdleCosts {
-            encoder: self.encoder_cost,
-            step: self.step_cost,
-            finish: self.finish_cost,
-            local: self.local_cost,
+            encoder: baseline(least[0], &self.encoder_cost),
+            step: baseline(least[1], &self.step_cost),
+            finish: baseline(least[2], &self.finish_cost),
+            local: baseline(least[3], &self.local_cost),
         });
         tracing::debug!(
             encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
