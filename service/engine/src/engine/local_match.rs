@@ -201,10 +201,6 @@ impl LocalMatcher {
         })
     }
 
-    pub fn config(&self) -> &LocalMatchConfig {
-        &self.config
-    }
-
     /// Both images' census codes and the left image's texture mask, from the camera bytes
     /// (once per frame, at load: the bytes are 1/4 of the network's float planes to read).
     /// The layouts must be the matcher's size (the engine checked them).

@@ -916,7 +916,7 @@ impl Engine {
         // A hiccup of the machine (a preempted ONNX Runtime thread: up to a scheduler slice on
         // a loaded machine) can hit whichever stage runs last; the step decisions already
         // plan for the step's and the upsampling's recent worst, add the encoder's.
-        let finish = if local { self.finish_cost.then(&self.local_cost) } else { self.finish_cost };
+        let finish = if local { with_local } else { self.finish_cost };
         let finish = finish.with_excess_at_least(self.encoder_cost.excess());
         let run = self.config.policy.run(
             &mut Step(&mut self.network, &mut frame.net),
@@ -950,7 +950,7 @@ impl Engine {
     }
 
     /// Whether the config turns the full-resolution local match on.
-    fn local_match_on(&self) -> bool {
+    pub fn local_match_on(&self) -> bool {
         self.config.local_match.method != LocalMatchMethod::Off
     }
 

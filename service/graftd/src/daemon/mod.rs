@@ -14,7 +14,6 @@ pub mod stats;
 pub mod sync;
 
 use config::GraftdConfig;
-use graft_engine::engine::local_match::LocalMatchMethod;
 use graft_engine::engine::{Engine, EngineError};
 use graft_schemas::time::monotonic_ns;
 use graft_schemas::{
@@ -498,8 +497,7 @@ impl Core {
         if refined.iterations == 0 {
             status.insert(ResultStatus::PREFILL_ONLY);
         }
-        let local_match_on = self.config.engine.local_match.method != LocalMatchMethod::Off;
-        if local_match_on && refined.local_match_stats.is_none() {
+        if self.engine.local_match_on() && refined.local_match_stats.is_none() {
             self.stats.local_match_skipped += 1;
         }
         let non_finite = loan.zero_non_finite();
