@@ -108,6 +108,8 @@ fn main() -> Result<()> {
     let mut iterations = std::collections::BTreeMap::<u32, u64>::new();
     // Which results missed, by iterations done (0: the pre-fill, e.g. after a late encoder).
     let mut missed_at = std::collections::BTreeMap::<u32, u64>::new();
+    // The first late results' latency and stages, to say where the time went.
+    let mut late = Vec::new();
     let mut stages: [Vec<u32>; 6] = Default::default();
     let (mut received, mut missed) = (0u64, 0u64);
     let mut last_seen = Instant::now();
@@ -133,6 +135,22 @@ fn main() -> Result<()> {
         if !h.deadline_held() {
             missed += 1;
             *missed_at.entry(h.iterations).or_default() += 1;
+            if late.len() < 10 {
+                let ms = |us: u32| f64::from(us) / 1e3;
+                late.push(format!(
+                    "frame {received}: latency {:.1} ms, {} iterations: preprocess {:.1}, prefill {:.1}, encoder {:.1}, \
+iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
+                    (now.saturating_sub(h.complete_stamp_ns)) as f64 / 1e6,
+                    h.iterations,
+                    ms(t.preprocess_us),
+                    ms(t.prefill_us),
+                    ms(t.encoder_us),
+                    ms(t.iterations_us),
+                    ms(t.upsample_us),
+                    ms(t.publish_us),
+                    ms(t.total_us),
+                ));
+            }
         }
         received += 1;
     }
@@ -202,6 +220,11 @@ fn main() -> Result<()> {
     println!(
         "deadline misses: {missed} ({miss_rate:.2}%, by iterations {missed_at:?}); iterations: median {iter_median}, distribution {iterations:?}"
     );
+    let encoded = stages[3].iter().filter(|&&us| us > 0).count();
+    println!("the encoder ran on {encoded} of {received} frames");
+    for line in &late {
+        println!("  late: {line}");
+    }
     println!(
         "stage medians (ms): {}",
         stage_medians.iter().map(|(n, v)| format!("{n} {v:.1}")).collect::<Vec<_>>().join(", ")

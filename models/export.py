@@ -25,11 +25,8 @@ import json
 import sys
 from pathlib import Path
 
-
-import torch
-
 from graft_models.config import PRESETS, GraftConfig, preset
-from graft_models.fine import PROBE_FORMAT, load_probe
+from graft_models.fine import is_probe_checkpoint, load_probe
 from graft_models.model import load_checkpoint
 from graft_models.onnx_export import dump_json, export_graphs, parity_check
 from graft_models.random_init import random_model
@@ -51,12 +48,6 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(h), int(w)
 
 
-def is_fine_checkpoint(path: Path) -> bool:
-    """Whether `path` is a graft_models.fine checkpoint (a GraftStereo with fine terms)."""
-    data = torch.load(str(path), map_location="cpu", weights_only=True)
-    return isinstance(data, dict) and data.get("format") == PROBE_FORMAT
-
-
 def sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
@@ -72,7 +63,7 @@ def export(
     tolerance: float = PARITY_TOLERANCE_PX,
 ) -> dict:
     """Export and verify; returns the written model.json content. Raises on a parity failure."""
-    if checkpoint is not None and is_fine_checkpoint(checkpoint):
+    if checkpoint is not None and is_probe_checkpoint(str(checkpoint)):
         if config is not None:
             raise ValueError("a checkpoint with fine terms carries its own config: drop --config")
         model = load_probe(str(checkpoint))

@@ -43,7 +43,8 @@ from graft_models import ipbasic
 from graft_models import prefill_net
 from graft_models.fusion import fused_inputs, widen_input
 from graft_models.geometry import InputPadder
-from graft_models.model import GraftStereo, load_checkpoint, save_checkpoint
+from graft_models.fine import load_any
+from graft_models.model import GraftStereo
 
 MODE_P = (("zero", 0.2), ("ipbasic", 0.4), ("neural", 0.4))
 EXTRA_CHANNELS = 3
@@ -192,9 +193,9 @@ def main() -> int:
     last = args.out / "last.pth"
     resuming = args.resume and last.exists()
     if resuming:
-        model = load_checkpoint(str(last)).to(device)
+        model = load_any(str(last)).to(device)
     else:
-        late = load_checkpoint(str(args.init))
+        late = load_any(str(args.init))
         if late.cfg.extra_channels:
             raise SystemExit(f"{args.init} already has extra channels")
         model = widen_input(late, EXTRA_CHANNELS).to(device)
@@ -212,7 +213,7 @@ def main() -> int:
     log = open(args.out / "log.jsonl", "a")
 
     def save(path: Path) -> None:
-        training.save_state(save_checkpoint, model, path, optimizer, scheduler, step, elapsed, rng, args)
+        training.save_state(type(model).save, model, path, optimizer, scheduler, step, elapsed, rng, args)
 
     def run_val(final: bool = False) -> None:
         if val_items:
@@ -227,7 +228,7 @@ def main() -> int:
         nonlocal step, elapsed
         step, elapsed = at_step, at_elapsed
         save(last)
-        save_checkpoint(model, str(args.out / "weights.pth"), step=step, elapsed_s=elapsed)  # export.py reads it
+        model.save(str(args.out / "weights.pth"), step=step, elapsed_s=elapsed)  # export.py reads it
         run_val(final)
 
     if step == 0 and not args.no_initial_val:

@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import torch
@@ -47,7 +47,7 @@ import torch.nn.functional as F
 from .config import GraftConfig, graft_cpu
 from .corr import corr_pyramid, correlation_volume, lookup
 from .extractor import trunk_strides
-from .model import Encoded, GraftStereo
+from .model import Encoded, GraftStereo, load_checkpoint
 
 KINDS = ("census", "learned")
 
@@ -222,6 +222,12 @@ class ProbeStereo(GraftStereo):
                 heads[str(i)] = FineHead(layer_channels(cfg, spec.source), spec.dim)
         self.fine_heads = nn.ModuleDict(heads)
 
+    def blank_with_config(self, cfg: GraftConfig) -> "ProbeStereo":
+        return ProbeStereo(replace(self.pcfg, base=cfg))
+
+    def save(self, path: str, **extra) -> None:
+        save_probe(self, path, **extra)
+
     def _trunk(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         c = self.cnet
         if c.space_to_depth is not None:
@@ -298,6 +304,17 @@ PROBE_FORMAT = "graft-probe-checkpoint"
 def save_probe(model: ProbeStereo, path: str, **extra) -> None:
     torch.save({"format": PROBE_FORMAT, "probe_config": json.dumps(model.pcfg.to_dict()),
                 "model": model.state_dict(), **extra}, path)
+
+
+def is_probe_checkpoint(path: str) -> bool:
+    """Whether `path` is a checkpoint of this module's format (a GraftStereo with fine terms)."""
+    data = torch.load(str(path), map_location="cpu", weights_only=True)
+    return isinstance(data, dict) and data.get("format") == PROBE_FORMAT
+
+
+def load_any(path: str) -> GraftStereo:
+    """Either kind of this repo's checkpoint: a ProbeStereo (fine terms) or a GraftStereo."""
+    return load_probe(path) if is_probe_checkpoint(path) else load_checkpoint(path)
 
 
 def load_probe(path: str) -> ProbeStereo:

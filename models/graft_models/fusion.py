@@ -150,7 +150,7 @@ def widen_input(late: GraftStereo, extra_channels: int = 3) -> GraftStereo:
     copied, except the trunk's first convolution(s), whose new input channels are zero, so
     the fused model starts exactly at the late-fusion one for any XYZ input."""
     cfg: GraftConfig = late.cfg.replace(extra_channels=extra_channels)
-    fused = GraftStereo(cfg)
+    fused = late.blank_with_config(cfg)  # same kind: a census model stays one
     old = late.state_dict()
     new = fused.state_dict()
     if set(old) != set(new):

@@ -55,6 +55,15 @@ class GraftStereo(nn.Module):
         else:
             self.fnet = BasicEncoder(cfg, output_dim=cfg.feature_dim, norm_fn=cfg.feature_norm)
 
+    def blank_with_config(self, cfg: GraftConfig) -> "GraftStereo":
+        """A freshly initialised model of this kind with `cfg` (subclasses that carry more
+        than a GraftConfig keep the rest of theirs)."""
+        return GraftStereo(cfg)
+
+    def save(self, path: str, **extra) -> None:
+        """This model's checkpoint in its own kind's format."""
+        save_checkpoint(self, path, **extra)
+
     def freeze_bn(self) -> None:
         """RAFT-Stereo trains with BatchNorm frozen (train_stereo.py)."""
         for m in self.modules():

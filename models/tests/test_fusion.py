@@ -13,7 +13,8 @@ from graft_models import graft_cpu
 from graft_models.fusion import (
     back_project, neural_prefill, splat, top_k_for, top_k_pixels, widen_input, xyz_maps,
 )
-from graft_models.model import load_checkpoint
+from graft_models.fine import ProbeStereo, candidates, load_any
+from graft_models.model import GraftStereo, load_checkpoint
 from graft_models.prefill_net import PrefillNet
 from graft_models.random_init import random_model
 from tolerance import GRAPH_ULPS, assert_close_in_ulps
@@ -130,14 +131,19 @@ def test_neural_prefill_keeps_points_and_handles_unpadded_crops():
 BASE_CKPT = Path(__file__).resolve().parents[1] / "full" / "base-checkpoint.pth"
 
 
-@pytest.mark.parametrize("source", ["random", "base"])
+@pytest.mark.parametrize("source", ["random", "base", "census2"])
 def test_widened_model_starts_at_the_late_fusion_model(source):
     if source == "base":
         late = load_checkpoint(str(BASE_CKPT))
+    elif source == "census2":  # the default model's kind: the fine term must survive widening
+        late = random_model(candidates()["census2"], 0).eval()
     else:
         late = random_model(graft_cpu(), 0).eval()
     fused = widen_input(late).eval()
+    assert type(fused) is type(late)
     assert fused.cfg == late.cfg.replace(extra_channels=3)
+    if source == "census2":
+        assert fused.pcfg.fine == late.pcfg.fine
     w = fused.cnet.conv1.weight
     assert torch.equal(w[:, :3], late.cnet.conv1.weight) and not w[:, 3:].any()
     g = torch.Generator().manual_seed(0)
@@ -195,3 +201,16 @@ def test_fusion_sampler_train_step_and_validation(tmp_path):
     assert model.cnet.conv1.weight[:, 3:].abs().sum() > 0  # the XYZ inputs learn
     v = train_fusion.validate(model, train_fusion.load_val(ds, 1, prefill), 1, torch.device("cpu"))
     assert set(v) == {f"{r}_{k}" for r in ("late", "full", "zero") for k in ("epe", "bad1")}
+
+
+@pytest.mark.parametrize("kind", ["graft-cpu", "census2"])
+def test_a_widened_model_saves_and_loads_as_its_own_kind(tmp_path, kind):
+    late = random_model(candidates()["census2"] if kind == "census2" else graft_cpu(), 0).eval()
+    fused = widen_input(late).eval()
+    path = tmp_path / "w.pth"
+    fused.save(str(path), step=3)
+    back = load_any(str(path))
+    assert type(back) is (ProbeStereo if kind == "census2" else GraftStereo)
+    assert back.cfg.extra_channels == 3
+    for (k, a), (k2, b) in zip(fused.state_dict().items(), back.state_dict().items()):
+        assert k == k2 and torch.equal(a, b), k

@@ -116,6 +116,8 @@ pub fn load_session(model: &Path, options: SessionOptions) -> Result<Session, Ru
         .map_err(model_error(model))?
         .with_config_entry("session.inter_op.allow_spinning", "0")
         .map_err(model_error(model))?
+        .with_config_entry("session.set_denormal_as_zero", "1")
+        .map_err(model_error(model))?
         .commit_from_file(model)
         .map_err(model_error(model))
 }

@@ -165,6 +165,35 @@ impl CostEstimate {
     }
 }
 
+/// [`StopPolicy::plan_network`]'s answer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum NetworkPlan {
+    /// Run the encoder and the loop, with or without the local match after upsampling.
+    Run { local_match: bool },
+    /// Publish the pre-fill.
+    Skip(SkipReason),
+}
+
+/// Why the network was skipped on a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SkipReason {
+    /// An encoder at its planned worst would leave no time to publish the pre-fill.
+    FallbackWouldBeLate,
+    /// One step and the upsampling are unlikely to fit after the encoder.
+    NoStepLikely,
+}
+
+impl std::fmt::Display for SkipReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::FallbackWouldBeLate => {
+                "the encoder and the pre-fill fallback do not fit before the deadline"
+            }
+            Self::NoStepLikely => "encoder + one step + upsampling are unlikely to fit before the deadline",
+        })
+    }
+}
+
 /// What one run of the loop did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunReport {
@@ -194,6 +223,59 @@ impl StopPolicy {
     pub fn fits(&self, now: Instant, deadline: Instant, stages: &[&CostEstimate]) -> bool {
         let need = CostEstimate::upper_of_sum(stages, self.margin_sigmas) + self.reserve();
         now.checked_add(need).is_some_and(|end| end <= deadline)
+    }
+
+    /// Whether `stages` plus the reserve *likely* fit before `deadline`: their summed means
+    /// plus one standard deviation of the sum, no spike margin. For a decision whose miss
+    /// costs only wasted work, never the deadline (see [`NetworkPlan`]).
+    pub fn likely_fits(&self, now: Instant, deadline: Instant, stages: &[&CostEstimate]) -> bool {
+        let mean: f64 = stages.iter().map(|s| s.mean_s).sum();
+        let var: f64 = stages.iter().map(|s| s.var_s2.max(0.0)).sum();
+        let planned = mean + var.sqrt();
+        let need = if planned.is_finite() {
+            Duration::from_secs_f64(planned.clamp(0.0, 3600.0))
+        } else {
+            Duration::from_secs(3600)
+        };
+        now.checked_add(need + self.reserve()).is_some_and(|end| end <= deadline)
+    }
+
+    /// Whether the network should run on this frame, and with the local match planned in.
+    ///
+    /// Running the encoder must never make the frame late: if it runs long and no step fits
+    /// after it, the pre-fill is published instead, so the encoder and that fallback
+    /// (`fallback`: the deferred full-resolution pre-fill, zero when it is ready) must fit
+    /// with the full margin. Whether a step and the upsampling then fit is only a question
+    /// of wasted work (each step is planned with the full margin before it runs), so that is
+    /// asked at mean plus one sigma. (Before: the encoder, one step and the upsampling at
+    /// mean plus three sigma, and the fallback unplanned, which on a slow, noisy VM was both
+    /// stricter and late when the encoder ran long.) The local match is planned in only
+    /// where it fits with the full margin beside the encoder, one step and the upsampling.
+    #[allow(clippy::too_many_arguments)]
+    pub fn plan_network(
+        &self,
+        now: Instant,
+        deadline: Instant,
+        encoder: &CostEstimate,
+        step: &CostEstimate,
+        finish: &CostEstimate,
+        local: Option<&CostEstimate>,
+        fallback: &CostEstimate,
+    ) -> NetworkPlan {
+        if !self.fits(now, deadline, &[encoder, fallback]) {
+            return NetworkPlan::Skip(SkipReason::FallbackWouldBeLate);
+        }
+        if let Some(local) = local {
+            let with_local = finish.then(local);
+            if self.fits(now, deadline, &[encoder, step, &with_local]) {
+                return NetworkPlan::Run { local_match: true };
+            }
+        }
+        if self.likely_fits(now, deadline, &[encoder, step, finish]) {
+            NetworkPlan::Run { local_match: false }
+        } else {
+            NetworkPlan::Skip(SkipReason::NoStepLikely)
+        }
     }
 
     /// `reserve_ms` as a duration (0 unless finite and positive; at most a second).
@@ -346,6 +428,39 @@ mod tests {
         let before = loaded;
         loaded.relax_towards(&idle, 0.0);
         assert_eq!(loaded, before, "rate 0 never relaxes");
+    }
+
+    fn estimate(mean_ms: f64, sd_ms: f64) -> CostEstimate {
+        CostEstimate { mean_s: mean_ms / 1e3, var_s2: (sd_ms / 1e3).powi(2), samples: 10, excess_s: 0.0 }
+    }
+
+    #[test]
+    fn the_network_plan_keeps_the_fallback_on_time_and_asks_only_likely_for_a_step() {
+        let policy = StopPolicy { reserve_ms: 4.0, margin_sigmas: 3.0, ..StopPolicy::default() };
+        let now = Instant::now();
+        let in_ms = |ms: u64| now + Duration::from_millis(ms);
+        // A slow, noisy machine: encoder 45 ± 10, step 12 ± 1, upsampling 10 ± 1 ms.
+        let (encoder, step, finish) = (estimate(45.0, 10.0), estimate(12.0, 1.0), estimate(10.0, 1.0));
+        let (local, fallback) = (estimate(10.0, 1.0), estimate(7.0, 1.0));
+        let plan = |window: u64, fallback: &CostEstimate| {
+            policy.plan_network(now, in_ms(window), &encoder, &step, &finish, Some(&local), fallback)
+        };
+        // 90 ms: mean + 3 sigma of encoder + step + upsampling (97 ms + reserve) would not
+        // fit; the encoder + fallback at 3 sigma (82 ms + 4) and the step at 1 sigma do.
+        assert!(!policy.fits(now, in_ms(90), &[&encoder, &step, &finish]));
+        assert_eq!(plan(90, &fallback), NetworkPlan::Run { local_match: false });
+        // ... but not when the fallback itself would be late after a slow encoder.
+        assert_eq!(plan(90, &estimate(12.0, 1.0)), NetworkPlan::Skip(SkipReason::FallbackWouldBeLate));
+        // A ready pre-fill (no fallback work: the encoder alone at 3 sigma, 79 ms, fits) and
+        // a window too short for a likely step (81 ms).
+        assert_eq!(plan(80, &estimate(0.0, 0.0)), NetworkPlan::Skip(SkipReason::NoStepLikely));
+        // Room for everything at the full margin: the local match is planned in.
+        assert_eq!(plan(130, &fallback), NetworkPlan::Run { local_match: true });
+        assert_eq!(
+            policy.plan_network(now, in_ms(130), &encoder, &step, &finish, None, &fallback),
+            NetworkPlan::Run { local_match: false },
+            "no local match configured"
+        );
     }
 
     #[test]

@@ -617,8 +617,12 @@ fn census(grey: &[u16], w: usize, h: usize, codes: &mut [u32]) {
     for y in 0..h {
         let rows: [&[u16]; WINDOW] = std::array::from_fn(|dy| &grey[(y + dy) * gw..(y + dy + 1) * gw]);
         let out = &mut codes[y * w..(y + 1) * w];
-        let chunks = w / N * N;
-        for x0 in (0..chunks).step_by(N) {
+        #[cfg(target_arch = "x86_64")]
+        let done = if std::arch::is_x86_feature_detected!("avx2") { avx2::census_row(&rows, w, out) } else { 0 };
+        #[cfg(not(target_arch = "x86_64"))]
+        let done = 0;
+        let chunks = done + (w - done) / N * N;
+        for x0 in (done..chunks).step_by(N) {
             census_pixels::<N>(&rows, x0, &mut out[x0..x0 + N]);
         }
         for x in chunks..w {
@@ -628,7 +632,8 @@ fn census(grey: &[u16], w: usize, h: usize, codes: &mut [u32]) {
 }
 }
 
-/// Codes of `N` pixels from `x0` on (the `rows` of the padded grey around their row).
+/// Codes of `N` pixels from `x0` on (the `rows` of the padded grey around their row): the
+/// definition, kept for the tails and CPUs without AVX2 ([`avx2::census_row`] does the rest).
 #[inline(always)]
 fn census_pixels<const N: usize>(rows: &[&[u16]; WINDOW], x0: usize, out: &mut [u32]) {
     let r = WINDOW / 2;
@@ -650,6 +655,76 @@ fn census_pixels<const N: usize>(rows: &[&[u16]; WINDOW], x0: usize, out: &mut [
         }
     }
     out.copy_from_slice(&code);
+}
+
+/// The 5x5 census in AVX2 intrinsics: the compiler vectorises [`census_pixels`] well for
+/// AVX-512 (unsigned lane compares into mask registers) but poorly for AVX2, where it was 3x
+/// slower than this (6 ms for both frames on an AVX2-only EPYC). Sixteen pixels per step: one
+/// u16-lane compare per neighbour, its bit ORed into a low or a high u16 half, the halves
+/// interleaved into u32 codes once at the end.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)] // AVX2 intrinsics; every load and store reads a bounds-checked array
+mod avx2 {
+    use super::WINDOW;
+    use std::arch::x86_64::*;
+
+    const LANES: usize = 16;
+
+    /// Codes of the row's first `w / 16 · 16` pixels into `out`; returns that count.
+    /// # Panics
+    /// If the CPU lacks AVX2 (callers check) or the rows are shorter than `w + 4`.
+    pub(super) fn census_row(rows: &[&[u16]; WINDOW], w: usize, out: &mut [u32]) -> usize {
+        assert!(std::arch::is_x86_feature_detected!("avx2"));
+        assert!(rows.iter().all(|r| r.len() >= w + WINDOW - 1) && out.len() >= w);
+        // SAFETY: AVX2 is present (checked above); the function has no other precondition.
+        unsafe { row(rows, w, out) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn load(values: &[u16; LANES]) -> __m256i {
+        // SAFETY: `values` is 16 initialised u16, the 32 bytes an unaligned load reads.
+        unsafe { _mm256_loadu_si256(values.as_ptr().cast()) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn store(v: __m256i, out: &mut [u32; 8]) {
+        // SAFETY: `out` is 8 u32, the 32 bytes an unaligned store writes.
+        unsafe { _mm256_storeu_si256(out.as_mut_ptr().cast(), v) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn row(rows: &[&[u16]; WINDOW], w: usize, out: &mut [u32]) -> usize {
+        const { assert!(WINDOW == 5, "the bit order below is the 5x5 window's") };
+        let chunks = w / LANES * LANES;
+        let at =
+            |dy: usize, x: usize| -> &[u16; LANES] { rows[dy][x..x + LANES].try_into().expect("16 pixels") };
+        for x0 in (0..chunks).step_by(LANES) {
+            // Grey values are at most 765: the signed compare (AVX2 has no unsigned one)
+            // orders them as unsigned.
+            let centre = load(at(2, x0 + 2));
+            let (mut low, mut high) = (_mm256_setzero_si256(), _mm256_setzero_si256());
+            macro_rules! bits {
+                ($($half:ident $shift:literal: $dy:literal $dx:literal),* $(,)?) => {$(
+                    let brighter = _mm256_cmpgt_epi16(load(at($dy, x0 + $dx)), centre);
+                    $half = _mm256_or_si256($half, _mm256_and_si256(brighter, _mm256_set1_epi16(1 << $shift)));
+                )*};
+            }
+            // row-major with the centre (2, 2) skipped: bit i = neighbour i, bits 16.. high
+            bits!(
+                low 0: 0 0, low 1: 0 1, low 2: 0 2, low 3: 0 3, low 4: 0 4,
+                low 5: 1 0, low 6: 1 1, low 7: 1 2, low 8: 1 3, low 9: 1 4,
+                low 10: 2 0, low 11: 2 1, low 12: 2 3, low 13: 2 4,
+                low 14: 3 0, low 15: 3 1, high 0: 3 2, high 1: 3 3, high 2: 3 4,
+                high 3: 4 0, high 4: 4 1, high 5: 4 2, high 6: 4 3, high 7: 4 4,
+            );
+            // Per 128-bit lane the unpacks give pixels 0-3 | 8-11 and 4-7 | 12-15.
+            let (a, b) = (_mm256_unpacklo_epi16(low, high), _mm256_unpackhi_epi16(low, high));
+            let (first, second) = out[x0..x0 + LANES].split_at_mut(8);
+            store(_mm256_permute2x128_si256::<0x20>(a, b), first.try_into().expect("8 codes"));
+            store(_mm256_permute2x128_si256::<0x31>(a, b), second.try_into().expect("8 codes"));
+        }
+        chunks
+    }
 }
 
 #[cfg(test)]
@@ -803,8 +878,9 @@ mod tests {
 
     #[test]
     fn census_codes_follow_their_definition() {
-        let (w, h) = (9, 7);
-        let grey: Vec<u8> = (0..w * h).map(|i| ((i * 37 + i / w * 11) % 200) as u8).collect();
+        // two 16-pixel vector steps and a tail; grey (MONO8 x 3) up to 765
+        let (w, h) = (41, 7);
+        let grey: Vec<u8> = (0..w * h).map(|i| ((i * 37 + i / w * 11) % 256) as u8).collect();
         let m = matcher(LocalMatchConfig::default(), w, h, &grey, &grey);
         let at = |x: isize, y: isize| {
             let (x, y) = (x.clamp(0, w as isize - 1) as usize, y.clamp(0, h as isize - 1) as usize);

@@ -36,7 +36,7 @@ use crate::prefill::{
 };
 use crate::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
 use crate::runtime::SessionOptions;
-use anytime::{CostEstimate, RefinementStep, StopPolicy, StopReason};
+use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StopPolicy, StopReason};
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
 use image::Padding;
 use local_match::{LocalMatchConfig, LocalMatchConfigError, LocalMatchMethod, LocalMatchStats, LocalMatcher};
@@ -270,6 +270,8 @@ pub struct Refinement {
     /// The full-resolution pre-fill run at the end because it was the answer (only with
     /// [`NetworkInit::FeatureGrid`]; zero otherwise).
     pub deferred_prefill: Duration,
+    /// Why the network did not run (None when it did, or when it failed).
+    pub skipped: Option<SkipReason>,
 }
 
 /// What [`Engine::network_fit`] found: the measured means and the plan.
@@ -367,6 +369,12 @@ pub struct Engine {
     finish_cost: CostEstimate,
     /// The full-resolution local match after upsampling (when configured).
     local_cost: CostEstimate,
+    /// The deferred full-resolution pre-fill, run when it is the answer after all, with the
+    /// configured method ...
+    fallback_cost: CostEstimate,
+    /// ... and with [`QUICK_FALLBACK`], used instead where the configured one would make the
+    /// frame late (an encoder that ran long): what [`StopPolicy::plan_network`] plans with.
+    quick_fallback_cost: CostEstimate,
     /// The costs measured at warm-up (idle), which skipped stages relax back to.
     idle_costs: Option<IdleCosts>,
 }
@@ -390,6 +398,11 @@ struct Rig {
     /// Early-fusion inputs (models with extra channels).
     xyz: Option<XyzChannels>,
 }
+
+/// The pre-fill a frame falls back to when the configured one would make it late (after an
+/// encoder that ran long): nearest-neighbour completion, a third of `fast_nearest`'s cost
+/// (micro benches: 4.0 vs 13.6 ms on an AVX2-only EPYC VM, 2.3 vs 6.7 ms on a Xeon), coarser.
+pub const QUICK_FALLBACK: PrefillMethod = PrefillMethod::Nearest;
 
 /// Where a frame's sparse depth is: the projected scan, or a map given with the frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -493,6 +506,9 @@ impl Engine {
             step_cost: CostEstimate::with_prior(ms(config.step_prior_ms)),
             finish_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
             local_cost: CostEstimate::with_prior(ms(config.local_match_prior_ms)),
+            // measured at warm-up (a synthetic scan), then on every frame that runs it
+            fallback_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
+            quick_fallback_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
             idle_costs: None,
             network,
             frame: None,
@@ -834,11 +850,23 @@ impl Engine {
         if matches!(&result, Ok(r) if r.iterations > 0) {
             return result;
         }
-        // The pre-fill is the answer: compute it now if it was deferred.
+        // The pre-fill is the answer: compute it now if it was deferred, with the configured
+        // method where that fits, else the quick one (planned before the encoder ran).
         let t = Instant::now();
-        if let Err(e) = self.settle_prefill() {
-            out.fill(0.0); // 0 = no disparity: nothing stale goes out
-            return Err(e);
+        let quick = !self.config.policy.fits(t, deadline, &[&self.fallback_cost]);
+        let config = if quick {
+            PrefillConfig { method: QUICK_FALLBACK, ..self.prefill_config }
+        } else {
+            self.prefill_config
+        };
+        match self.settle_prefill_with(&config) {
+            Ok(true) if quick => self.quick_fallback_cost.observe(t.elapsed()),
+            Ok(true) => self.fallback_cost.observe(t.elapsed()),
+            Ok(false) => {}
+            Err(e) => {
+                out.fill(0.0); // 0 = no disparity: nothing stale goes out
+                return Err(e);
+            }
         }
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         out.copy_from_slice(&frame.prefill_disparity);
@@ -859,14 +887,20 @@ impl Engine {
     }
 
     /// Runs the deferred full-resolution pre-fill of the loaded frame, if any, into
-    /// `prefill_disparity`.
-    fn settle_prefill(&mut self) -> Result<(), EngineError> {
+    /// `prefill_disparity`; says whether there was one.
+    fn settle_prefill(&mut self) -> Result<bool, EngineError> {
+        let config = self.prefill_config;
+        self.settle_prefill_with(&config)
+    }
+
+    /// [`Self::settle_prefill`] with `config`'s method.
+    fn settle_prefill_with(&mut self, config: &PrefillConfig) -> Result<bool, EngineError> {
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        let Some((source, focal_baseline)) = frame.deferred.take() else { return Ok(()) };
+        let Some((source, focal_baseline)) = frame.deferred.take() else { return Ok(false) };
         let depth = source.depth(&frame.scan, &frame.sparse_depth);
-        frame.prefiller.prefill(&self.prefill_config, depth, &mut frame.dense_depth)?;
+        frame.prefiller.prefill(config, depth, &mut frame.dense_depth)?;
         depth_to_disparity(&frame.dense_depth, focal_baseline, &mut frame.prefill_disparity);
-        Ok(())
+        Ok(true)
     }
 
     /// [`Self::refine`]'s loop; writes `out` only when a step ran and upsampling succeeded.
@@ -875,31 +909,44 @@ impl Engine {
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let mut report = Refinement::default();
         let start = Instant::now();
-        // The network runs only if the encoder, one step and the upsampling fit together:
-        // an encoder whose answer cannot be published in time is wasted work. The local match
-        // is planned in when it fits too; when only it does not, the frame degrades to the
-        // network's answer without it (the skipped stage relaxes to its idle cost).
+        // The network runs only where even a slow encoder leaves time to publish the pre-fill
+        // instead, and one step and the upsampling likely fit after it; the local match is
+        // planned in when it fits too (StopPolicy::plan_network). Skipped stages relax to
+        // their idle cost.
         let policy = &self.config.policy;
-        let costs = (&self.encoder_cost, &self.step_cost);
-        let with_local = self.finish_cost.then(&self.local_cost);
-        let local = local_on && policy.fits(start, deadline, &[costs.0, costs.1, &with_local]);
-        let encoder_fits = local || policy.fits(start, deadline, &[costs.0, costs.1, &self.finish_cost]);
+        let ready = CostEstimate::with_prior(Duration::ZERO);
+        let fallback = if frame.deferred.is_some() { &self.quick_fallback_cost } else { &ready };
+        let plan = policy.plan_network(
+            start,
+            deadline,
+            &self.encoder_cost,
+            &self.step_cost,
+            &self.finish_cost,
+            local_on.then_some(&self.local_cost),
+            fallback,
+        );
         let relax = policy.relax_rate;
-        if !encoder_fits {
-            tracing::debug!(
-                left_ms = deadline.saturating_duration_since(start).as_secs_f64() * 1e3,
-                encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
-                step_ms = self.step_cost.mean().as_secs_f64() * 1e3,
-                upsample_ms = self.finish_cost.mean().as_secs_f64() * 1e3,
-                "network skipped: encoder + one step + upsampling do not fit before the deadline"
-            );
-            if let Some(idle) = &self.idle_costs {
-                self.encoder_cost.relax_towards(&idle.encoder, relax);
-                self.finish_cost.relax_towards(&idle.finish, relax);
-                self.local_cost.relax_towards(&idle.local, relax);
+        let local = match plan {
+            NetworkPlan::Run { local_match } => local_match,
+            NetworkPlan::Skip(reason) => {
+                tracing::debug!(
+                    left_ms = deadline.saturating_duration_since(start).as_secs_f64() * 1e3,
+                    encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
+                    step_ms = self.step_cost.mean().as_secs_f64() * 1e3,
+                    upsample_ms = self.finish_cost.mean().as_secs_f64() * 1e3,
+                    fallback_ms = fallback.mean().as_secs_f64() * 1e3,
+                    "network skipped: {reason}"
+                );
+                if let Some(idle) = &self.idle_costs {
+                    self.encoder_cost.relax_towards(&idle.encoder, relax);
+                    self.finish_cost.relax_towards(&idle.finish, relax);
+                    self.local_cost.relax_towards(&idle.local, relax);
+                }
+                report.skipped = Some(reason);
+                return Ok(report);
             }
-            return Ok(report);
-        }
+        };
+        let with_local = self.finish_cost.then(&self.local_cost);
         if local_on && !local {
             tracing::debug!(
                 local_match_ms = self.local_cost.mean().as_secs_f64() * 1e3,
@@ -1151,6 +1198,24 @@ impl Engine {
             }
         }
         frame.net.disparity_mut().fill(0.0);
+        // The full-resolution pre-fill a frame falls back to, on a synthetic scan of ~300
+        // points (its cost hardly depends on the points): planned before every encoder run.
+        let n = frame.sparse_depth.len();
+        for (i, d) in frame.sparse_depth.iter_mut().enumerate() {
+            *d = if i % (n / 300).max(1) == 0 { 8.0 + (i % 37) as f32 } else { 0.0 };
+        }
+        let quick = PrefillConfig { method: QUICK_FALLBACK, ..self.prefill_config };
+        for (config, cost) in
+            [(self.prefill_config, &mut self.fallback_cost), (quick, &mut self.quick_fallback_cost)]
+        {
+            for _ in 0..3 {
+                let t = Instant::now();
+                frame.prefiller.prefill(&config, &frame.sparse_depth, &mut frame.dense_depth)?;
+                cost.observe(t.elapsed());
+            }
+        }
+        frame.sparse_depth.fill(0.0);
+        frame.dense_depth.fill(0.0);
         let baseline = |least: Duration, measured: &CostEstimate| {
             if least == Duration::MAX {
                 return *measured;
@@ -1170,6 +1235,8 @@ impl Engine {
             step_ms = self.step_cost.mean().as_secs_f64() * 1e3,
             upsample_ms = self.finish_cost.mean().as_secs_f64() * 1e3,
             local_match_ms = self.local_cost.mean().as_secs_f64() * 1e3,
+            fallback_prefill_ms = self.fallback_cost.mean().as_secs_f64() * 1e3,
+            quick_fallback_ms = self.quick_fallback_cost.mean().as_secs_f64() * 1e3,
             "engine warmed up"
         );
         Ok(())

@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Issue 16: ship a snapshot of the longer run as models/default and rerun every table of the
+# model card that depends on it (held-out sim, the two real KITTI frames with the local match
+# on and off, the local-match sweep). Run it with the training stopped (quiet cores).
+#   models/probe/ship_default.sh [WEIGHTS (out/probe16/runs/main-census2/weights.pth)]
+# Writes models/default/*, models/eval/*, out/ship/kitti-{census,off}.md and
+# out/local-match/sweep.md. Then: models/rederive_full.sh (models/full from this model).
+set -euo pipefail
+root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
+cd "$root"
+weights=${1:-out/probe16/runs/main-census2/weights.pth}
+kitti=../shared/data/kitti-object-sample
+out=out/ship
+mkdir -p "$out"
+py=models/.venv/bin/python
+
+cp "$weights" models/default/checkpoint.pth
+$py models/export.py --checkpoint models/default/checkpoint.pth --name graft-cpu-census2 --out models/default
+scripts/eval-model.sh models/default models/eval
+[[ -f out/sgbm-kitti-object/.complete ]] || {
+  $py models/tools/sgbm_reference.py --dataset "$kitti" --out out/sgbm-kitti-object
+  touch out/sgbm-kitti-object/.complete
+}
+for lm in census off; do
+  target/release/graftd eval --dataset "$kitti" --guidance ipbasic --points 300 --beams \
+    --iters 0,8,16,32 --budget-ms 100 --budget-max-iters 32 --threads 1 --local-match "$lm" \
+    --reference sgbm_nearest=out/sgbm-kitti-object \
+    --json "$out/kitti-$lm.json" --markdown "$out/kitti-$lm.md" > "$out/kitti-$lm.txt"
+done
+# Issue 16 asks for each frame: each one alone (its own folder of links; the same points,
+# drawn per frame name).
+for id in $(ls "$kitti/image_2" | sed 's/\.png$//'); do
+  one=out/kitti-frame-$id
+  for d in calib image_2 image_3 velodyne; do
+    mkdir -p "$one/$d"
+    ln -sf "$(realpath "$kitti/$d")"/$id.* "$one/$d/"
+  done
+  target/release/graftd eval --dataset "$one" --guidance ipbasic --points 300 --beams \
+    --iters 0,8,16 --budget-ms 100 --budget-max-iters 32 --threads 1 --local-match census \
+    --reference sgbm_nearest=out/sgbm-kitti-object \
+    --json "$out/kitti-frame-$id.json" --markdown "$out/kitti-frame-$id.md" > "$out/kitti-frame-$id.txt"
+done
+scripts/local-match-sweep.sh models/default
+echo "shipped $weights: models/eval/eval.md, $out/kitti-*.md, out/local-match/sweep.md"
