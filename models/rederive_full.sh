@@ -27,9 +27,10 @@ sim_set "$data/trainval" 8 2 uniform:300
 sim_set "$sim" 30 90210 uniform:300,uniform:1000,uniform:3000,beams:4,beams:8,beams:16
 
 mkdir -p "$run"
-[[ -f "$run/last.pth" ]] || cp models/default/checkpoint.pth models/full/base-checkpoint.pth
+# (models/full/base-checkpoint.pth stays the previous default, which the model card's
+# "previous default" section describes; the export records this checkpoint's sha256.)
 OMP_NUM_THREADS=$threads $py models/train_fusion.py --data "$data/train600" --val "$data/trainval" \
-  --init models/full/base-checkpoint.pth --prefill models/prefill/checkpoint.pth \
+  --init models/default/checkpoint.pth --prefill models/prefill/checkpoint.pth \
   --out "$run" --steps "$steps" --iters "$iters" --threads "$threads" --resume 2>&1 | tee -a "$run/train.log"
 cp "$run/weights.pth" models/full/checkpoint.pth
 $py models/export.py --checkpoint models/full/checkpoint.pth --name graft-cpu-census2-full --out models/full
