@@ -155,6 +155,19 @@ impl CostEstimate {
         }
     }
 
+    /// Stages run one after the other at their summed means plus one standard deviation of
+    /// the sum (no spike margin): what they *likely* take.
+    pub fn likely_sum(stages: &[&CostEstimate]) -> Duration {
+        let mean: f64 = stages.iter().map(|s| s.mean_s).sum();
+        let var: f64 = stages.iter().map(|s| s.var_s2.max(0.0)).sum();
+        let planned = mean + var.sqrt();
+        if planned.is_finite() {
+            Duration::from_secs_f64(planned.clamp(0.0, 3600.0))
+        } else {
+            Duration::from_secs(3600)
+        }
+    }
+
     /// Moves mean and variance the fraction `rate` of the way to `baseline`'s (for a stage
     /// that was skipped, see [`StopPolicy::relax_rate`]).
     pub fn relax_towards(&mut self, baseline: &CostEstimate, rate: f32) {
@@ -229,15 +242,27 @@ impl StopPolicy {
     /// plus one standard deviation of the sum, no spike margin. For a decision whose miss
     /// costs only wasted work, never the deadline (see [`NetworkPlan`]).
     pub fn likely_fits(&self, now: Instant, deadline: Instant, stages: &[&CostEstimate]) -> bool {
-        let mean: f64 = stages.iter().map(|s| s.mean_s).sum();
-        let var: f64 = stages.iter().map(|s| s.var_s2.max(0.0)).sum();
-        let planned = mean + var.sqrt();
-        let need = if planned.is_finite() {
-            Duration::from_secs_f64(planned.clamp(0.0, 3600.0))
-        } else {
-            Duration::from_secs(3600)
+        let need = CostEstimate::likely_sum(stages) + self.reserve();
+        now.checked_add(need).is_some_and(|end| end <= deadline)
+    }
+
+    /// The time from the start of refinement that [`Self::plan_network`] needs to run the
+    /// network (reserve included): with the local match planned in, or without it.
+    pub fn network_needs(
+        &self,
+        encoder: &CostEstimate,
+        step: &CostEstimate,
+        finish: &CostEstimate,
+        local: Option<&CostEstimate>,
+        fallback: &CostEstimate,
+    ) -> Duration {
+        let sigmas = self.margin_sigmas;
+        let safe = CostEstimate::upper_of_sum(&[encoder, fallback], sigmas);
+        let worth = match local {
+            Some(local) => CostEstimate::upper_of_sum(&[encoder, step, &finish.then(local)], sigmas),
+            None => CostEstimate::likely_sum(&[encoder, step, finish]),
         };
-        now.checked_add(need + self.reserve()).is_some_and(|end| end <= deadline)
+        safe.max(worth) + self.reserve()
     }
 
     /// Whether the network should run on this frame, and with the local match planned in.
@@ -461,6 +486,15 @@ mod tests {
             NetworkPlan::Run { local_match: false },
             "no local match configured"
         );
+        // What check-runtime reports is the least window plan_network runs in.
+        for local in [None, Some(&local)] {
+            let need = policy.network_needs(&encoder, &step, &finish, local, &fallback);
+            let runs = |window: Duration| {
+                let plan = policy.plan_network(now, now + window, &encoder, &step, &finish, local, &fallback);
+                plan == NetworkPlan::Run { local_match: local.is_some() }
+            };
+            assert!(runs(need) && !runs(need - Duration::from_micros(10)), "{local:?}: {need:?}");
+        }
     }
 
     #[test]

@@ -282,9 +282,10 @@ pub struct NetworkFit {
     pub upsample: Duration,
     /// The local match after upsampling (None when it is off).
     pub local_match: Option<Duration>,
-    /// Encoder + one step + upsampling (+ the local match when on) with the policy's margin
-    /// (spread counted once) and its reserve: what the planner needs before it starts the
-    /// encoder.
+    /// What the planner needs from the start of refinement to run the network
+    /// ([`StopPolicy::network_needs`]: a slow encoder and the fallback pre-fill with the
+    /// policy's margin, one step and the upsampling likely, the local match when on with the
+    /// full margin), reserve included.
     pub planned: Duration,
     pub before_network: Duration,
     pub budget: Duration,
@@ -536,10 +537,15 @@ impl Engine {
     pub fn network_fit(&self, budget: Duration, before_network: Duration) -> Option<NetworkFit> {
         let IdleCosts { encoder: e, step: s, finish: f, local } = self.idle_costs.as_ref()?;
         let policy = &self.config.policy;
-        // The plan and the idle iterations it leaves, for one finishing estimate.
-        let plan = |finish: &CostEstimate| {
-            let planned =
-                CostEstimate::upper_of_sum(&[e, s, finish], policy.margin_sigmas) + policy.reserve();
+        // The frame falls back to the quick pre-fill only where the full one is deferred.
+        let ready = CostEstimate::with_prior(Duration::ZERO);
+        let deferred =
+            self.guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
+        let fallback = if deferred { &self.quick_fallback_cost } else { &ready };
+        // What the runtime planner needs (StopPolicy::plan_network) and the idle iterations
+        // it leaves, with the local match planned in or not.
+        let plan = |local_match: Option<&CostEstimate>| {
+            let planned = policy.network_needs(e, s, f, local_match, fallback);
             let needed = planned + before_network;
             // Steps beyond the first that the rest of the budget pays for at their mean cost.
             let left = budget.saturating_sub(needed).as_secs_f64();
@@ -548,7 +554,7 @@ impl Engine {
             (planned, if needed <= budget { (1 + more).min(policy.max_iters.max(1)) } else { 0 })
         };
         let with_local = self.local_match_on().then(|| f.then(local));
-        let (planned, expected_iterations) = plan(with_local.as_ref().unwrap_or(f));
+        let (planned, expected_iterations) = plan(self.local_match_on().then_some(local));
         Some(NetworkFit {
             encoder: e.mean(),
             step: s.mean(),
@@ -558,7 +564,7 @@ impl Engine {
             before_network,
             budget,
             expected_iterations,
-            without_local_match: with_local.map(|_| plan(f)),
+            without_local_match: with_local.map(|_| plan(None)),
         })
     }
 
