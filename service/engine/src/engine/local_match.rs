@@ -107,6 +107,7 @@ const MAX_RADIUS: usize = 7;
 /// Every window sum is a u16: the texture's (steps capped at 255: 255 · 13² < 65536), the
 /// rounding offsets' (OFFSET_ONE · 13²) and the costs' (NBITS · 13²).
 const MAX_AGGREGATION: usize = 13;
+const _: () = assert!((NBITS as usize) * MAX_AGGREGATION * MAX_AGGREGATION <= i16::MAX as usize);
 
 impl LocalMatchConfig {
     pub fn check(&self) -> Result<(), LocalMatchConfigError> {
@@ -453,7 +454,9 @@ fn choose_pixels<const L: usize, const B: usize>(
         for i in 0..B {
             let v = plane[i];
             after[i] = (v & pending[i]) | (after[i] & !pending[i]);
-            let better = if v < best_cost[i] { u16::MAX } else { 0 };
+            // Sums are at most NBITS · MAX_AGGREGATION² = 4056: the i16 compare is the
+            // unsigned one, and AVX2 has only signed u16-lane compares (unsigned costs more).
+            let better = if (v as i16) < (best_cost[i] as i16) { u16::MAX } else { 0 };
             best_cost[i] = (v & better) | (best_cost[i] & !better);
             best[i] = (c as u16 & better) | (best[i] & !better);
             before[i] = (last[i] & better) | (before[i] & !better);
