@@ -146,13 +146,7 @@ impl CostEstimate {
         // The spread of the sum, or one stage at its recent worst, whichever is more.
         let spike = stages.iter().map(|s| s.excess_s).fold(0.0, f64::max);
         let margin = if sigmas > 0.0 { (sigmas * var.sqrt()).max(spike) } else { 0.0 };
-        let planned = mean + margin;
-        // Finite config and observations give a finite plan; anything else plans "never fits".
-        if planned.is_finite() {
-            Duration::from_secs_f64(planned.clamp(0.0, 3600.0))
-        } else {
-            Duration::from_secs(3600)
-        }
+        planned_duration(mean + margin)
     }
 
     /// Stages run one after the other at their summed means plus one standard deviation of
@@ -160,12 +154,7 @@ impl CostEstimate {
     pub fn likely_sum(stages: &[&CostEstimate]) -> Duration {
         let mean: f64 = stages.iter().map(|s| s.mean_s).sum();
         let var: f64 = stages.iter().map(|s| s.var_s2.max(0.0)).sum();
-        let planned = mean + var.sqrt();
-        if planned.is_finite() {
-            Duration::from_secs_f64(planned.clamp(0.0, 3600.0))
-        } else {
-            Duration::from_secs(3600)
-        }
+        planned_duration(mean + var.sqrt())
     }
 
     /// Moves mean and variance the fraction `rate` of the way to `baseline`'s (for a stage
@@ -204,6 +193,16 @@ impl std::fmt::Display for SkipReason {
             }
             Self::NoStepLikely => "encoder + one step + upsampling are unlikely to fit before the deadline",
         })
+    }
+}
+
+/// A planned time in seconds as a duration: finite config and observations give a finite
+/// plan; anything else plans "never fits" (an hour).
+fn planned_duration(secs: f64) -> Duration {
+    if secs.is_finite() {
+        Duration::from_secs_f64(secs.clamp(0.0, 3600.0))
+    } else {
+        Duration::from_secs(3600)
     }
 }
 

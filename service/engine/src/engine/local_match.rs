@@ -617,11 +617,13 @@ fn census(grey: &[u16], w: usize, h: usize, codes: &mut [u32]) {
     const N: usize = 16;
     let r = WINDOW / 2;
     let gw = w + 2 * r;
+    #[cfg(target_arch = "x86_64")]
+    let has_avx2 = std::arch::is_x86_feature_detected!("avx2");
     for y in 0..h {
         let rows: [&[u16]; WINDOW] = std::array::from_fn(|dy| &grey[(y + dy) * gw..(y + dy + 1) * gw]);
         let out = &mut codes[y * w..(y + 1) * w];
         #[cfg(target_arch = "x86_64")]
-        let done = if std::arch::is_x86_feature_detected!("avx2") { avx2::census_row(&rows, w, out) } else { 0 };
+        let done = if has_avx2 { avx2::census_row(&rows, w, out) } else { 0 };
         #[cfg(not(target_arch = "x86_64"))]
         let done = 0;
         let chunks = done + (w - done) / N * N;

@@ -405,6 +405,16 @@ struct Rig {
 /// (micro benches: 4.0 vs 13.6 ms on an AVX2-only EPYC VM, 2.3 vs 6.7 ms on a Xeon), coarser.
 pub const QUICK_FALLBACK: PrefillMethod = PrefillMethod::Nearest;
 
+/// The fallback a frame plans with before its encoder runs: the quick pre-fill (`quick`)
+/// where the full-resolution one is deferred, nothing where it is ready.
+fn fallback_to_plan(deferred: bool, quick: &CostEstimate) -> CostEstimate {
+    if deferred {
+        *quick
+    } else {
+        CostEstimate::with_prior(Duration::ZERO)
+    }
+}
+
 /// Where a frame's sparse depth is: the projected scan, or a map given with the frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum SparseSource {
@@ -537,11 +547,9 @@ impl Engine {
     pub fn network_fit(&self, budget: Duration, before_network: Duration) -> Option<NetworkFit> {
         let IdleCosts { encoder: e, step: s, finish: f, local } = self.idle_costs.as_ref()?;
         let policy = &self.config.policy;
-        // The frame falls back to the quick pre-fill only where the full one is deferred.
-        let ready = CostEstimate::with_prior(Duration::ZERO);
         let deferred =
             self.guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
-        let fallback = if deferred { &self.quick_fallback_cost } else { &ready };
+        let fallback = &fallback_to_plan(deferred, &self.quick_fallback_cost);
         // What the runtime planner needs (StopPolicy::plan_network) and the idle iterations
         // it leaves, with the local match planned in or not.
         let plan = |local_match: Option<&CostEstimate>| {
@@ -860,11 +868,7 @@ impl Engine {
         // method where that fits, else the quick one (planned before the encoder ran).
         let t = Instant::now();
         let quick = !self.config.policy.fits(t, deadline, &[&self.fallback_cost]);
-        let config = if quick {
-            PrefillConfig { method: QUICK_FALLBACK, ..self.prefill_config }
-        } else {
-            self.prefill_config
-        };
+        let config = if quick { self.quick_prefill_config() } else { self.prefill_config };
         match self.settle_prefill_with(&config) {
             Ok(true) if quick => self.quick_fallback_cost.observe(t.elapsed()),
             Ok(true) => self.fallback_cost.observe(t.elapsed()),
@@ -890,6 +894,11 @@ impl Engine {
             }
         }
         Ok(report)
+    }
+
+    /// The configured pre-fill with [`QUICK_FALLBACK`]'s method.
+    fn quick_prefill_config(&self) -> PrefillConfig {
+        PrefillConfig { method: QUICK_FALLBACK, ..self.prefill_config }
     }
 
     /// Runs the deferred full-resolution pre-fill of the loaded frame, if any, into
@@ -920,8 +929,7 @@ impl Engine {
         // planned in when it fits too (StopPolicy::plan_network). Skipped stages relax to
         // their idle cost.
         let policy = &self.config.policy;
-        let ready = CostEstimate::with_prior(Duration::ZERO);
-        let fallback = if frame.deferred.is_some() { &self.quick_fallback_cost } else { &ready };
+        let fallback = &fallback_to_plan(frame.deferred.is_some(), &self.quick_fallback_cost);
         let plan = policy.plan_network(
             start,
             deadline,
@@ -1210,7 +1218,7 @@ impl Engine {
         for (i, d) in frame.sparse_depth.iter_mut().enumerate() {
             *d = if i % (n / 300).max(1) == 0 { 8.0 + (i % 37) as f32 } else { 0.0 };
         }
-        let quick = PrefillConfig { method: QUICK_FALLBACK, ..self.prefill_config };
+        let quick = self.quick_prefill_config();
         for (config, cost) in
             [(self.prefill_config, &mut self.fallback_cost), (quick, &mut self.quick_fallback_cost)]
         {
