@@ -31,17 +31,32 @@ def sequence_weights(n: int, gamma: float = 0.9) -> list[float]:
 
 
 def sequence_loss(preds: list[torch.Tensor], gt: torch.Tensor, valid: torch.Tensor,
-                  gamma: float = 0.9) -> tuple[torch.Tensor, dict]:
-    """L1 on disparity over valid pixels, weighted over iterations. preds: list of [B,1,H,W]."""
+                  gamma: float = 0.9, settle: float = 0.0) -> tuple[torch.Tensor, dict]:
+    """L1 on disparity over valid pixels, weighted over iterations. preds: list of [B,1,H,W].
+
+    `settle` > 0 adds `settle * w_t * mean|p_t - p_(t-1)|` for each iteration of the second
+    half: a late update must pay for itself. Issue 16: with L1 alone the late iterations keep
+    moving pixels by a fraction of a pixel, which leaves EPE flat but raises Bad1 from t = 8 to
+    t = 16 (held-out and training frames alike); a move that lowers the L1 by more than
+    `settle` times its size is still worth making, so with `settle` < 1 only jitter is priced out.
+    """
     weights = sequence_weights(len(preds), gamma)
     loss = gt.new_zeros(())
     for w, p in zip(weights, preds):
         err = (p.float() - gt).abs()
         loss = loss + w * err[valid].mean()
+    late_moves = []
+    if settle > 0 and len(preds) > 1:
+        for t in range(max(1, len(preds) // 2), len(preds)):
+            move = (preds[t].float() - preds[t - 1].float()).abs()[valid].mean()
+            loss = loss + settle * weights[t] * move
+            late_moves.append(move.detach())
     with torch.no_grad():
         epe = (preds[-1].float() - gt).abs()[valid]
         metrics = {"epe": epe.mean().item(), "bad1": (epe > 1).float().mean().item() * 100,
                    "bad3": (epe > 3).float().mean().item() * 100}
+        if late_moves:
+            metrics["late_move"] = torch.stack(late_moves).mean().item()
     return loss, metrics
 
 
@@ -181,14 +196,15 @@ def autocast_ctx(device: torch.device, amp: str):
     return torch.autocast(device.type, dtype=torch.bfloat16)
 
 
-def train_step(model, optimizer, scheduler, batch, iters: int, amp: str, device, clip: float = 1.0):
+def train_step(model, optimizer, scheduler, batch, iters: int, amp: str, device, clip: float = 1.0,
+               settle: float = 0.0):
     gt = batch["gt"]
     valid = (gt > 0) & (gt < MAX_DISP)
     with autocast_ctx(device, amp):
         # left_xyz / right_xyz: early fusion only (train_fusion.py); absent = None
         preds = model(batch["left"], batch["right"], batch["init"], iters=iters,
                       left_xyz=batch.get("left_xyz"), right_xyz=batch.get("right_xyz"))
-    loss, metrics = sequence_loss(preds, gt, valid)
+    loss, metrics = sequence_loss(preds, gt, valid, settle=settle)
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     torch.nn.utils.clip_grad_norm_(model.parameters(), clip)

@@ -44,6 +44,9 @@ def main() -> int:
     p.add_argument("--iters", default="1,4,8,16")
     p.add_argument("--guidance", default="none,ipbasic_300")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--crop", default=None,
+                   help="HxW: evaluate the centre crop of each frame (the training crop size, to tell "
+                        "a frame-size effect from a guidance one)")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -55,13 +58,21 @@ def main() -> int:
     per: dict[str, dict[int, list]] = {g: {t: [] for t in [0] + report} for g in guidance}
     t0 = time.time()
     for fid in ids:
-        gt = ds.disparity(fid)
+        gt_full = ds.disparity(fid)
+        window = (slice(None), slice(None))
+        if args.crop:
+            ch, cw = (int(v) for v in args.crop.lower().split("x"))
+            y0, x0 = (gt_full.shape[0] - ch) // 2, (gt_full.shape[1] - cw) // 2
+            window = (slice(y0, y0 + ch), slice(x0, x0 + cw))
+        gt = gt_full[window]
         h, w = gt.shape
         padder = InputPadder(h, w, model.cfg.pad_multiple)
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1).astype(np.float32)))[None]  # noqa: E731
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a[window].transpose(2, 0, 1).astype(np.float32)))[None]  # noqa: E731
         left, right = padder.pad(t(ds.left(fid)), t(ds.right(fid)))
         for g in guidance:
-            init = initial_disparity(ds, fid, g, gt, 0)
+            # the guidance of the whole frame (as graftd), then its window
+            init = initial_disparity(ds, fid, g, gt_full, 0)
+            init = None if init is None else np.ascontiguousarray(init[window])
             if init is not None:
                 per[g][0].append(metrics(init, gt))
             init_full = np.zeros_like(gt) if init is None else init
@@ -72,7 +83,7 @@ def main() -> int:
     table = {g: {str(tt): {k: float(np.mean([m[k] for m in ms])) for k in ms[0]}
                  for tt, ms in by_t.items() if ms} for g, by_t in per.items()}
     res = {"checkpoint": str(args.checkpoint), "config": model.pcfg.name, "frames": len(ids),
-           "data": str(args.data), "seconds": round(time.time() - t0, 1), "table": table}
+           "data": str(args.data), "crop": args.crop, "seconds": round(time.time() - t0, 1), "table": table}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1))
     for g, by_t in table.items():

@@ -9,6 +9,8 @@
 #   OMP_NUM_THREADS=1 taskset -c 1 models/.venv/bin/python models/probe/eval_probe.py \
 #       --checkpoint out/probe16/runs/main-census2/weights.pth --data out/probe16/data/heldout \
 #       --out out/probe16/runs/main-census2/eval.json
+# Session 9 (from step ~5,970 on): --settle-weight 0.5 prices the late iterations' updates
+# (recipe.sequence_loss): the t = 8 -> 16 Bad1 drift was there on training frames too.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
@@ -20,4 +22,5 @@ exec taskset -c "$CORE" models/.venv/bin/python models/probe/train_probe.py --co
     --init out/probe16/runs/census2/weights.pth \
     --steps 8000 --crop 256x640 --batch 4 \
     --iters-schedule 0:8,2000:12,5000:16 --zero-p-schedule 0:0.5,1500:0.3 \
+    --settle-weight 0.5 \
     --threads "$THREADS" --ckpt-minutes 5 --resume >> out/probe16/train_main.log 2>&1

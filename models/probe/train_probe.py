@@ -12,6 +12,7 @@ differs. Recipe knobs for the longer run (defaults = train.py's recipe):
   --iters-schedule       e.g. "0:8,1500:12": training iterations from a given step on
   --zero-p-schedule      e.g. "0:0.5,1000:0.25": zero-init probability from a given step on
                          (overrides --zero-p; naive stays --naive-p, the rest is ipbasic)
+  --settle-weight        price of the late iterations' updates (recipe.sequence_loss)
 Writes OUT/last.pth (resume state, atomic), OUT/weights.pth and OUT/log.jsonl.
 --resume continues from OUT/last.pth (same --steps). --init W starts from the weights W
 (fresh optimiser and schedule). SIGTERM / SIGINT (`kill PID`) finish the current step, save
@@ -67,6 +68,8 @@ def main() -> int:
     p.add_argument("--zero-p", type=float, default=0.25)
     p.add_argument("--zero-p-schedule", default=None, help='e.g. "0:0.5,1000:0.25" (overrides --zero-p)')
     p.add_argument("--naive-p", type=float, default=0.15)
+    p.add_argument("--settle-weight", type=float, default=0.0,
+                   help="price of late updates (recipe.sequence_loss's settle; 0 = train.py's loss)")
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--wd", type=float, default=1e-5)
     p.add_argument("--pct-start", type=float, default=0.05)
@@ -103,7 +106,7 @@ def main() -> int:
     n_params = sum(q.numel() for q in model.parameters())
     print(f"{args.config}: {n_params} parameters, crop {args.crop}, batch {args.batch}, "
           f"iters {schedule}, steps {args.steps}, zero p {zero_sched}, naive p {args.naive_p}, "
-          f"threads {args.threads}", flush=True)
+          f"settle {args.settle_weight}, threads {args.threads}", flush=True)
     sampler = recipe.Sampler(SimDataset(args.data), args.crop, rng)
     log = open(args.out / "log.jsonl", "a")
     state = {"step": step, "elapsed": elapsed}
@@ -130,7 +133,8 @@ def main() -> int:
         t0 = time.time()
         n = value_at(schedule, state["step"])
         state["step"] += 1
-        m = recipe.train_step(model, optimizer, scheduler, batch, n, "none", device)
+        m = recipe.train_step(model, optimizer, scheduler, batch, n, "none", device,
+                               settle=args.settle_weight)
         m["iters"] = n
         state["elapsed"] += time.time() - t0
         if stop["flag"]:

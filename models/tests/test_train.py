@@ -37,6 +37,19 @@ def test_sequence_loss_uses_valid_pixels_only():
     assert m["epe"] == pytest.approx(1.0)
 
 
+def test_settle_prices_the_late_iterations_moves_only():
+    gt = torch.full((1, 1, 2, 2), 10.0)
+    valid = torch.ones_like(gt, dtype=torch.bool)
+    # four iterations: moves of 4, 2, 1 px; the second half is iterations 2 and 3
+    preds = [gt + 7.0, gt + 3.0, gt + 1.0, gt + 0.0]
+    plain, _ = recipe.sequence_loss(preds, gt, valid)
+    settled, m = recipe.sequence_loss(preds, gt, valid, settle=0.5)
+    w = recipe.sequence_weights(4)
+    assert settled.item() == pytest.approx(plain.item() + 0.5 * (w[2] * 2.0 + w[3] * 1.0))
+    assert m["late_move"] == pytest.approx(1.5)
+    assert "late_move" not in recipe.sequence_loss(preds, gt, valid)[1]
+
+
 def _tiny_batch(seed=0, h=64, w=128, d=6.0):
     g = torch.Generator().manual_seed(seed)
     right = torch.rand(2, 3, h, w + 16, generator=g) * 255

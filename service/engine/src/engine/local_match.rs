@@ -345,9 +345,30 @@ fn row_costs<const L: usize>(
     first: &mut [i32],
     raw: &mut [u16],
 ) {
+    #[cfg(target_arch = "x86_64")]
+    if L == 8 && std::arch::is_x86_feature_detected!("avx2") {
+        avx2::row_starts8(source, radius, first, raw);
+        avx2::window_costs8(left, right, first, radius, raw);
+        return;
+    }
+    row_starts::<L>(source, 0, radius, first, raw);
+    window_costs::<L>(left, right, first, radius, raw);
+}
+}
+
+/// [`row_costs`]' float work from pixel `from` on: each pixel's right index for lane 0
+/// (`first`) and its rounding offset (the last lane of `raw`).
+#[inline(always)]
+fn row_starts<const L: usize>(
+    source: &[f32],
+    from: usize,
+    radius: usize,
+    first: &mut [i32],
+    raw: &mut [u16],
+) {
     let w = source.len();
-    let k = 2 * radius + 1;
-    for (x, ((f, costs), &d0)) in first.iter_mut().zip(raw.chunks_exact_mut(L)).zip(source).enumerate() {
+    let pixels = first.iter_mut().zip(raw.chunks_exact_mut(L)).zip(source).enumerate().skip(from);
+    for (x, ((f, costs), &d0)) in pixels {
         let usable = d0 > 0.0 && d0 < w as f32;
         // round half up of a positive value, without libm's roundf
         let base = if usable { (d0 + 0.5) as i32 } else { 0 };
@@ -355,6 +376,15 @@ fn row_costs<const L: usize>(
         *f = (x + radius) as i32 - base;
         costs[L - 1] = (offset * OFFSET_ONE + 0.5) as u16;
     }
+}
+
+pixel_loop! {
+/// The census costs of [`row_costs`] (all lanes but the last) from each pixel's `first`
+/// right index: the definition, for CPUs without AVX2 and 16-lane searches
+/// ([`avx2::window_costs8`] does the 8-lane ones).
+fn window_costs<const L: usize>(left: &[u32], right: &[u32], first: &[i32], radius: usize, raw: &mut [u16]) {
+    let w = left.len();
+    let k = 2 * radius + 1;
     for ((costs, &code), &start) in raw.chunks_exact_mut(L).zip(left).zip(first.iter()) {
         let start = start as isize;
         if start + 1 >= L as isize && start < w as isize {
@@ -370,18 +400,22 @@ fn row_costs<const L: usize>(
                 *cost = counts[L - 1 - c] as u16;
             }
         } else {
-            for (c, cost) in costs[..k].iter_mut().enumerate() {
-                let xr = start - c as isize;
-                *cost = if (0..w as isize).contains(&xr) {
-                    (code ^ right[xr as usize]).count_ones() as u16
-                } else {
-                    NBITS
-                };
-            }
+            edge_costs(code, start, right, k, costs);
         }
         costs[k..L - 1].fill(NBITS);
     }
 }
+}
+
+/// The `k` candidates' costs of a pixel whose window of right codes leaves the row (those
+/// outside it cost NBITS).
+#[inline(always)]
+fn edge_costs(code: u32, start: isize, right: &[u32], k: usize, costs: &mut [u16]) {
+    let w = right.len() as isize;
+    for (c, cost) in costs[..k].iter_mut().enumerate() {
+        let xr = start - c as isize;
+        *cost = if (0..w).contains(&xr) { (code ^ right[xr as usize]).count_ones() as u16 } else { NBITS };
+    }
 }
 
 pixel_loop! {
@@ -402,7 +436,16 @@ fn choose_row<const L: usize>(
     let w = source.len();
     let mut matched = 0;
     let blocks = w / B * B;
-    for x0 in (0..blocks).step_by(B) {
+    #[cfg(target_arch = "x86_64")]
+    let vector_blocks = if L == 8 && std::arch::is_x86_feature_detected!("avx2") {
+        matched += avx2::choose_blocks8(source, column, textured, radius, aggregation, out);
+        blocks
+    } else {
+        0
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let vector_blocks = 0;
+    for x0 in (vector_blocks..blocks).step_by(B) {
         let mut planes = [[0u16; B]; L];
         let pixels = &column[x0 * L..(x0 + B) * L];
         for (i, pixel) in pixels.chunks_exact(L).enumerate() {
@@ -667,13 +710,289 @@ fn census_pixels<const N: usize>(rows: &[&[u16]; WINDOW], x0: usize, out: &mut [
 /// slower than this (6 ms for both frames on an AVX2-only EPYC). Sixteen pixels per step: one
 /// u16-lane compare per neighbour, its bit ORed into a low or a high u16 half, the halves
 /// interleaved into u32 codes once at the end.
+///
+/// The 8-lane search (radius <= 3, the default) in AVX2 as well: per pixel, the census costs
+/// of its 8 right codes in one vector (a nibble-table popcount: AVX2 has no vector popcount,
+/// and the scalar one per candidate was a third of the search), and the choice's 16 x 8 u16
+/// transpose in unpacks (the compiler had made it scalar moves).
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)] // AVX2 intrinsics; every load and store reads a bounds-checked array
 mod avx2 {
-    use super::WINDOW;
+    use super::{edge_costs, NBITS, WINDOW};
     use std::arch::x86_64::*;
 
     const LANES: usize = 16;
+
+    /// [`super::row_starts`] for `L = 8`, the same result.
+    /// # Panics
+    /// If the CPU lacks AVX2 (callers check) or the slices' lengths disagree.
+    pub(super) fn row_starts8(source: &[f32], radius: usize, first: &mut [i32], raw: &mut [u16]) {
+        assert!(std::arch::is_x86_feature_detected!("avx2"));
+        assert!(first.len() >= source.len() && raw.len() >= 8 * source.len());
+        // SAFETY: AVX2 is present (checked above); the function has no other precondition.
+        unsafe { row_starts8_avx2(source, radius, first, raw) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn row_starts8_avx2(source: &[f32], radius: usize, first: &mut [i32], raw: &mut [u16]) {
+        let w = source.len();
+        let chunks = w / 8 * 8;
+        let (zero, half, width) = (_mm256_setzero_ps(), _mm256_set1_ps(0.5), _mm256_set1_ps(w as f32));
+        let one = _mm256_set1_ps(super::OFFSET_ONE);
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        for x0 in (0..chunks).step_by(8) {
+            // SAFETY: 8 f32 inside `source`, the 32 bytes an unaligned load reads.
+            let d0 = unsafe { _mm256_loadu_ps(source[x0..x0 + 8].as_ptr()) };
+            let usable =
+                _mm256_and_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(d0, zero), _mm256_cmp_ps::<_CMP_LT_OQ>(d0, width));
+            // truncation of a positive value: `as i32`
+            let base =
+                _mm256_and_si256(_mm256_cvttps_epi32(_mm256_add_ps(d0, half)), _mm256_castps_si256(usable));
+            let offset = _mm256_blendv_ps(
+                half,
+                _mm256_add_ps(_mm256_sub_ps(_mm256_cvtepi32_ps(base), d0), half),
+                usable,
+            );
+            let starts =
+                _mm256_sub_epi32(_mm256_add_epi32(_mm256_set1_epi32((x0 + radius) as i32), lane), base);
+            let codes = _mm256_cvttps_epi32(_mm256_add_ps(_mm256_mul_ps(offset, one), half));
+            let f: &mut [i32; 8] = (&mut first[x0..x0 + 8]).try_into().expect("8 pixels");
+            // SAFETY: 8 i32, the 32 bytes an unaligned store writes.
+            unsafe { _mm256_storeu_si256(f.as_mut_ptr().cast(), starts) };
+            let mut offsets = [0i32; 8];
+            // SAFETY: 8 i32, the 32 bytes an unaligned store writes.
+            unsafe { _mm256_storeu_si256(offsets.as_mut_ptr().cast(), codes) };
+            for (i, &o) in offsets.iter().enumerate() {
+                raw[(x0 + i) * 8 + 7] = o as u16;
+            }
+        }
+        super::row_starts::<8>(source, chunks, radius, first, raw);
+    }
+
+    /// [`super::window_costs`] for `L = 8`, the same result.
+    /// # Panics
+    /// If the CPU lacks AVX2 (callers check) or the slices' lengths disagree.
+    pub(super) fn window_costs8(left: &[u32], right: &[u32], first: &[i32], radius: usize, raw: &mut [u16]) {
+        assert!(std::arch::is_x86_feature_detected!("avx2"));
+        assert!(right.len() == left.len() && first.len() >= left.len() && raw.len() >= 8 * left.len());
+        assert!(2 * radius + 1 < 8, "the 8-lane search has at most 7 candidates");
+        // SAFETY: AVX2 is present (checked above); the function has no other precondition.
+        unsafe { window_costs8_avx2(left, right, first, radius, raw) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn window_costs8_avx2(left: &[u32], right: &[u32], first: &[i32], radius: usize, raw: &mut [u16]) {
+        const L: usize = 8;
+        let w = left.len();
+        let k = 2 * radius + 1;
+        // popcount of each nibble
+        let table = _mm256_setr_epi8(
+            0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4, 0, 1, 1, 2, 1, 2, 2, 3, 1, 2, 2, 3, 2, 3, 3, 4,
+        );
+        let nibble = _mm256_set1_epi8(0x0f);
+        // right code `start - c` is window lane 7 - c: reversed, candidate c lands in lane c
+        let reverse = _mm256_setr_epi32(7, 6, 5, 4, 3, 2, 1, 0);
+        for ((costs, &code), &start) in raw.chunks_exact_mut(L).zip(left).zip(first) {
+            let start = start as isize;
+            if start + 1 >= L as isize && start < w as isize {
+                let window: &[u32; L] =
+                    right[start as usize + 1 - L..=start as usize].try_into().expect("8 codes");
+                // SAFETY: `window` is 8 u32, the 32 bytes an unaligned load reads.
+                let codes = unsafe { _mm256_loadu_si256(window.as_ptr().cast()) };
+                let x = _mm256_xor_si256(codes, _mm256_set1_epi32(code as i32));
+                let low = _mm256_shuffle_epi8(table, _mm256_and_si256(x, nibble));
+                let high = _mm256_shuffle_epi8(table, _mm256_and_si256(_mm256_srli_epi16::<4>(x), nibble));
+                let bytes = _mm256_add_epi8(low, high);
+                // bytes -> u16 pairs -> u32 counts
+                let pairs = _mm256_maddubs_epi16(bytes, _mm256_set1_epi8(1));
+                let counts = _mm256_madd_epi16(pairs, _mm256_set1_epi16(1));
+                let counts = _mm256_permutevar8x32_epi32(counts, reverse);
+                // u32 -> u16 (counts <= 32): per 128-bit lane, then the two lanes' low halves
+                let packed = _mm256_permute4x64_epi64::<0b1000>(_mm256_packus_epi32(counts, counts));
+                let offset = costs[L - 1];
+                let costs8: &mut [u16; L] = (&mut *costs).try_into().expect("8 lanes");
+                // SAFETY: `costs8` is 8 u16, the 16 bytes an unaligned store writes.
+                unsafe { _mm_storeu_si128(costs8.as_mut_ptr().cast(), _mm256_castsi256_si128(packed)) };
+                costs8[L - 1] = offset;
+            } else {
+                edge_costs(code, start, right, k, costs);
+            }
+            costs[k..L - 1].fill(NBITS);
+        }
+    }
+
+    /// [`super::choose_row`]'s 16-pixel blocks for `L = 8` (the tail `w % 16` is left to it);
+    /// returns how many matched.
+    /// # Panics
+    /// If the CPU lacks AVX2 (callers check) or the slices' lengths disagree.
+    pub(super) fn choose_blocks8(
+        source: &[f32],
+        column: &[u16],
+        textured: &[bool],
+        radius: usize,
+        aggregation: usize,
+        out: &mut [f32],
+    ) -> usize {
+        assert!(std::arch::is_x86_feature_detected!("avx2"));
+        let w = source.len();
+        assert!(column.len() >= 8 * w && textured.len() >= w && out.len() >= w);
+        // SAFETY: AVX2 is present (checked above); the function has no other precondition.
+        unsafe { choose_blocks8_avx2(source, column, textured, radius, aggregation, out) }
+    }
+
+    #[target_feature(enable = "avx2")]
+    fn choose_blocks8_avx2(
+        source: &[f32],
+        column: &[u16],
+        textured: &[bool],
+        radius: usize,
+        aggregation: usize,
+        out: &mut [f32],
+    ) -> usize {
+        const L: usize = 8;
+        const B: usize = 16;
+        let w = source.len();
+        let mut matched = 0;
+        for x0 in (0..w / B * B).step_by(B) {
+            let pixels: &[u16; B * L] = column[x0 * L..(x0 + B) * L].try_into().expect("16 pixels");
+            // Register p holds pixel p (low 128 bits) and pixel p + 8 (high): an 8 x 8 u16
+            // transpose per 128-bit lane then gives candidate c's 16 sums in register c.
+            let rows: [__m256i; 8] = std::array::from_fn(|p| {
+                // SAFETY: pixels p and p + 8 are 8 u16 each inside `pixels`, 16 bytes per load.
+                unsafe {
+                    _mm256_loadu2_m128i(
+                        pixels[(p + 8) * L..].as_ptr().cast(),
+                        pixels[p * L..].as_ptr().cast(),
+                    )
+                }
+            });
+            let a: [__m256i; 8] = std::array::from_fn(|i| {
+                let (x, y) = (rows[2 * (i / 2)], rows[2 * (i / 2) + 1]);
+                if i % 2 == 0 {
+                    _mm256_unpacklo_epi16(x, y)
+                } else {
+                    _mm256_unpackhi_epi16(x, y)
+                }
+            });
+            // a[0] = p0p1 lanes 0-3, a[1] = p0p1 4-7, a[2] = p2p3 0-3, ...
+            let b: [__m256i; 8] = std::array::from_fn(|i| {
+                let (pair, half) = (i / 4, (i / 2) % 2);
+                let (x, y) = (a[4 * pair + half], a[4 * pair + 2 + half]);
+                if i % 2 == 0 {
+                    _mm256_unpacklo_epi32(x, y)
+                } else {
+                    _mm256_unpackhi_epi32(x, y)
+                }
+            });
+            // b[0] = p0-3 lanes 0-1, b[1] = p0-3 lanes 2-3, b[2] = p0-3 4-5, b[3] = p0-3 6-7,
+            // b[4..8] the same for p4-7
+            let mut planes = [[0u16; B]; L];
+            for (c, plane) in planes.iter_mut().enumerate() {
+                let (x, y) = (b[c / 2], b[4 + c / 2]);
+                let v = if c % 2 == 0 { _mm256_unpacklo_epi64(x, y) } else { _mm256_unpackhi_epi64(x, y) };
+                // SAFETY: `plane` is 16 u16, the 32 bytes an unaligned store writes.
+                unsafe { _mm256_storeu_si256(plane.as_mut_ptr().cast(), v) };
+            }
+            let d0: &[f32; B] = source[x0..x0 + B].try_into().expect("16 pixels");
+            let texture: &[bool; B] = textured[x0..x0 + B].try_into().expect("16 pixels");
+            let d: &mut [f32; B] = (&mut out[x0..x0 + B]).try_into().expect("16 pixels");
+            matched += choose16(&planes, d0, texture, w, radius, aggregation, d);
+        }
+        matched
+    }
+
+    /// [`choose_pixels`] for `L = 8`, `B = 16`, with its float part in vectors too (the
+    /// compiler kept it scalar, with a branch and a division per pixel): the same operations
+    /// in the same order, so the same bits.
+    #[target_feature(enable = "avx2")]
+    fn choose16(
+        planes: &[[u16; 16]; 8],
+        d0: &[f32; 16],
+        textured: &[bool; 16],
+        width: usize,
+        radius: usize,
+        aggregation: usize,
+        out: &mut [f32; 16],
+    ) -> usize {
+        let load16 = |v: &[u16; 16]| -> __m256i {
+            // SAFETY: 16 u16, the 32 bytes an unaligned load reads.
+            unsafe { _mm256_loadu_si256(v.as_ptr().cast()) }
+        };
+        // the candidates' scan, as choose_pixels (u16 lanes; sums <= 4056, so signed compares)
+        let mut best = _mm256_setzero_si256();
+        let mut best_cost = load16(&planes[0]);
+        let (mut before, mut after) = (_mm256_setzero_si256(), _mm256_setzero_si256());
+        let mut last = best_cost;
+        let mut pending = _mm256_set1_epi16(-1);
+        // a plain range: the iterator adapters were a call per candidate here
+        #[allow(clippy::needless_range_loop)]
+        for c in 1..7 {
+            let v = load16(&planes[c]);
+            after = _mm256_blendv_epi8(after, v, pending);
+            let better = _mm256_cmpgt_epi16(best_cost, v);
+            best_cost = _mm256_blendv_epi8(best_cost, v, better);
+            best = _mm256_blendv_epi8(best, _mm256_set1_epi16(c as i16), better);
+            before = _mm256_blendv_epi8(before, last, better);
+            pending = better;
+            last = v;
+        }
+        let k = (2 * radius + 1) as i16;
+        let inner16 = _mm256_and_si256(
+            _mm256_cmpgt_epi16(best, _mm256_setzero_si256()),
+            _mm256_cmpgt_epi16(_mm256_set1_epi16(k - 1), best),
+        );
+        let offsets = load16(&planes[7]);
+        let mut textured_bytes = [0u8; 16];
+        for (b, &t) in textured_bytes.iter_mut().zip(textured) {
+            *b = u8::from(t);
+        }
+        // SAFETY: 16 bytes, what an unaligned 128-bit load reads.
+        let textured16 = unsafe { _mm_loadu_si128(textured_bytes.as_ptr().cast()) };
+        let area = (aggregation * aggregation) as f32;
+        let offset_scale = _mm256_set1_ps(super::OFFSET_ONE * area);
+        let (half, zero) = (_mm256_set1_ps(0.5), _mm256_setzero_ps());
+        let (radius_f, width_f) = (_mm256_set1_ps(radius as f32), _mm256_set1_ps(width as f32));
+        let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fff_ffff));
+        let mut matched = 0;
+        // pixels 0-7 and 8-15: widen each u16 half to f32
+        let halves = |v: __m256i| [_mm256_castsi256_si128(v), _mm256_extracti128_si256::<1>(v)];
+        let to_f32 = |v: __m128i| _mm256_cvtepi32_ps(_mm256_cvtepu16_epi32(v));
+        let (b0, b1, b2) = (halves(before), halves(best_cost), halves(after));
+        let (bi, off, inn) = (halves(best), halves(offsets), halves(inner16));
+        for h in 0..2 {
+            let (c0, c1, c2) = (to_f32(b0[h]), to_f32(b1[h]), to_f32(b2[h]));
+            let curvature = _mm256_add_ps(_mm256_sub_ps(c0, _mm256_add_ps(c1, c1)), c2);
+            let sub = _mm256_div_ps(
+                _mm256_mul_ps(half, _mm256_sub_ps(c0, c2)),
+                _mm256_max_ps(curvature, _mm256_set1_ps(f32::MIN_POSITIVE)),
+            );
+            let sub = _mm256_and_ps(sub, _mm256_cmp_ps::<_CMP_GT_OQ>(curvature, zero));
+            let offset = _mm256_sub_ps(_mm256_div_ps(to_f32(off[h]), offset_scale), half);
+            // SAFETY: 8 f32 of the 16, the 32 bytes an unaligned load reads.
+            let start = unsafe { _mm256_loadu_ps(d0[8 * h..].as_ptr()) };
+            let shift = _mm256_sub_ps(to_f32(bi[h]), radius_f);
+            let d = _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(start, shift), sub), offset);
+            let inner = _mm256_castsi256_ps(_mm256_cvtepi16_epi32(inn[h]));
+            let usable = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GT_OQ>(start, zero),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(start, width_f),
+            );
+            let texture = _mm256_castsi256_ps(_mm256_cmpgt_epi32(
+                _mm256_cvtepu8_epi32(if h == 0 { textured16 } else { _mm_srli_si128::<8>(textured16) }),
+                _mm256_setzero_si256(),
+            ));
+            let finite_positive = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(d, abs_mask), _mm256_set1_ps(f32::INFINITY)),
+            );
+            let ok = _mm256_and_ps(_mm256_and_ps(usable, texture), _mm256_and_ps(inner, finite_positive));
+            let result = _mm256_blendv_ps(start, d, ok);
+            // SAFETY: 8 f32 of the 16, the 32 bytes an unaligned store writes.
+            unsafe { _mm256_storeu_ps(out[8 * h..].as_mut_ptr(), result) };
+            matched += _mm256_movemask_ps(ok).count_ones() as usize;
+        }
+        matched
+    }
 
     /// Codes of the row's first `w / 16 · 16` pixels into `out`; returns that count.
     /// # Panics
@@ -878,6 +1197,99 @@ mod tests {
         for config in bad {
             assert!(config.check().is_err(), "{config:?} passed");
             assert!(LocalMatcher::new(config, 16, 16).is_err());
+        }
+    }
+
+    /// A reproducible stream of values (xorshift), for the vector paths' equivalence tests.
+    fn noise(seed: u64) -> impl FnMut() -> u32 {
+        let mut x = seed | 1;
+        move || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x >> 16) as u32
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_window_costs_are_the_definitions() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: its path is not run here");
+            return;
+        }
+        // 12 vector blocks and a tail; every radius of the 8-lane search; answers anywhere in
+        // the row (so windows at both edges), hostile ones included
+        let w = 203;
+        let mut next = noise(7);
+        let left: Vec<u32> = (0..w).map(|_| next() & 0xff_ffff).collect();
+        let right: Vec<u32> = (0..w).map(|_| next() & 0xff_ffff).collect();
+        let hostile = [0.0, -2.0, f32::NAN, f32::INFINITY, w as f32, 1e30];
+        let source: Vec<f32> = (0..w)
+            .map(|x| if x % 9 == 0 { hostile[x / 9 % hostile.len()] } else { (next() % 4000) as f32 / 16.0 })
+            .collect();
+        for radius in 1..=3 {
+            let (mut first, mut raw) = (vec![0i32; w], vec![0u16; 8 * w]);
+            row_costs::<8>(&source, &left, &right, radius, &mut first, &mut raw);
+            let (mut first_reference, mut reference) = (vec![0i32; w], vec![0u16; 8 * w]);
+            row_starts::<8>(&source, 0, radius, &mut first_reference, &mut reference);
+            window_costs::<8>(&left, &right, &first_reference, radius, &mut reference);
+            assert_eq!(first, first_reference, "radius {radius}");
+            assert_eq!(raw, reference, "radius {radius}");
+            // and the definition itself, wherever the window is inside the row
+            let k = 2 * radius + 1;
+            let inside: Vec<usize> =
+                (0..w).filter(|&x| first[x] >= k as i32 && first[x] < w as i32).collect();
+            assert!(inside.len() > w / 4);
+            for x in inside {
+                for c in 0..k {
+                    let xr = first[x] as usize - c;
+                    assert_eq!(
+                        u32::from(raw[8 * x + c]),
+                        (left[x] ^ right[xr]).count_ones(),
+                        "radius {radius}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_choice_is_the_per_pixel_one() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: its path is not run here");
+            return;
+        }
+        let (w, aggregation) = (64 + 5, 9);
+        let area = (aggregation * aggregation) as u32;
+        let mut next = noise(11);
+        // sums within their bounds; ties and edge minima come up often with few distinct values
+        let column: Vec<u16> = (0..8 * w)
+            .map(|i| if i % 8 == 7 { (next() % (64 * area)) as u16 } else { (next() % 24 * area / 3) as u16 })
+            .collect();
+        let source: Vec<f32> = (0..w).map(|x| if x % 13 == 0 { 0.0 } else { 3.0 + x as f32 * 0.7 }).collect();
+        let textured: Vec<bool> = (0..w).map(|x| x % 5 != 0).collect();
+        for radius in 1..=3 {
+            let mut out = vec![0f32; w];
+            let matched = choose_row::<8>(&source, &column, &textured, radius, aggregation, &mut out).matched;
+            let mut expected = 0;
+            for x in 0..w {
+                let planes: [[u16; 1]; 8] = std::array::from_fn(|c| [column[8 * x + c]]);
+                let mut d = [0f32];
+                expected += choose_pixels::<8, 1>(
+                    &planes,
+                    &[source[x]],
+                    &[textured[x]],
+                    w,
+                    radius,
+                    aggregation,
+                    &mut d,
+                );
+                assert_eq!(out[x].to_bits(), d[0].to_bits(), "radius {radius}, pixel {x}");
+            }
+            assert_eq!(matched, expected);
+            assert!(expected > 0 && expected < w, "the data should match some pixels, not all: {expected}");
         }
     }
 
