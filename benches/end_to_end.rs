@@ -180,14 +180,18 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
         _ => f64::NAN,
     };
     let peak_rss_mib = usage_end.map_or(f64::NAN, |(_, kib)| kib as f64 / 1024.0);
-    let drops = log
-        .iter()
-        .rev()
-        .find(|l| l.contains(" stats "))
-        .and_then(|l| l.split("dropped=").nth(1))
-        .and_then(|s| s.split_whitespace().next())
-        .unwrap_or("?")
-        .to_string();
+    // A counter of graftd's last stats line.
+    let stat = |name: &str| {
+        log.iter()
+            .rev()
+            .find(|l| l.contains(" stats "))
+            .and_then(|l| l.split(&format!("{name}=")).nth(1))
+            .and_then(|s| s.split_whitespace().next())
+            .unwrap_or("?")
+            .to_string()
+    };
+    let drops = stat("dropped");
+    let encoder_stopped = stat("encoder_stopped");
     let miss_rate = missed as f64 / received as f64 * 100.0;
     let iter_median = {
         let mut acc = 0;
@@ -221,7 +225,9 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
         "deadline misses: {missed} ({miss_rate:.2}%, by iterations {missed_at:?}); iterations: median {iter_median}, distribution {iterations:?}"
     );
     let encoded = stages[3].iter().filter(|&&us| us > 0).count();
-    println!("the encoder ran on {encoded} of {received} frames");
+    println!(
+        "the encoder ran on {encoded} of {received} frames (stopped past its time on {encoder_stopped})"
+    );
     for line in &late {
         println!("  late: {line}");
     }
@@ -243,6 +249,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
             "iterations_median": iter_median,
             "stage_medians_ms": stage_medians.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
             "cpu_ms_per_frame": cpu_per_frame_ms, "peak_rss_mib": peak_rss_mib, "dropped": drops,
+            "encoder_stopped": encoder_stopped,
         });
         std::fs::write(path, serde_json::to_string_pretty(&json)?)?;
     }

@@ -183,6 +183,9 @@ pub enum SkipReason {
     FallbackWouldBeLate,
     /// One step and the upsampling are unlikely to fit after the encoder.
     NoStepLikely,
+    /// The encoder ran past the time that still leaves the fallback pre-fill on time and was
+    /// stopped there (a stall of the machine beyond the plan's margin).
+    EncoderStopped,
 }
 
 impl std::fmt::Display for SkipReason {
@@ -192,6 +195,9 @@ impl std::fmt::Display for SkipReason {
                 "the encoder and the pre-fill fallback do not fit before the deadline"
             }
             Self::NoStepLikely => "encoder + one step + upsampling are unlikely to fit before the deadline",
+            Self::EncoderStopped => {
+                "the encoder ran past the time that leaves the pre-fill fallback on time and was stopped"
+            }
         })
     }
 }
@@ -235,6 +241,15 @@ impl StopPolicy {
     pub fn fits(&self, now: Instant, deadline: Instant, stages: &[&CostEstimate]) -> bool {
         let need = CostEstimate::upper_of_sum(stages, self.margin_sigmas) + self.reserve();
         now.checked_add(need).is_some_and(|end| end <= deadline)
+    }
+
+    /// The latest time from which `stages` plus the reserve still fit before `deadline`
+    /// ([`Self::fits`] holds from `now` exactly when `now` is not after it); None when they
+    /// cannot fit at all. The time an encoder run is stopped at, so that the fallback is on
+    /// time whatever the machine does during the run.
+    pub fn latest_start(&self, deadline: Instant, stages: &[&CostEstimate]) -> Option<Instant> {
+        let need = CostEstimate::upper_of_sum(stages, self.margin_sigmas) + self.reserve();
+        deadline.checked_sub(need)
     }
 
     /// Whether `stages` plus the reserve *likely* fit before `deadline`: their summed means
@@ -494,6 +509,22 @@ mod tests {
             };
             assert!(runs(need) && !runs(need - Duration::from_micros(10)), "{local:?}: {need:?}");
         }
+    }
+
+    #[test]
+    fn the_latest_start_is_where_fits_ends() {
+        let policy = StopPolicy { reserve_ms: 4.0, margin_sigmas: 3.0, ..StopPolicy::default() };
+        let now = Instant::now();
+        let deadline = now + Duration::from_millis(100);
+        let fallback = estimate(7.0, 1.0);
+        // 7 ms + 3 sigma + 4 ms reserve = 14 ms before the deadline
+        let latest = policy.latest_start(deadline, &[&fallback]).expect("fits in 100 ms");
+        assert_eq!(deadline - latest, Duration::from_millis(14));
+        assert!(policy.fits(latest, deadline, &[&fallback]));
+        assert!(!policy.fits(latest + Duration::from_micros(1), deadline, &[&fallback]));
+        // a plan is at most an hour (planned_duration), plus the reserve
+        let never = estimate(1e9, 0.0);
+        assert_eq!(policy.latest_start(now, &[&never]), now.checked_sub(Duration::from_millis(3_600_004)));
     }
 
     #[test]

@@ -28,6 +28,7 @@ pub mod lookup;
 pub mod model;
 pub mod network;
 pub mod neural;
+pub mod stopper;
 
 use crate::fusion::{FusionError, FusionStats, XyzChannels};
 use crate::prefill::{
@@ -46,6 +47,7 @@ use neural::NeuralPrefill;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use stopper::RunEnd;
 
 /// The nearest a neural pre-fill prediction may be, as a disparity (px): beyond RAFT-Stereo's
 /// 192 px range, with room.
@@ -970,9 +972,22 @@ impl Engine {
                 self.local_cost.relax_towards(&idle.local, relax);
             }
         }
-        self.network.encode(&mut frame.net)?;
+        // A stall beyond the plan's margin: the encoder is stopped where the fallback still
+        // makes the deadline (a frame late by a whole encoder run otherwise).
+        let stop_at = policy.latest_start(deadline, &[fallback]);
+        let end = self.network.encode_until(&mut frame.net, stop_at.or(Some(start)))?;
         report.encoder = start.elapsed();
         self.encoder_cost.observe(report.encoder);
+        if end == RunEnd::Stopped {
+            tracing::warn!(
+                encoder_ms = report.encoder.as_secs_f64() * 1e3,
+                planned_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
+                "network skipped: {}",
+                SkipReason::EncoderStopped
+            );
+            report.skipped = Some(SkipReason::EncoderStopped);
+            return Ok(report);
+        }
 
         // A hiccup of the machine (a preempted ONNX Runtime thread: up to a scheduler slice on
         // a loaded machine) can hit whichever stage runs last; the step decisions already

@@ -14,12 +14,14 @@ use super::convex::ConvexUpsampler;
 use super::image::Padding;
 use super::lookup::{lookup, CorrLevel};
 use super::model::{ModelSpec, ModelSpecError, TensorSpec};
+use super::stopper::{RunEnd, RunStopper};
 use crate::runtime::{self, RuntimeError, SessionOptions};
 use ort::memory::Allocator;
-use ort::session::{IoBinding, Session};
+use ort::session::{IoBinding, RunOptions, Session};
 use ort::value::Tensor;
 use ort::AsPointer;
 use std::collections::HashMap;
+use std::time::Instant;
 
 /// Why the network could not run.
 #[derive(Debug, thiserror::Error)]
@@ -56,6 +58,8 @@ pub struct Network {
     upsample: Session,
     /// The convex-upsampling mask head alone (`mask.onnx`), when the model has it.
     mask: Option<Session>,
+    /// Stops an encoder run that passes the time it was given ([`Self::encode_until`]).
+    stopper: RunStopper,
 }
 
 /// All tensors and bindings of one [`Network`] for one padded frame size (from
@@ -108,11 +112,14 @@ struct MaskBuffers {
 pub(crate) fn run_bound(
     session: &mut Session,
     binding: &IoBinding,
+    options: Option<&RunOptions>,
     graph: &'static str,
 ) -> Result<(), NetworkError> {
     let api = ort::api();
-    // SAFETY: both pointers come from live ort objects; every bound value outlives the call.
-    let status = unsafe { (api.RunWithBinding)(session.ptr_mut(), std::ptr::null(), binding.ptr()) };
+    let options = options.map_or(std::ptr::null(), |o| o.ptr());
+    // SAFETY: every pointer comes from a live ort object (or is null: default run options);
+    // every bound value outlives the call.
+    let status = unsafe { (api.RunWithBinding)(session.ptr_mut(), options, binding.ptr()) };
     if status.0.is_null() {
         return Ok(());
     }
@@ -138,7 +145,8 @@ impl Network {
             None => None,
         };
         let id = NEXT_NETWORK_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        Ok(Self { spec, id, encoder, update, upsample, mask })
+        let stopper = RunStopper::new().map_err(ort_err("encoder"))?;
+        Ok(Self { spec, id, encoder, update, upsample, mask, stopper })
     }
 
     pub fn spec(&self) -> &ModelSpec {
@@ -166,6 +174,13 @@ impl Network {
     /// Runs the encoder on `b`'s filled image inputs: correlation pyramid, hidden states,
     /// context (and the census codes of models with a census term).
     pub fn encode(&mut self, b: &mut Bound) -> Result<(), NetworkError> {
+        self.encode_until(b, None).map(|_| ())
+    }
+
+    /// [`Self::encode`], stopped by a watchdog once `stop_at` has passed (checked between the
+    /// graph's nodes). [`RunEnd::Stopped`]: `b`'s network state is not to be used (the next
+    /// encode rewrites it).
+    pub fn encode_until(&mut self, b: &mut Bound, stop_at: Option<Instant>) -> Result<RunEnd, NetworkError> {
         self.check(b)?;
         if !b.census.is_empty() {
             let (left, right) = (b.images.get("left"), b.images.get("right"));
@@ -179,9 +194,21 @@ impl Network {
                 term.compute_codes(left.extract_tensor().1, right.extract_tensor().1);
             }
         }
-        run_bound(&mut self.encoder, &b.encoder_binding, "encoder")?;
-        b.current = 0;
-        Ok(())
+        let Some(stop_at) = stop_at else {
+            run_bound(&mut self.encoder, &b.encoder_binding, None, "encoder")?;
+            b.current = 0;
+            return Ok(RunEnd::Completed);
+        };
+        self.stopper.arm(stop_at);
+        let run = run_bound(&mut self.encoder, &b.encoder_binding, Some(self.stopper.options()), "encoder");
+        match self.stopper.disarm(run.is_ok()) {
+            RunEnd::Stopped => Ok(RunEnd::Stopped),
+            RunEnd::Completed => {
+                run?;
+                b.current = 0;
+                Ok(RunEnd::Completed)
+            }
+        }
     }
 
     /// One refinement: lookup at the current disparity, update graph, `D += ΔD`.
@@ -206,7 +233,7 @@ impl Network {
                 fine = rest;
             }
         }
-        run_bound(&mut self.update, &b.update_binding[b.current], "update")?;
+        run_bound(&mut self.update, &b.update_binding[b.current], None, "update")?;
         b.current = 1 - b.current;
         let delta = b.delta.extract_tensor().1;
         let disp = b.disp.extract_tensor_mut().1;
@@ -223,7 +250,7 @@ impl Network {
     /// `mask.onnx`).
     pub fn upsample<'b>(&mut self, b: &'b mut Bound) -> Result<&'b [f32], NetworkError> {
         self.check(b)?;
-        run_bound(&mut self.upsample, &b.upsample_binding[b.current], "upsample")?;
+        run_bound(&mut self.upsample, &b.upsample_binding[b.current], None, "upsample")?;
         Ok(b.disp_full.extract_tensor().1)
     }
 
@@ -239,12 +266,12 @@ impl Network {
         self.check(b)?;
         match (&mut b.mask, &mut self.mask) {
             (Some(m), Some(session)) => {
-                run_bound(session, &m.binding[b.current], "mask")?;
+                run_bound(session, &m.binding[b.current], None, "mask")?;
                 let disp = b.disp.extract_tensor().1;
                 m.upsampler.upsample(disp, m.logits.extract_tensor().1, padding, out);
             }
             _ => {
-                run_bound(&mut self.upsample, &b.upsample_binding[b.current], "upsample")?;
+                run_bound(&mut self.upsample, &b.upsample_binding[b.current], None, "upsample")?;
                 padding.unpad_plane(b.disp_full.extract_tensor().1, out);
             }
         }

@@ -113,7 +113,7 @@ impl NeuralPrefill {
     /// Runs the graph on the bound inputs: dense depth and confidence, both `[H, W]` padded.
     pub fn run(&mut self) -> Result<(&[f32], &[f32]), NetworkError> {
         let b = self.bound.as_mut().ok_or(NetworkError::NotPrepared("prefill"))?;
-        run_bound(&mut self.session, &b.binding, "prefill")?;
+        run_bound(&mut self.session, &b.binding, None, "prefill")?;
         Ok((b.depth.extract_tensor().1, b.confidence.extract_tensor().1))
     }
 }

@@ -377,6 +377,7 @@ impl Core {
             calibrations_ignored = s.calibrations_ignored,
             dead_nodes_cleaned = s.dead_nodes_cleaned,
             local_match_skipped = s.local_match_skipped,
+            encoder_stopped = s.encoder_stopped,
             network_fits = s.network_fits,
             dropped = s.dropped,
             rejected = s.rejected,
@@ -499,6 +500,9 @@ impl Core {
         }
         if self.engine.local_match_on() && refined.local_match_stats.is_none() {
             self.stats.local_match_skipped += 1;
+        }
+        if refined.skipped == Some(graft_engine::engine::anytime::SkipReason::EncoderStopped) {
+            self.stats.encoder_stopped += 1;
         }
         let non_finite = loan.zero_non_finite();
         if non_finite > 0 {

@@ -53,6 +53,9 @@ pub struct Stats {
     pub dead_nodes_cleaned: u64,
     /// Results published without the configured local match because it did not fit.
     pub local_match_skipped: u64,
+    /// Frames whose encoder ran past the time that keeps the fallback on time and was
+    /// stopped (published as the pre-fill, on time).
+    pub encoder_stopped: u64,
     /// Whether the network fits the budget on this machine, as measured at start (false:
     /// results are the pre-fill alone, see `Engine::network_fit`).
     pub network_fits: bool,
@@ -86,6 +89,7 @@ impl Default for Stats {
             calibrations_ignored: 0,
             dead_nodes_cleaned: 0,
             local_match_skipped: 0,
+            encoder_stopped: 0,
             drops: Default::default(),
             rejected: Default::default(),
             gaps: Default::default(),
@@ -115,6 +119,7 @@ pub struct Summary {
     pub calibrations_ignored: u64,
     pub dead_nodes_cleaned: u64,
     pub local_match_skipped: u64,
+    pub encoder_stopped: u64,
     pub dropped: u64,
     pub rejected: u64,
     /// Frame ids skipped, all streams.
@@ -208,6 +213,7 @@ impl Stats {
             calibrations_ignored: self.calibrations_ignored,
             dead_nodes_cleaned: self.dead_nodes_cleaned,
             local_match_skipped: self.local_match_skipped,
+            encoder_stopped: self.encoder_stopped,
             dropped: self.drops.iter().flatten().sum(),
             rejected: self.rejected.iter().flatten().sum(),
             gaps: self.gaps.iter().sum(),
