@@ -239,8 +239,7 @@ impl StopPolicy {
 
     /// Whether `stages`, run one after the other, plus the reserve fit before `deadline`.
     pub fn fits(&self, now: Instant, deadline: Instant, stages: &[&CostEstimate]) -> bool {
-        let need = CostEstimate::upper_of_sum(stages, self.margin_sigmas) + self.reserve();
-        now.checked_add(need).is_some_and(|end| end <= deadline)
+        self.latest_start(deadline, stages).is_some_and(|latest| now <= latest)
     }
 
     /// The latest time from which `stages` plus the reserve still fit before `deadline`

@@ -194,21 +194,21 @@ impl Network {
                 term.compute_codes(left.extract_tensor().1, right.extract_tensor().1);
             }
         }
-        let Some(stop_at) = stop_at else {
-            run_bound(&mut self.encoder, &b.encoder_binding, None, "encoder")?;
-            b.current = 0;
-            return Ok(RunEnd::Completed);
-        };
-        self.stopper.arm(stop_at);
-        let run = run_bound(&mut self.encoder, &b.encoder_binding, Some(self.stopper.options()), "encoder");
-        match self.stopper.disarm(run.is_ok()) {
-            RunEnd::Stopped => Ok(RunEnd::Stopped),
-            RunEnd::Completed => {
-                run?;
-                b.current = 0;
-                Ok(RunEnd::Completed)
+        let run = match stop_at {
+            None => run_bound(&mut self.encoder, &b.encoder_binding, None, "encoder"),
+            Some(at) => {
+                self.stopper.arm(at);
+                let options = Some(self.stopper.options());
+                let run = run_bound(&mut self.encoder, &b.encoder_binding, options, "encoder");
+                if self.stopper.disarm(run.is_ok()) == RunEnd::Stopped {
+                    return Ok(RunEnd::Stopped);
+                }
+                run
             }
-        }
+        };
+        run?;
+        b.current = 0;
+        Ok(RunEnd::Completed)
     }
 
     /// One refinement: lookup at the current disparity, update graph, `D += ΔD`.

@@ -46,6 +46,17 @@ impl Shared {
         // Nothing panics while holding it; a poisoned watch is still a consistent one.
         self.watch.lock().unwrap_or_else(PoisonError::into_inner)
     }
+
+    /// Sets the terminate flag if the armed time has passed (and disarms the watch); says
+    /// whether it did.
+    fn fire_if_due(&self, watch: &mut Watch) -> bool {
+        if watch.stop_at.is_none_or(|at| Instant::now() < at) {
+            return false;
+        }
+        watch.fired = self.options.terminate().is_ok();
+        watch.stop_at = None;
+        true
+    }
 }
 
 /// A watchdog thread that stops the runs made with [`Self::options`] at the armed time.
@@ -87,14 +98,11 @@ impl RunStopper {
     pub fn arm(&self, stop_at: Instant) {
         let mut watch = self.shared.lock();
         watch.fired = false;
-        if Instant::now() >= stop_at {
-            watch.fired = self.shared.options.terminate().is_ok();
-            watch.stop_at = None;
-            return;
-        }
         watch.stop_at = Some(stop_at);
-        drop(watch);
-        self.shared.wake.notify_one();
+        if !self.shared.fire_if_due(&mut watch) {
+            drop(watch);
+            self.shared.wake.notify_one();
+        }
     }
 
     /// Ends the watch after the run returned with `ok` (whether it succeeded): a failed run
@@ -131,20 +139,15 @@ fn watchdog(shared: &Shared) {
         if watch.shutdown {
             return;
         }
-        match watch.stop_at {
-            None => watch = shared.wake.wait(watch).unwrap_or_else(PoisonError::into_inner),
-            Some(at) => {
-                let now = Instant::now();
-                if now >= at {
-                    if shared.options.terminate().is_ok() {
-                        watch.fired = true;
-                    }
-                    watch.stop_at = None;
-                } else {
-                    watch =
-                        shared.wake.wait_timeout(watch, at - now).unwrap_or_else(PoisonError::into_inner).0;
-                }
-            }
+        if shared.fire_if_due(&mut watch) {
+            continue;
         }
+        watch = match watch.stop_at {
+            None => shared.wake.wait(watch).unwrap_or_else(PoisonError::into_inner),
+            Some(at) => {
+                let left = at.saturating_duration_since(Instant::now());
+                shared.wake.wait_timeout(watch, left).unwrap_or_else(PoisonError::into_inner).0
+            }
+        };
     }
 }
