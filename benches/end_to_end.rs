@@ -47,6 +47,10 @@ struct Args {
     /// graftd's `engine.guidance` (none, naive, ipbasic, neural).
     #[arg(long, default_value = "ipbasic")]
     guidance: String,
+    /// A graftd.toml for graftd (`--config`), e.g. to compare `engine.pixel_threads`; the
+    /// options above override its fields.
+    #[arg(long)]
+    graftd_config: Option<PathBuf>,
 }
 
 /// graftd's user + system CPU seconds and peak RSS (KiB) from /proc.
@@ -75,7 +79,7 @@ fn main() -> Result<()> {
     }
     let config = SceneConfig::default().with_seed(11);
     let scenes = Arc::new(render_frames(&config, args.scenes.max(1), args.points)?);
-    let graftd_args: Vec<String> = [
+    let mut graftd_args: Vec<String> = [
         "--shm-prefix",
         domain.prefix(),
         "--budget-ms",
@@ -88,6 +92,9 @@ fn main() -> Result<()> {
     .iter()
     .map(|s| s.to_string())
     .collect();
+    if let Some(config) = &args.graftd_config {
+        graftd_args.extend(["--config".to_string(), config.display().to_string()]);
+    }
     let mut busy = if args.load {
         Some(
             std::process::Command::new("sh")

@@ -10,12 +10,14 @@
 //! Inputs are a `graft-sim` frame (its full 64-beam scan, 300 visible points for the pre-fill)
 //! so the bench needs nothing outside the repository. The network stages use `models/default`
 //! (override with `GRAFT_BENCH_MODEL=DIR`) with 2 intra-op threads, as graftd runs it; the
-//! pixel stages run on the calling thread (one core). Read medians: the machine is shared.
+//! pixel stages run on the calling thread (one core), and those that graftd splits over its
+//! two pixel threads also with 2 (the `1` and `2` rows). Read medians: the machine is shared.
 
 use graft_client::schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
 use graft_engine::engine::census::CensusTerm;
+use graft_engine::engine::helper::{join_on, PixelHelper};
 use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
 use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatcher};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
@@ -27,11 +29,19 @@ use graft_engine::runtime::SessionOptions;
 use graft_sim::{Frame, SceneConfig, Simulator};
 use std::hint::black_box;
 use std::path::PathBuf;
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 fn main() {
     divan::main();
+}
+
+/// The pixel stages that split their work over graftd's two pixel threads run with 1 and 2
+/// (`engine.pixel_threads`).
+const PIXEL_THREADS: [usize; 2] = [1, 2];
+
+fn pixel_helper(threads: usize) -> Option<Arc<PixelHelper>> {
+    (threads == 2).then(|| Arc::new(PixelHelper::spawn().expect("pixel helper thread")))
 }
 
 /// One simulated KITTI-size frame, rendered once for all benches.
@@ -82,8 +92,9 @@ fn ip_basic_300_points(bencher: divan::Bencher, method: &str) {
 
 /// Camera bytes to the network's input, both images (RGB8 → padded planar f32), as
 /// `Engine::load_frame` does it.
-#[divan::bench]
-fn camera_to_network_input(bencher: divan::Bencher) {
+#[divan::bench(args = PIXEL_THREADS)]
+fn camera_to_network_input(bencher: divan::Bencher, threads: usize) {
+    let helper = pixel_helper(threads);
     let f = frame();
     let (w, h) = size();
     let padding = Padding::new(w, h, 32);
@@ -92,8 +103,11 @@ fn camera_to_network_input(bencher: divan::Bencher) {
     let plane = 3 * padding.padded_width() * padding.padded_height();
     let (mut left_input, mut right_input) = (vec![0.0f32; plane], vec![0.0f32; plane]);
     bencher.bench_local(|| {
-        camera_to_planar_rgb(&left, black_box(f.left.as_raw()), &padding, &mut left_input);
-        camera_to_planar_rgb(&right, black_box(f.right.as_raw()), &padding, &mut right_input);
+        join_on(
+            helper.as_deref(),
+            || camera_to_planar_rgb(&left, black_box(f.left.as_raw()), &padding, &mut left_input),
+            || camera_to_planar_rgb(&right, black_box(f.right.as_raw()), &padding, &mut right_input),
+        )
     });
 }
 
@@ -115,17 +129,18 @@ fn census_term() -> (CensusTerm, Padding) {
     let (left, right, padding) = network_inputs();
     let spec = CensusSpec { stride: 2, radius: 2, window: 5, cells: 8 };
     let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width());
-    term.compute_codes(&left, &right);
+    term.compute_codes(&left, &right, None);
     (term, padding)
 }
 
 /// Both images' census codes, once per frame (inside the encoder's stage).
-#[divan::bench]
-fn census_codes(bencher: divan::Bencher) {
+#[divan::bench(args = PIXEL_THREADS)]
+fn census_codes(bencher: divan::Bencher, threads: usize) {
+    let helper = pixel_helper(threads);
     let (left, right, padding) = network_inputs();
     let spec = CensusSpec { stride: 2, radius: 2, window: 5, cells: 8 };
     let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width());
-    bencher.bench_local(|| term.compute_codes(black_box(&left), black_box(&right)));
+    bencher.bench_local(|| term.compute_codes(black_box(&left), black_box(&right), helper.as_deref()));
 }
 
 /// The census taps of one step (inside `update_step` for census models): 5 taps for each of
@@ -142,11 +157,13 @@ fn census_lookup(bencher: divan::Bencher) {
 
 /// The full-resolution local match's per-frame part (at load): both images' grey and 5x5
 /// census codes from the camera bytes, the left image's texture mask.
-#[divan::bench]
-fn local_match_codes(bencher: divan::Bencher) {
+#[divan::bench(args = PIXEL_THREADS)]
+fn local_match_codes(bencher: divan::Bencher, threads: usize) {
     let f = frame();
     let (w, h) = size();
-    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h).expect("default config");
+    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h)
+        .expect("default config")
+        .with_helper(pixel_helper(threads));
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
     let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
     bencher.bench_local(|| {
@@ -156,11 +173,13 @@ fn local_match_codes(bencher: divan::Bencher) {
 
 /// The local match's search after upsampling (radius 3, 9x9 aggregation) around an answer off
 /// the truth by a smooth ±1.5 px, codes already computed.
-#[divan::bench]
-fn local_match_search(bencher: divan::Bencher) {
+#[divan::bench(args = PIXEL_THREADS)]
+fn local_match_search(bencher: divan::Bencher, threads: usize) {
     let f = frame();
     let (w, h) = size();
-    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h).expect("default config");
+    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h)
+        .expect("default config")
+        .with_helper(pixel_helper(threads));
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
     matcher.load_images(
         (&layout(CameraId::Left), f.left.as_raw()),

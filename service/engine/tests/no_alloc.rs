@@ -38,17 +38,18 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     assert_eq!(n, 0, "10 iterations + upsample allocated {n} times");
     drop(net);
 
-    // Engine level: a whole frame with LiDAR guidance.
+    // Engine level: a whole frame with LiDAR guidance, tall enough (131 rows) that the local
+    // match splits its rows over the two pixel threads (the default `pixel_threads`).
     let config = EngineConfig {
         model_dir: golden_dir(),
         intra_threads: 1,
-        warm_up_size: [251, 59],
+        warm_up_size: [251, 131],
         policy: StopPolicy { max_iters: 6, ..Default::default() },
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();
-    engine.warm_up_for(251, 59).unwrap();
-    let (w, h) = (251u32, 59u32);
+    engine.warm_up_for(251, 131).unwrap();
+    let (w, h) = (251u32, 131u32);
     let pixels: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
@@ -61,7 +62,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     let t = calib.p_left.column(3).into_owned();
     let points: Vec<LidarPoint> = (0..300)
         .map(|i| {
-            let (u, v, z) = ((i * 37 % 251) as f64, (i * 13 % 59) as f64, 8.0 + (i % 30) as f64);
+            let (u, v, z) = ((i * 37 % 251) as f64, (i * 13 % 131) as f64, 8.0 + (i % 30) as f64);
             let rect = m_inv * (nalgebra::Vector3::new(u * z, v * z, z) - t);
             let velo = to_velo * rect.push(1.0);
             LidarPoint { x: velo.x as f32, y: velo.y as f32, z: velo.z as f32, intensity: 0.5 }

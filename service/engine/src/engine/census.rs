@@ -12,6 +12,7 @@
 //! are folded onto the GRU grid by space-to-depth: channel `k · cells² + (y % cells) · cells +
 //! x % cells` at `(y / cells, x / cells)`, after the pyramid's channels.
 
+use super::helper::{join_on, PixelHelper};
 use super::model::CensusSpec;
 
 /// Codes fit one u32: windows up to 5 × 5 (24 bits).
@@ -24,8 +25,9 @@ pub struct CensusTerm {
     /// The fine grid: the padded frame divided by `stride`.
     width: usize,
     height: usize,
-    /// The grey image with `window / 2` replicated pixels around it (scratch).
-    grey: Vec<f32>,
+    /// The grey images with `window / 2` replicated pixels around them (scratch, one per
+    /// image so that both can be coded at once).
+    grey: [Vec<f32>; 2],
     left: Vec<u32>,
     right: Vec<u32>,
 }
@@ -40,7 +42,7 @@ impl CensusTerm {
             spec,
             width: w,
             height: h,
-            grey: vec![0.0; (w + 2 * r) * (h + 2 * r)],
+            grey: [vec![0.0; (w + 2 * r) * (h + 2 * r)], vec![0.0; (w + 2 * r) * (h + 2 * r)]],
             left: vec![0; w * h],
             right: vec![0; w * h],
         }
@@ -51,13 +53,18 @@ impl CensusTerm {
         self.spec.channels()
     }
 
-    /// Both images' codes from the encoder's image inputs (`[3, H, W]` planes each, 0..255).
-    pub fn compute_codes(&mut self, left_rgb: &[f32], right_rgb: &[f32]) {
+    /// Both images' codes from the encoder's image inputs (`[3, H, W]` planes each, 0..255),
+    /// the right image's on `helper`'s thread when there is one.
+    pub fn compute_codes(&mut self, left_rgb: &[f32], right_rgb: &[f32], helper: Option<&PixelHelper>) {
         let (stride, width) = (self.spec.stride, self.width * self.spec.stride);
-        for (rgb, codes) in [(left_rgb, &mut self.left), (right_rgb, &mut self.right)] {
-            pooled_grey(rgb, width, stride, self.spec.window / 2, self.width, self.height, &mut self.grey);
-            census(&self.grey, self.spec.window, self.width, self.height, codes);
-        }
+        let (window, w, h) = (self.spec.window, self.width, self.height);
+        let code = |rgb: &[f32], grey: &mut Vec<f32>, codes: &mut Vec<u32>| {
+            pooled_grey(rgb, width, stride, window / 2, w, h, grey);
+            census(grey, window, w, h, codes);
+        };
+        let [grey_left, grey_right] = &mut self.grey;
+        let (left, right) = (&mut self.left, &mut self.right);
+        join_on(helper, || code(left_rgb, grey_left, left), || code(right_rgb, grey_right, right));
     }
 
     /// The left and right codes (`[H / stride, W / stride]`, row-major; tests).
@@ -458,9 +465,14 @@ mod tests {
         for stride in [1, 2, 4] {
             let mut term = CensusTerm::new(spec(stride, 2, 16 / stride), height, width);
             let (l, r) = (image(width, height, 1), image(width, height, 2));
-            term.compute_codes(&l, &r);
+            term.compute_codes(&l, &r, None);
             assert_eq!(term.codes().0, reference_codes(&l, width, height, stride), "stride {stride}");
             assert_eq!(term.codes().1, reference_codes(&r, width, height, stride), "stride {stride}");
+            // The same codes when the helper thread makes one image's.
+            let helper = PixelHelper::spawn().expect("helper thread");
+            let mut shared = CensusTerm::new(spec(stride, 2, 16 / stride), height, width);
+            shared.compute_codes(&l, &r, Some(&helper));
+            assert_eq!(shared.codes(), term.codes(), "stride {stride}");
         }
     }
 
@@ -480,7 +492,7 @@ mod tests {
             }
         }
         let mut term = CensusTerm::new(spec(stride, 2, cells), height, width);
-        term.compute_codes(&left, &right);
+        term.compute_codes(&left, &right, None);
         let (hc, wc) = (height / 16, width / 16);
         let disparity = vec![3.0 / cells as f32; hc * wc];
         let mut out = vec![0.0; term.channels() * hc * wc];
@@ -502,7 +514,7 @@ mod tests {
         for (stride, radius, cells) in [(2, 2, 8), (4, 3, 4)] {
             let (width, height) = (256, 64);
             let mut term = CensusTerm::new(spec(stride, radius, cells), height, width);
-            term.compute_codes(&image(width, height, 7), &image(width, height, 8));
+            term.compute_codes(&image(width, height, 7), &image(width, height, 8), None);
             let (hc, wc) = (height / 16, width / 16);
             let special =
                 [0.0, -0.0, 1.0 - 1e-7, 2.999_999_8, -3.0e-8, 100.0, -100.0, 3.0e9, f32::NAN, f32::INFINITY];
@@ -531,7 +543,7 @@ mod tests {
     fn taps_interpolate_and_vanish_outside_the_row() {
         let (width, height) = (32, 16);
         let mut term = CensusTerm::new(spec(2, 2, 8), height, width);
-        term.compute_codes(&image(width, height, 3), &image(width, height, 4));
+        term.compute_codes(&image(width, height, 3), &image(width, height, 4), None);
         let (hc, wc) = (1, 2);
         // Disparities putting taps inside, across the left end, beyond the right end (negative).
         let disparity = [0.3, -4.0];

@@ -23,8 +23,11 @@
 //! running vertical sum (edges replicated), so the work is `O(pixels · candidates)` and the
 //! scratch stays in cache. Every buffer is made at the frame size: nothing is allocated per frame.
 
+use super::helper::{join_on, PixelHelper};
 use graft_schemas::{FrameLayout, PixelEncoding};
 use serde::{Deserialize, Serialize};
+use std::ops::Range;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::Instant;
 
 /// Census window (5x5: 24 bits, one u32 per pixel).
@@ -155,8 +158,9 @@ pub struct LocalMatcher {
     width: usize,
     height: usize,
     lanes: usize,
-    /// Grey (R + G + B) with WINDOW / 2 replicated pixels around it (scratch).
-    grey: Vec<u16>,
+    /// Grey (R + G + B) with WINDOW / 2 replicated pixels around it, one per image (scratch:
+    /// two, so that both images' codes can be made at once).
+    grey: [Vec<u16>; 2],
     left: Vec<u32>,
     right: Vec<u32>,
     /// Whether each left pixel's window has `min_texture` ([`texture_mask`]), and scratch.
@@ -165,6 +169,16 @@ pub struct LocalMatcher {
     texture_step: Vec<u16>,
     /// The answer being matched (a copy: the output is written in place).
     source: Vec<f32>,
+    /// The search's scratch for the upper and the lower half of the rows (one per thread).
+    bands: [Band; 2],
+    /// The second thread that matches the lower half and codes the right image (none: one
+    /// thread does all).
+    helper: Option<Arc<PixelHelper>>,
+}
+
+/// One band of rows' search scratch.
+#[derive(Debug, Clone)]
+struct Band {
     /// One row's raw costs, `[width][lanes]` (the last lane: the rounding offset, OFFSET_ONE
     /// fixed point).
     raw: Vec<u16>,
@@ -176,6 +190,25 @@ pub struct LocalMatcher {
     column: Vec<u16>,
 }
 
+/// What the search reads: the frame's codes, texture mask and answer.
+struct SearchInputs<'a> {
+    config: &'a LocalMatchConfig,
+    width: usize,
+    height: usize,
+    source: &'a [f32],
+    left: &'a [u32],
+    right: &'a [u32],
+    textured: &'a [bool],
+}
+
+/// The search's rows are split into this many bands, claimed by the two pixel threads
+/// ([`PixelHelper::share`]): more than two, so that a helper that starts late still takes
+/// some; each band sums its first window from scratch (`aggregation - 1` extra rows).
+const BANDS: usize = 4;
+/// Frames with fewer rows per band are matched in one band (the hand-over would cost more
+/// than it saves).
+const MIN_BAND_ROWS: usize = 32;
+
 impl LocalMatcher {
     /// Buffers for `width × height` frames.
     pub fn new(config: LocalMatchConfig, width: usize, height: usize) -> Result<Self, LocalMatchConfigError> {
@@ -183,23 +216,35 @@ impl LocalMatcher {
         let lanes = lanes_for(config.radius);
         let slots = config.aggregation + 1;
         let r = WINDOW / 2;
+        let band = Band {
+            raw: vec![0; width * lanes],
+            first: vec![0; width],
+            ring: vec![0; slots * width * lanes],
+            column: vec![0; width * lanes],
+        };
+        let grey = vec![0; (width + 2 * r) * (height + 2 * r)];
         Ok(Self {
             config,
             width,
             height,
             lanes,
-            grey: vec![0; (width + 2 * r) * (height + 2 * r)],
+            grey: [grey.clone(), grey],
             left: vec![0; width * height],
             right: vec![0; width * height],
             textured: vec![false; width * height],
             texture_rows: vec![0; width * height],
             texture_step: vec![0; width + 2 * (config.aggregation / 2)],
             source: vec![0.0; width * height],
-            raw: vec![0; width * lanes],
-            first: vec![0; width],
-            ring: vec![0; slots * width * lanes],
-            column: vec![0; width * lanes],
+            bands: [band.clone(), band],
+            helper: None,
         })
+    }
+
+    /// Shares the work of each frame with `helper`'s thread: the right image's codes at load,
+    /// the lower half of the rows in the search (the same bits as one thread).
+    pub fn with_helper(mut self, helper: Option<Arc<PixelHelper>>) -> Self {
+        self.helper = helper;
+        self
     }
 
     /// Both images' census codes and the left image's texture mask, from the camera bytes
@@ -207,22 +252,24 @@ impl LocalMatcher {
     /// The layouts must be the matcher's size (the engine checked them).
     pub fn load_images(&mut self, left: (&FrameLayout, &[u8]), right: (&FrameLayout, &[u8])) {
         let (w, h) = (self.width, self.height);
-        camera_grey(right.0, right.1, w, h, &mut self.grey);
-        census(&self.grey, w, h, &mut self.right);
-        camera_grey(left.0, left.1, w, h, &mut self.grey);
-        census(&self.grey, w, h, &mut self.left);
         let area = self.config.aggregation * self.config.aggregation;
         // Sums of at most 255 · 13² fit u16.
         let least = (self.config.min_texture * area as f32).ceil().min(f32::from(u16::MAX)) as u16;
-        texture_mask(
-            &self.grey,
-            w,
-            h,
-            self.config.aggregation / 2,
-            least,
-            &mut self.texture_step,
-            &mut self.texture_rows,
-            &mut self.textured,
+        let half = self.config.aggregation / 2;
+        let [grey_left, grey_right] = &mut self.grey;
+        let (codes_left, codes_right) = (&mut self.left, &mut self.right);
+        let (step, rows, textured) = (&mut self.texture_step, &mut self.texture_rows, &mut self.textured);
+        join_on(
+            self.helper.as_deref(),
+            || {
+                camera_grey(left.0, left.1, w, h, grey_left);
+                census(grey_left, w, h, codes_left);
+                texture_mask(grey_left, w, h, half, least, step, rows, textured);
+            },
+            || {
+                camera_grey(right.0, right.1, w, h, grey_right);
+                census(grey_right, w, h, codes_right);
+            },
         );
     }
 
@@ -242,55 +289,116 @@ impl LocalMatcher {
     pub fn refine_until(&mut self, disparity: &mut [f32], stop_at: Option<Instant>) -> LocalMatchStats {
         assert_eq!(disparity.len(), self.width * self.height, "the matcher was made for another size");
         self.source.copy_from_slice(disparity);
-        match self.lanes {
-            8 => self.refine_lanes::<8>(disparity, stop_at),
-            _ => self.refine_lanes::<16>(disparity, stop_at),
+        let (w, h, lanes) = (self.width, self.height, self.lanes);
+        let inputs = SearchInputs {
+            config: &self.config,
+            width: w,
+            height: h,
+            source: &self.source,
+            left: &self.left,
+            right: &self.right,
+            textured: &self.textured,
+        };
+        let [caller, helper_band] = &mut self.bands;
+        let Some(helper) = self.helper.as_deref().filter(|_| h >= BANDS * MIN_BAND_ROWS) else {
+            return inputs.refine_band(lanes, caller, 0..h, disparity, stop_at);
+        };
+        // Each band streams its own window of rows (the sums at its first row are made from
+        // scratch): the same sums, so the same bits, as one pass.
+        let rows_per_band = h.div_ceil(BANDS);
+        let mut outputs = disparity.chunks_mut(rows_per_band * w);
+        let outputs: [Mutex<Option<&mut [f32]>>; BANDS] = std::array::from_fn(|_| Mutex::new(outputs.next()));
+        let scratch = [Mutex::new(caller), Mutex::new(helper_band)];
+        let stats: [Mutex<LocalMatchStats>; BANDS] = Default::default();
+        helper.share(BANDS, |worker, i| {
+            let Some(out) = lock(&outputs[i]).take() else { return };
+            let mut band = lock(&scratch[worker.index()]);
+            let rows = i * rows_per_band..((i + 1) * rows_per_band).min(h);
+            *lock(&stats[i]) = inputs.refine_band(lanes, &mut band, rows, out, stop_at);
+        });
+        stats.iter().map(|s| *lock(s)).fold(
+            LocalMatchStats { complete: true, ..Default::default() },
+            |all, s| LocalMatchStats {
+                matched: all.matched + s.matched,
+                kept: all.kept + s.kept,
+                complete: all.complete && s.complete,
+            },
+        )
+    }
+}
+
+/// A mutex only this module's bands use, one thread each: never contended, never poisoned
+/// (a panic inside is resumed by `share`).
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+impl SearchInputs<'_> {
+    /// Matches rows `rows` into `out` (those rows, `rows.len() × width`) with `band`'s scratch.
+    fn refine_band(
+        &self,
+        lanes: usize,
+        band: &mut Band,
+        rows: Range<usize>,
+        out: &mut [f32],
+        stop_at: Option<Instant>,
+    ) -> LocalMatchStats {
+        match lanes {
+            8 => self.refine_lanes::<8>(band, rows, out, stop_at),
+            _ => self.refine_lanes::<16>(band, rows, out, stop_at),
         }
     }
 
     fn refine_lanes<const L: usize>(
-        &mut self,
-        disparity: &mut [f32],
+        &self,
+        band: &mut Band,
+        rows: Range<usize>,
+        out: &mut [f32],
         stop_at: Option<Instant>,
     ) -> LocalMatchStats {
         let (w, h) = (self.width, self.height);
+        let (y0, y1) = (rows.start, rows.end);
         let half = self.config.aggregation / 2;
         let slots = self.config.aggregation + 1;
-        // Rows clamp(y - half ..= y + half) are summed for output row y (edges replicated):
-        // the first window holds row 0 `half + 1` times.
-        for y in 0..=half.min(h - 1) {
-            self.row_sums::<L>(y, y % slots);
-        }
-        self.column.fill(0);
-        for j in 0..=2 * half {
-            let row = j.saturating_sub(half).min(h - 1);
-            self.slide(row % slots, None);
-        }
         let mut stats = LocalMatchStats { complete: true, ..Default::default() };
-        for y in 0..h {
-            if y % 16 == 0 && stop_at.is_some_and(|t| Instant::now() >= t) {
-                stats.kept += (h - y) * w;
+        if y0 >= y1 {
+            return stats;
+        }
+        // Rows clamp(y - half ..= y + half) are summed for output row y (edges replicated):
+        // the distinct rows of the first window go into the ring (at most 2·half + 1 of the
+        // aggregation + 1 slots), then the window adds each row as often as it appears.
+        for r in y0.saturating_sub(half)..=(y0 + half).min(h - 1) {
+            self.row_sums::<L>(band, r, r % slots);
+        }
+        band.column.fill(0);
+        for j in 0..=2 * half {
+            let r = (y0 + j).saturating_sub(half).min(h - 1);
+            band.slide(r % slots, None);
+        }
+        for y in y0..y1 {
+            if (y - y0) % 16 == 0 && stop_at.is_some_and(|t| Instant::now() >= t) {
+                stats.kept += (y1 - y) * w;
                 stats.complete = false;
                 break;
             }
-            if y > 0 {
+            if y > y0 {
                 // Row clamp(y + half) enters, clamp(y - half - 1) leaves.
                 let enter = (y + half).min(h - 1);
                 if y + half < h {
-                    self.row_sums::<L>(enter, enter % slots);
+                    self.row_sums::<L>(band, enter, enter % slots);
                 }
                 let leave = y.saturating_sub(half + 1).min(h - 1);
-                self.slide(enter % slots, Some(leave % slots));
+                band.slide(enter % slots, Some(leave % slots));
             }
             let row = y * w..(y + 1) * w;
-            let c = &self.config;
+            let c = self.config;
             let s = choose_row::<L>(
                 &self.source[row.clone()],
-                &self.column,
-                &self.textured[row.clone()],
+                &band.column,
+                &self.textured[row],
                 c.radius,
                 c.aggregation,
-                &mut disparity[row],
+                &mut out[(y - y0) * w..(y - y0 + 1) * w],
             );
             stats.matched += s.matched;
             stats.kept += s.kept;
@@ -298,22 +406,24 @@ impl LocalMatcher {
         stats
     }
 
+    /// Row `y`'s raw costs, boxed horizontally into ring slot `slot` of `band`.
+    fn row_sums<const L: usize>(&self, band: &mut Band, y: usize, slot: usize) {
+        let w = self.width;
+        let rows = y * w..(y + 1) * w;
+        let (source, left, right) = (&self.source[rows.clone()], &self.left[rows.clone()], &self.right[rows]);
+        row_costs::<L>(source, left, right, self.config.radius, &mut band.first, &mut band.raw);
+        let half = self.config.aggregation / 2;
+        let n = w * L;
+        box_row::<L>(&band.raw, half, &mut band.ring[slot * n..(slot + 1) * n]);
+    }
+}
+
+impl Band {
     /// Adds ring slot `enter` to the running vertical sums, and removes slot `leave`.
     fn slide(&mut self, enter: usize, leave: Option<usize>) {
         let n = self.column.len();
         let entering = &self.ring[enter * n..(enter + 1) * n];
         slide_sums(&mut self.column, entering, leave.map(|l| &self.ring[l * n..(l + 1) * n]));
-    }
-
-    /// Row `y`'s raw costs, boxed horizontally into ring slot `slot`.
-    fn row_sums<const L: usize>(&mut self, y: usize, slot: usize) {
-        let w = self.width;
-        let rows = y * w..(y + 1) * w;
-        let (source, left, right) = (&self.source[rows.clone()], &self.left[rows.clone()], &self.right[rows]);
-        row_costs::<L>(source, left, right, self.config.radius, &mut self.first, &mut self.raw);
-        let half = self.config.aggregation / 2;
-        let n = w * L;
-        box_row::<L>(&self.raw, half, &mut self.ring[slot * n..(slot + 1) * n]);
     }
 }
 
@@ -1117,6 +1227,33 @@ mod tests {
             assert!(after < within, "radius {radius}: mean error {before} -> {after} px");
             assert!(stats.matched > w * h * 3 / 4, "radius {radius}: {stats:?}");
             assert_eq!(stats.matched + stats.kept, w * h);
+        }
+    }
+
+    #[test]
+    fn two_threads_give_the_bits_of_one() {
+        let helper = Arc::new(PixelHelper::spawn().expect("helper thread"));
+        for (w, h, radius, aggregation) in
+            [(160, 130, 3, 9), (97, 151, 5, 13), (128, 133, 1, 1), (64, 127, 3, 9)]
+        {
+            let (left, right) = pair(w, h, 17.6);
+            let config = LocalMatchConfig { radius, aggregation, ..Default::default() };
+            let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Mono8, w as u32, h as u32);
+            let mut one = matcher(config, w, h, &left, &right);
+            let mut two =
+                LocalMatcher::new(config, w, h).expect("valid config").with_helper(Some(helper.clone()));
+            two.load_images((&layout(CameraId::Left), &left), (&layout(CameraId::Right), &right));
+            assert_eq!(one.codes(), two.codes(), "{w}x{h}");
+            assert_eq!(one.textured, two.textured, "{w}x{h}");
+            let answer: Vec<f32> = (0..w * h)
+                .map(|i| 17.6 + 1.3 * ((i % w) as f32 / 9.0).sin() + 0.01 * (i / w) as f32)
+                .collect();
+            let (mut a, mut b) = (answer.clone(), answer.clone());
+            let (sa, sb) = (one.refine(&mut a), two.refine(&mut b));
+            assert_eq!(sa, sb, "{w}x{h} r{radius} a{aggregation}");
+            assert!(sa.matched > 0);
+            let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{w}x{h} r{radius} a{aggregation}");
         }
     }
 

@@ -18,10 +18,12 @@
 //! | [`local_match`] | the full-resolution census match after upsampling: codes at load, one search per frame |
 //! | [`convex`] | RAFT-Stereo's convex upsampling in Rust, from `mask.onnx`'s logits |
 //! | [`anytime`] | one bounded step vs. when to stop: the deadline policy and cost estimates |
+//! | [`helper`] | a second thread for the Rust pixel stages between the ONNX Runtime runs |
 
 pub mod anytime;
 pub mod census;
 pub mod convex;
+pub mod helper;
 pub mod image;
 pub mod local_match;
 pub mod lookup;
@@ -39,6 +41,7 @@ use crate::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Proj
 use crate::runtime::SessionOptions;
 use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StopPolicy, StopReason};
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
+use helper::{HelperSpawnError, PixelHelper};
 use image::Padding;
 use local_match::{LocalMatchConfig, LocalMatchConfigError, LocalMatchMethod, LocalMatchStats, LocalMatcher};
 use model::ModelSpec;
@@ -46,6 +49,7 @@ use network::{Bound, Network, NetworkError};
 use neural::NeuralPrefill;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use stopper::RunEnd;
 
@@ -98,6 +102,10 @@ pub struct EngineConfig {
     pub model_dir: PathBuf,
     /// ONNX Runtime intra-op threads per graph (inter-op is always 1).
     pub intra_threads: usize,
+    /// Threads for the Rust pixel stages between the graphs (1 or 2): the camera conversion,
+    /// the census codes and the local match split their work over a second, persistent
+    /// thread ([`helper`]), the core ONNX Runtime's second thread uses while a graph runs.
+    pub pixel_threads: usize,
     /// Initial disparity: `"none"`, `"naive"` (sparse points), `"ipbasic"` (pre-filled) or
     /// `"neural"` (the neural pre-fill in `prefill_model`).
     pub guidance: Guidance,
@@ -132,6 +140,7 @@ impl Default for EngineConfig {
         Self {
             model_dir: crate::models::find("default"),
             intra_threads: 2,
+            pixel_threads: 2,
             guidance: Guidance::IpBasic,
             prefill_model: neural::default_dir(),
             prefill: PrefillMethod::default(),
@@ -154,6 +163,8 @@ impl Default for EngineConfig {
 pub enum EngineConfigError {
     #[error("engine.intra_threads must be at least 1")]
     NoThreads,
+    #[error("engine.pixel_threads must be 1 or 2, got {0}")]
+    PixelThreads(usize),
     #[error("engine.max_depth_m must be positive, got {0}")]
     MaxDepth(f64),
     #[error("engine.{name} must be within 0..={max}, got {value}")]
@@ -166,6 +177,9 @@ impl EngineConfig {
     pub fn check(&self) -> Result<(), EngineConfigError> {
         if self.intra_threads == 0 {
             return Err(EngineConfigError::NoThreads);
+        }
+        if !(1..=2).contains(&self.pixel_threads) {
+            return Err(EngineConfigError::PixelThreads(self.pixel_threads));
         }
         if !self.max_depth_m.is_finite() || self.max_depth_m <= 0.0 {
             return Err(EngineConfigError::MaxDepth(self.max_depth_m));
@@ -206,6 +220,8 @@ pub enum EngineError {
     NoNeuralPrefill { dir: PathBuf },
     #[error(transparent)]
     Network(#[from] NetworkError),
+    #[error(transparent)]
+    Helper(#[from] HelperSpawnError),
     #[error("projection: {0}")]
     Projection(#[from] ProjectionError),
     #[error("pre-fill: {0}")]
@@ -380,6 +396,8 @@ pub struct Engine {
     quick_fallback_cost: CostEstimate,
     /// The costs measured at warm-up (idle), which skipped stages relax back to.
     idle_costs: Option<IdleCosts>,
+    /// The second thread of the pixel stages (`pixel_threads = 2`).
+    helper: Option<Arc<PixelHelper>>,
 }
 
 /// Each stage's least cost measured at warm-up (its uncontended cost, as an estimate with a
@@ -497,7 +515,12 @@ impl Engine {
     pub fn new(config: EngineConfig) -> Result<Self, EngineError> {
         config.check()?;
         let spec = ModelSpec::load(&config.model_dir).map_err(NetworkError::from)?;
-        let network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
+        let mut network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
+        let helper = match config.pixel_threads {
+            2 => Some(Arc::new(PixelHelper::spawn()?)),
+            _ => None,
+        };
+        network.set_pixel_helper(helper.clone());
         let ms = |v: f64| Duration::from_secs_f64(v.max(0.0) / 1e3);
         let guidance = config.guidance;
         // Neural guidance needs the pre-fill; an early-fusion model uses it for its top-K
@@ -523,6 +546,7 @@ impl Engine {
             fallback_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
             quick_fallback_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
             idle_costs: None,
+            helper,
             network,
             frame: None,
             rig: None,
@@ -705,14 +729,17 @@ impl Engine {
         let start = Instant::now();
         self.ensure_size(width, height)?;
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        for (name, (layout, pixels)) in [("left", left), ("right", right)] {
-            let input = frame.net.image_input(name).ok_or_else(|| {
-                NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
-                    "encoder has no `{name}` input"
-                )))
-            })?;
-            image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
-        }
+        let (left_input, right_input) = frame.net.image_pair_mut().ok_or_else(|| {
+            NetworkError::Spec(model::ModelSpecError::Inconsistent(
+                "the encoder needs `left` and `right` inputs".into(),
+            ))
+        })?;
+        let padding = &frame.padding;
+        helper::join_on(
+            self.helper.as_deref(),
+            || image::camera_to_planar_rgb(left.0, left.1, padding, left_input),
+            || image::camera_to_planar_rgb(right.0, right.1, padding, right_input),
+        );
         if let Some(matcher) = frame.local_match.as_mut() {
             matcher.load_images(left, right);
         }
@@ -1165,7 +1192,8 @@ impl Engine {
                 LocalMatchMethod::Off => None,
                 LocalMatchMethod::Census => Some(
                     LocalMatcher::new(self.config.local_match, width, height)
-                        .map_err(EngineConfigError::from)?,
+                        .map_err(EngineConfigError::from)?
+                        .with_helper(self.helper.clone()),
                 ),
             },
             loaded: false,

@@ -11,6 +11,7 @@
 
 use super::census::CensusTerm;
 use super::convex::ConvexUpsampler;
+use super::helper::PixelHelper;
 use super::image::Padding;
 use super::lookup::{lookup, CorrLevel};
 use super::model::{ModelSpec, ModelSpecError, TensorSpec};
@@ -21,6 +22,7 @@ use ort::session::{IoBinding, RunOptions, Session};
 use ort::value::Tensor;
 use ort::AsPointer;
 use std::collections::HashMap;
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Why the network could not run.
@@ -60,6 +62,8 @@ pub struct Network {
     mask: Option<Session>,
     /// Stops an encoder run that passes the time it was given ([`Self::encode_until`]).
     stopper: RunStopper,
+    /// Makes the right image's census codes while this thread makes the left's.
+    helper: Option<Arc<PixelHelper>>,
 }
 
 /// All tensors and bindings of one [`Network`] for one padded frame size (from
@@ -146,7 +150,7 @@ impl Network {
         };
         let id = NEXT_NETWORK_ID.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let stopper = RunStopper::new().map_err(ort_err("encoder"))?;
-        Ok(Self { spec, id, encoder, update, upsample, mask, stopper })
+        Ok(Self { spec, id, encoder, update, upsample, mask, stopper, helper: None })
     }
 
     pub fn spec(&self) -> &ModelSpec {
@@ -171,6 +175,11 @@ impl Network {
         }
     }
 
+    /// Shares the census codes' work with `helper`'s thread (none: this thread does it all).
+    pub fn set_pixel_helper(&mut self, helper: Option<Arc<PixelHelper>>) {
+        self.helper = helper;
+    }
+
     /// Runs the encoder on `b`'s filled image inputs: correlation pyramid, hidden states,
     /// context (and the census codes of models with a census term).
     pub fn encode(&mut self, b: &mut Bound) -> Result<(), NetworkError> {
@@ -191,7 +200,7 @@ impl Network {
                 .into());
             };
             for term in &mut b.census {
-                term.compute_codes(left.extract_tensor().1, right.extract_tensor().1);
+                term.compute_codes(left.extract_tensor().1, right.extract_tensor().1, self.helper.as_deref());
             }
         }
         let run = match stop_at {
@@ -288,6 +297,12 @@ impl Bound {
     /// Feature-grid size: (height, width).
     pub fn feature_size(&self) -> (usize, usize) {
         (self.feature_height, self.feature_width)
+    }
+
+    /// The `left` and `right` encoder inputs at once (to fill them on two threads).
+    pub fn image_pair_mut(&mut self) -> Option<(&mut [f32], &mut [f32])> {
+        let [left, right] = self.images.get_disjoint_mut(["left", "right"]);
+        Some((left?.extract_tensor_mut().1, right?.extract_tensor_mut().1))
     }
 
     /// The bound encoder input `name` (`[1, C, H, W]`), to be filled before [`Network::encode`].
