@@ -247,10 +247,12 @@ fn encoder(bencher: divan::Bencher) {
     bencher.bench_local(|| network.encode(&mut bound).expect("encode"));
 }
 
-/// One refinement step: the Rust lookup, `update.onnx`, `D += ΔD`.
-#[divan::bench(sample_count = 50)]
-fn update_step(bencher: divan::Bencher) {
+/// One refinement step: the Rust lookups (with 2 pixel threads: the census taps and the
+/// pyramid's at once), `update.onnx`, `D += ΔD`.
+#[divan::bench(sample_count = 50, args = PIXEL_THREADS)]
+fn update_step(bencher: divan::Bencher, threads: usize) {
     let (mut network, mut bound) = network();
+    network.set_pixel_helper(pixel_helper(threads));
     bencher.bench_local(|| {
         bound.disparity_mut().fill(4.0); // stay in range however long it runs
         network.step(&mut bound).expect("step")

@@ -24,8 +24,8 @@ use std::thread::JoinHandle;
 struct Offer(*const (dyn Fn() + Sync + 'static));
 
 #[allow(unsafe_code)] // marker impl: see the SAFETY comment below
-// SAFETY: the pointee is `Sync` (the bound on `share`'s work), so calling it from the helper
-// while the caller calls it too is sound; `share` keeps it alive while the helper may use it.
+                      // SAFETY: the pointee is `Sync` (the bound on `share`'s work), so calling it from the helper
+                      // while the caller calls it too is sound; `share` keeps it alive while the helper may use it.
 unsafe impl Send for Offer {}
 
 enum Slot {

@@ -11,7 +11,7 @@
 
 use super::census::CensusTerm;
 use super::convex::ConvexUpsampler;
-use super::helper::PixelHelper;
+use super::helper::{join_on, PixelHelper};
 use super::image::Padding;
 use super::lookup::{lookup, CorrLevel};
 use super::model::{ModelSpec, ModelSpecError, TensorSpec};
@@ -175,7 +175,8 @@ impl Network {
         }
     }
 
-    /// Shares the census codes' work with `helper`'s thread (none: this thread does it all).
+    /// Shares the census codes' and each step's lookups' work with `helper`'s thread (none:
+    /// this thread does it all).
     pub fn set_pixel_helper(&mut self, helper: Option<Arc<PixelHelper>>) {
         self.helper = helper;
     }
@@ -235,12 +236,19 @@ impl Network {
             let (hc, wc) = (b.feature_height, b.feature_width);
             let taps = b.taps.extract_tensor_mut().1;
             let (pyramid, mut fine) = taps.split_at_mut(levels.len() * (2 * radius + 1) * hc * wc);
-            lookup(levels, radius, disp, hc, wc, pyramid);
-            for term in &b.census {
-                let (this, rest) = fine.split_at_mut(term.channels() * hc * wc);
-                term.lookup(disp, hc, wc, this);
-                fine = rest;
-            }
+            let census = &b.census;
+            // The census taps (most of the lookup's time) here, the pyramid's on the helper.
+            join_on(
+                self.helper.as_deref(),
+                || {
+                    for term in census {
+                        let (this, rest) = std::mem::take(&mut fine).split_at_mut(term.channels() * hc * wc);
+                        term.lookup(disp, hc, wc, this);
+                        fine = rest;
+                    }
+                },
+                || lookup(levels, radius, disp, hc, wc, pyramid),
+            );
         }
         run_bound(&mut self.update, &b.update_binding[b.current], None, "update")?;
         b.current = 1 - b.current;
