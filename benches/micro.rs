@@ -277,10 +277,12 @@ fn correlation_lookup(bencher: divan::Bencher) {
 }
 
 /// Upsampling to the published frame as graftd does it: `mask.onnx` + the Rust convex
-/// combination and x2 upscale, written straight into the 1242x375 frame.
-#[divan::bench(sample_count = 50)]
-fn convex_upsample(bencher: divan::Bencher) {
+/// combination and x2 upscale, written straight into the 1242x375 frame (with 2 pixel
+/// threads the Rust part's rows are shared).
+#[divan::bench(sample_count = 50, args = PIXEL_THREADS)]
+fn convex_upsample(bencher: divan::Bencher, threads: usize) {
     let (mut network, mut bound) = network();
+    network.set_pixel_helper(pixel_helper(threads));
     network.step(&mut bound).expect("step");
     let (w, h) = size();
     let padding = Padding::new(w, h, network.spec().input.pad_multiple);

@@ -24,7 +24,7 @@ fn main() {
     let mut times = Vec::with_capacity(runs);
     for _ in 0..runs {
         let t = Instant::now();
-        upsampler.upsample(&disp, &mask, &padding, &mut out);
+        upsampler.upsample(&disp, &mask, &padding, &mut out, None);
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
     times.sort_by(f64::total_cmp);

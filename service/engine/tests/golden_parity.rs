@@ -5,6 +5,7 @@
 //! (its looked-up taps include the census taps).
 
 use graft_engine::engine::convex::ConvexUpsampler;
+use graft_engine::engine::helper::PixelHelper;
 use graft_engine::engine::image::{init_disparity_to_features, Padding};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::ModelSpec;
@@ -157,19 +158,27 @@ fn rust_convex_upsampling_matches_the_reference() {
     let (fh, fw, f) = (shape[2], shape[3], 8);
     // s = 1: the network-resolution result itself (a padding with nothing to crop).
     let mut up = vec![0.0; fh * f * fw * f];
-    ConvexUpsampler::new(fh, fw, f, 1).upsample(&disp, &mask, &Padding::new(fw * f, fh * f, f), &mut up);
+    ConvexUpsampler::new(fh, fw, f, 1).upsample(
+        &disp,
+        &mask,
+        &Padding::new(fw * f, fh * f, f),
+        &mut up,
+        None,
+    );
     assert_close_in_ulps("convex.disp_up", &up, &g.tensor("convex.disp_up"), GRAPH_ULPS);
     // s = 2: then the bilinear x2 upscale (golden upscale.disp is that of convex.disp_up).
     let (h, w) = (fh * f * 2, fw * f * 2);
     let mut full = vec![0.0; h * w];
-    ConvexUpsampler::new(fh, fw, f, 2).upsample(&disp, &mask, &Padding::new(w, h, 2 * f), &mut full);
+    ConvexUpsampler::new(fh, fw, f, 2).upsample(&disp, &mask, &Padding::new(w, h, 2 * f), &mut full, None);
     let upscaled = g.tensor("upscale.disp");
     assert_close_in_ulps("upscale.disp", &full, &upscaled, GRAPH_ULPS);
     // A frame window of it is written as the crop of the whole (unpadding fused in).
     let window = Padding::new(w - 5, h - 3, 2 * f);
     assert_eq!((window.left, window.top, window.padded_width(), window.padded_height()), (2, 1, w, h));
     let mut cropped = vec![0.0; (w - 5) * (h - 3)];
-    ConvexUpsampler::new(fh, fw, f, 2).upsample(&disp, &mask, &window, &mut cropped);
+    // (on two pixel threads, as graftd runs it)
+    let helper = PixelHelper::spawn().unwrap();
+    ConvexUpsampler::new(fh, fw, f, 2).upsample(&disp, &mask, &window, &mut cropped, Some(&helper));
     let mut expected = vec![0.0; cropped.len()];
     window.unpad_plane(&full, &mut expected);
     assert_eq!(cropped, expected);

@@ -13,7 +13,13 @@
 //! the 4-D form of `graft_models.geometry.convex_upsample`), and ONNX `Resize` linear /
 //! `half_pixel` (PyTorch `interpolate(align_corners=False)`) for the upscale.
 
+use super::helper::{share_on, PixelHelper, Worker};
 use super::image::Padding;
+use std::sync::{Mutex, MutexGuard, PoisonError};
+
+/// Both phases (the convex rows, the upscale's output rows) are split into this many bands,
+/// claimed by the pixel threads ([`PixelHelper::share`]).
+const BANDS: usize = 4;
 
 /// Preallocated scratch of the upsampler for one feature-grid size.
 #[derive(Debug)]
@@ -23,6 +29,17 @@ pub struct ConvexUpsampler {
     fw: usize,
     factor: usize,
     downscale: usize,
+    /// One per pixel thread (caller, helper).
+    scratch: [RowScratch; 2],
+    /// The convex result at network-input resolution, `(f·fh) × (f·fw)` (only when `s > 1`).
+    up: Vec<f32>,
+    /// The upscale's tables for the last frame window (built on the first frame: warm-up).
+    resize: ResizeTables,
+}
+
+/// One thread's scratch for the convex rows and the upscale.
+#[derive(Debug, Clone)]
+struct RowScratch {
     /// The 3x3 neighbours of the current row, `f · disp`, zero outside the grid: `[9][fw]`.
     neighbours: Vec<f32>,
     /// Per-column running max, sum of weights and weighted sum for one sub-pixel.
@@ -31,25 +48,27 @@ pub struct ConvexUpsampler {
     acc: Vec<f32>,
     /// One finished row at network resolution, `f·fw`.
     row: Vec<f32>,
-    /// The convex result at network-input resolution, `(f·fh) × (f·fw)` (only when `s > 1`).
-    up: Vec<f32>,
-    /// The upscale's tables for the last frame window (built on the first frame: warm-up).
-    resize: ResizeTables,
+    /// The upscale's blend of two source rows, `f·fw`.
+    blended: Vec<f32>,
 }
 
 impl ConvexUpsampler {
     pub fn new(fh: usize, fw: usize, factor: usize, downscale: usize) -> Self {
         let up = if downscale > 1 { vec![0.0; fh * factor * fw * factor] } else { Vec::new() };
-        Self {
-            fh,
-            fw,
-            factor,
-            downscale,
+        let scratch = RowScratch {
             neighbours: vec![0.0; 9 * fw],
             max: vec![0.0; fw],
             sum: vec![0.0; fw],
             acc: vec![0.0; fw],
             row: vec![0.0; fw * factor],
+            blended: vec![0.0; fw * factor],
+        };
+        Self {
+            fh,
+            fw,
+            factor,
+            downscale,
+            scratch: [scratch.clone(), scratch],
             up,
             resize: ResizeTables::default(),
         }
@@ -58,8 +77,16 @@ impl ConvexUpsampler {
     /// Convex-upsamples `disp` (`fh × fw`, feature px) with the mask logits `mask`
     /// (`[9·f², fh, fw]`, channel `k·f² + a·f + b`, `k = 3·dy + dx`), upscales by `s` when
     /// the network ran on a downscaled pair, and writes the frame window of `padding` into
-    /// `out` (`padding.height × padding.width`, frame px).
-    pub fn upsample(&mut self, disp: &[f32], mask: &[f32], padding: &Padding, out: &mut [f32]) {
+    /// `out` (`padding.height × padding.width`, frame px). With a `helper`, both phases'
+    /// rows are shared with its thread (the same bits).
+    pub fn upsample(
+        &mut self,
+        disp: &[f32],
+        mask: &[f32],
+        padding: &Padding,
+        out: &mut [f32],
+        helper: Option<&PixelHelper>,
+    ) {
         let (fh, fw, f, s) = (self.fh, self.fw, self.factor, self.downscale);
         let cells = fh * fw;
         assert_eq!(disp.len(), cells);
@@ -67,36 +94,82 @@ impl ConvexUpsampler {
         assert_eq!(out.len(), padding.width * padding.height);
         assert_eq!((fh * f * s, fw * f * s), (padding.padded_height(), padding.padded_width()));
         let up_width = fw * f;
+        let grid = Grid { fh, fw, factor: f, disp, mask };
         if s == 1 {
             // Network resolution is the padded frame: write the window's rows directly.
             let window = Window { top: padding.top, left: padding.left, width: padding.width };
             let rows = padding.top..padding.top + padding.height;
-            self.convex(disp, mask, |row, values| {
+            grid.convex(&mut self.scratch[0], 0..fh, |row, values| {
                 if rows.contains(&row) {
                     let start = (row - window.top) * window.width;
                     let cols = window.left..window.left + window.width;
                     out[start..start + window.width].copy_from_slice(&values[cols]);
                 }
             });
-        } else {
-            let mut up = std::mem::take(&mut self.up);
-            self.convex(disp, mask, |row, values| {
-                up[row * up_width..(row + 1) * up_width].copy_from_slice(values);
-            });
-            upscale_into(&up, fh * f, up_width, s, padding, out, &mut self.resize);
-            self.up = up;
+            return;
         }
+        let scratch: [Mutex<&mut RowScratch>; 2] = {
+            let [a, b] = &mut self.scratch;
+            [Mutex::new(a), Mutex::new(b)]
+        };
+        // The convex rows, a band of feature rows (f network rows each) per chunk.
+        let band_rows = fh.div_ceil(BANDS);
+        let mut bands = self.up.chunks_mut(band_rows * f * up_width);
+        let ups: [Mutex<Option<&mut [f32]>>; BANDS] = std::array::from_fn(|_| Mutex::new(bands.next()));
+        share_on(helper, BANDS, |worker, i| {
+            let Some(up) = lock(&ups[i]).take() else { return };
+            let first = i * band_rows;
+            let rows = first..(first + band_rows).min(fh);
+            grid.convex(&mut lock(&scratch[worker.index()]), rows, |row, values| {
+                let at = (row - first * f) * up_width;
+                up[at..at + up_width].copy_from_slice(values);
+            });
+        });
+        // The upscale, a band of output rows per chunk.
+        self.resize.prepare(padding, fh * f, up_width, s);
+        let (resize, up) = (&self.resize, &self.up);
+        let out_rows = padding.height.div_ceil(BANDS);
+        let mut bands = out.chunks_mut(out_rows * padding.width);
+        let outs: [Mutex<Option<&mut [f32]>>; BANDS] = std::array::from_fn(|_| Mutex::new(bands.next()));
+        share_on(helper, BANDS, |worker: Worker, i| {
+            let Some(out) = lock(&outs[i]).take() else { return };
+            let blended = &mut lock(&scratch[worker.index()]).blended;
+            resize.upscale_rows(up, up_width, s, i * out_rows, out, blended);
+        });
     }
+}
 
-    /// Runs the convex combination row by row of the network-resolution result, handing
-    /// each finished row (`f·fw` values) to `emit(row, values)`.
-    fn convex(&mut self, disp: &[f32], mask: &[f32], mut emit: impl FnMut(usize, &[f32])) {
+/// A mutex of this module's per-band or per-thread data: one thread each, never contended,
+/// never poisoned (a panic inside is resumed by `share`).
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// What the convex rows read.
+struct Grid<'a> {
+    fh: usize,
+    fw: usize,
+    factor: usize,
+    disp: &'a [f32],
+    mask: &'a [f32],
+}
+
+impl Grid<'_> {
+    /// Runs the convex combination of feature rows `rows`, handing each finished
+    /// network-resolution row (`f·fw` values) to `emit(row, values)`.
+    fn convex(
+        &self,
+        scratch: &mut RowScratch,
+        rows: std::ops::Range<usize>,
+        mut emit: impl FnMut(usize, &[f32]),
+    ) {
         let (fh, fw, f) = (self.fh, self.fw, self.factor);
+        let (disp, mask) = (self.disp, self.mask);
         let cells = fh * fw;
         let scale = f as f32;
-        for y in 0..fh {
+        for y in rows {
             // f · disp[y + dy - 1][x + dx - 1], zero outside the grid (unfold's zero padding).
-            for (k, nb) in self.neighbours.chunks_exact_mut(fw).enumerate() {
+            for (k, nb) in scratch.neighbours.chunks_exact_mut(fw).enumerate() {
                 let (dy, dx) = (k / 3, k % 3);
                 nb.fill(0.0);
                 let Some(sy) = (y + dy).checked_sub(1).filter(|&r| r < fh) else { continue };
@@ -111,16 +184,15 @@ impl ConvexUpsampler {
                 for b in 0..f {
                     let sub = a * f + b;
                     let first = sub * cells + y * fw;
-                    let (max, sum, acc) = (&mut self.max, &mut self.sum, &mut self.acc);
-                    softmax_weighted_sum(mask, first, f * f * cells, &self.neighbours, max, sum, acc);
+                    let RowScratch { neighbours, max, sum, acc, row, .. } = &mut *scratch;
+                    softmax_weighted_sum(mask, first, f * f * cells, neighbours, max, sum, acc);
                     // Column x of this sub-pixel lands at network column x·f + b.
-                    for ((out, &acc), &sum) in
-                        self.row[b..].iter_mut().step_by(f).zip(&self.acc).zip(&self.sum)
+                    for ((out, &acc), &sum) in row[b..].iter_mut().step_by(f).zip(acc.iter()).zip(sum.iter())
                     {
                         *out = acc / sum;
                     }
                 }
-                emit(y * f + a, &self.row);
+                emit(y * f + a, &scratch.row);
             }
         }
     }
@@ -207,44 +279,52 @@ fn resize_taps(start: usize, count: usize, source_len: usize, s: usize, taps: &m
     }
 }
 
-/// Per-window tables and a row buffer for [`upscale_into`], rebuilt when the window changes.
+/// Per-window tables of the upscale, rebuilt when the window changes.
 #[derive(Debug, Default)]
 struct ResizeTables {
     window: Option<(usize, usize, usize, usize)>,
+    width: usize,
     columns: Vec<(u32, u32, f32)>,
     rows: Vec<(u32, u32, f32)>,
-    blended: Vec<f32>,
 }
 
-/// Bilinear `×s` resize of `up` (`uh × uw`, network px) with half-pixel centres, values
-/// `×s`, written for the frame window of `padding` only: each output row blends its two
-/// source rows once (vectorised), then gathers its columns through the tables.
-fn upscale_into(
-    up: &[f32],
-    uh: usize,
-    uw: usize,
-    s: usize,
-    padding: &Padding,
-    out: &mut [f32],
-    t: &mut ResizeTables,
-) {
-    let (w, h) = (padding.width, padding.height);
-    let window = (padding.left, padding.top, w, h);
-    if t.window != Some(window) {
-        resize_taps(padding.left, w, uw, s, &mut t.columns);
-        resize_taps(padding.top, h, uh, s, &mut t.rows);
-        t.blended.resize(uw, 0.0);
-        t.window = Some(window);
-    }
-    let gain = s as f32;
-    for (out_row, &(y0, y1, wy)) in out.chunks_exact_mut(w).zip(&t.rows) {
-        let (r0, r1) = (&up[y0 as usize * uw..][..uw], &up[y1 as usize * uw..][..uw]);
-        for ((v, &a), &b) in t.blended.iter_mut().zip(r0).zip(r1) {
-            *v = gain * (a + (b - a) * wy);
+impl ResizeTables {
+    /// The tables for the frame window of `padding` over a `uh × uw` source (allocates on the
+    /// first frame of a window only: warm-up).
+    fn prepare(&mut self, padding: &Padding, uh: usize, uw: usize, s: usize) {
+        let window = (padding.left, padding.top, padding.width, padding.height);
+        if self.window != Some(window) {
+            resize_taps(padding.left, padding.width, uw, s, &mut self.columns);
+            resize_taps(padding.top, padding.height, uh, s, &mut self.rows);
+            self.width = padding.width;
+            self.window = Some(window);
         }
-        for (o, &(x0, x1, wx)) in out_row.iter_mut().zip(&t.columns) {
-            let (a, b) = (t.blended[x0 as usize], t.blended[x1 as usize]);
-            *o = a + (b - a) * wx;
+    }
+
+    /// Bilinear `×s` resize of `up` (`uw` wide, network px) with half-pixel centres, values
+    /// `×s`, for the window's output rows from `first_row` on (`out`, whole rows): each output
+    /// row blends its two source rows once (vectorised), then gathers its columns through the
+    /// tables.
+    fn upscale_rows(
+        &self,
+        up: &[f32],
+        uw: usize,
+        s: usize,
+        first_row: usize,
+        out: &mut [f32],
+        blended: &mut [f32],
+    ) {
+        let gain = s as f32;
+        let blended = &mut blended[..uw];
+        for (out_row, &(y0, y1, wy)) in out.chunks_exact_mut(self.width).zip(&self.rows[first_row..]) {
+            let (r0, r1) = (&up[y0 as usize * uw..][..uw], &up[y1 as usize * uw..][..uw]);
+            for ((v, &a), &b) in blended.iter_mut().zip(r0).zip(r1) {
+                *v = gain * (a + (b - a) * wy);
+            }
+            for (o, &(x0, x1, wx)) in out_row.iter_mut().zip(&self.columns) {
+                let (a, b) = (blended[x0 as usize], blended[x1 as usize]);
+                *o = a + (b - a) * wx;
+            }
         }
     }
 }
@@ -268,6 +348,29 @@ mod tests {
     }
 
     #[test]
+    fn two_pixel_threads_give_the_bits_of_one() {
+        // KITTI's 1242x375 at the default model's grid (1/16, convex x8, input downscale 2),
+        // and a small odd window whose bands are uneven.
+        let helper = PixelHelper::spawn().expect("helper thread");
+        for (w, h, fh, fw) in [(1242, 375, 24, 78), (61, 45, 3, 4)] {
+            let (f, s) = (8, 2);
+            let padding = Padding::new(w, h, f * s);
+            assert_eq!((padding.padded_height(), padding.padded_width()), (fh * f * s, fw * f * s));
+            let disp: Vec<f32> = (0..fh * fw).map(|i| 1.0 + ((i * 7919) % 97) as f32 / 13.0).collect();
+            let mask: Vec<f32> =
+                (0..9 * f * f * fh * fw).map(|i| ((i * 104_729) % 1013) as f32 / 97.0 - 5.0).collect();
+            let (mut one, mut two) = (vec![0.0; w * h], vec![0.0; w * h]);
+            ConvexUpsampler::new(fh, fw, f, s).upsample(&disp, &mask, &padding, &mut one, None);
+            let mut shared = ConvexUpsampler::new(fh, fw, f, s);
+            for _ in 0..3 {
+                shared.upsample(&disp, &mask, &padding, &mut two, Some(&helper));
+                assert!(one.iter().zip(&two).all(|(a, b)| a.to_bits() == b.to_bits()), "{w}x{h}");
+            }
+            assert!(one.iter().all(|v| v.is_finite() && *v > 0.0));
+        }
+    }
+
+    #[test]
     fn equal_logits_average_the_neighbours() {
         // One cell with a constant disparity: every sub-pixel is f · d (zeros outside the
         // grid pull the border cells down by their share).
@@ -276,7 +379,7 @@ mod tests {
         let mask = vec![0.25; 9 * f * f * fh * fw];
         let padding = Padding::new(fw * f, fh * f, f);
         let mut out = vec![0.0; fh * f * fw * f];
-        ConvexUpsampler::new(fh, fw, f, 1).upsample(&disp, &mask, &padding, &mut out);
+        ConvexUpsampler::new(fh, fw, f, 1).upsample(&disp, &mask, &padding, &mut out, None);
         let centre = out[(f + 1) * fw * f + f + 1];
         assert!((centre - 3.0).abs() < 1e-6, "{centre}");
         let corner = out[0];

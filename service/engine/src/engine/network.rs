@@ -285,7 +285,7 @@ impl Network {
             (Some(m), Some(session)) => {
                 run_bound(session, &m.binding[b.current], None, "mask")?;
                 let disp = b.disp.extract_tensor().1;
-                m.upsampler.upsample(disp, m.logits.extract_tensor().1, padding, out);
+                m.upsampler.upsample(disp, m.logits.extract_tensor().1, padding, out, self.helper.as_deref());
             }
             _ => {
                 run_bound(&mut self.upsample, &b.upsample_binding[b.current], None, "upsample")?;
