@@ -17,7 +17,7 @@ use graft_client::schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
 use graft_engine::engine::census::CensusTerm;
-use graft_engine::engine::helper::{join_on, PixelHelper};
+use graft_engine::engine::helper::PixelHelper;
 use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
 use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatcher};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
@@ -92,9 +92,8 @@ fn ip_basic_300_points(bencher: divan::Bencher, method: &str) {
 
 /// Camera bytes to the network's input, both images (RGB8 → padded planar f32), as
 /// `Engine::load_frame` does it.
-#[divan::bench(args = PIXEL_THREADS)]
-fn camera_to_network_input(bencher: divan::Bencher, threads: usize) {
-    let helper = pixel_helper(threads);
+#[divan::bench]
+fn camera_to_network_input(bencher: divan::Bencher) {
     let f = frame();
     let (w, h) = size();
     let padding = Padding::new(w, h, 32);
@@ -103,11 +102,8 @@ fn camera_to_network_input(bencher: divan::Bencher, threads: usize) {
     let plane = 3 * padding.padded_width() * padding.padded_height();
     let (mut left_input, mut right_input) = (vec![0.0f32; plane], vec![0.0f32; plane]);
     bencher.bench_local(|| {
-        join_on(
-            helper.as_deref(),
-            || camera_to_planar_rgb(&left, black_box(f.left.as_raw()), &padding, &mut left_input),
-            || camera_to_planar_rgb(&right, black_box(f.right.as_raw()), &padding, &mut right_input),
-        )
+        camera_to_planar_rgb(&left, black_box(f.left.as_raw()), &padding, &mut left_input);
+        camera_to_planar_rgb(&right, black_box(f.right.as_raw()), &padding, &mut right_input);
     });
 }
 
@@ -247,12 +243,10 @@ fn encoder(bencher: divan::Bencher) {
     bencher.bench_local(|| network.encode(&mut bound).expect("encode"));
 }
 
-/// One refinement step: the Rust lookups (with 2 pixel threads: the census taps and the
-/// pyramid's at once), `update.onnx`, `D += ΔD`.
-#[divan::bench(sample_count = 50, args = PIXEL_THREADS)]
-fn update_step(bencher: divan::Bencher, threads: usize) {
+/// One refinement step: the Rust lookup, `update.onnx`, `D += ΔD`.
+#[divan::bench(sample_count = 50)]
+fn update_step(bencher: divan::Bencher) {
     let (mut network, mut bound) = network();
-    network.set_pixel_helper(pixel_helper(threads));
     bencher.bench_local(|| {
         bound.disparity_mut().fill(4.0); // stay in range however long it runs
         network.step(&mut bound).expect("step")

@@ -102,9 +102,9 @@ pub struct EngineConfig {
     pub model_dir: PathBuf,
     /// ONNX Runtime intra-op threads per graph (inter-op is always 1).
     pub intra_threads: usize,
-    /// Threads for the Rust pixel stages between the graphs (1 or 2): the camera conversion,
-    /// the census codes and the local match split their work over a second, persistent
-    /// thread ([`helper`]), the core ONNX Runtime's second thread uses while a graph runs.
+    /// Threads for the Rust pixel stages between the graphs (1 or 2): the census codes, the
+    /// convex upsampling and the local match split their work over a second, persistent
+    /// thread ([`helper`]), on the core ONNX Runtime's second thread uses while a graph runs.
     pub pixel_threads: usize,
     /// Initial disparity: `"none"`, `"naive"` (sparse points), `"ipbasic"` (pre-filled) or
     /// `"neural"` (the neural pre-fill in `prefill_model`).
@@ -729,17 +729,15 @@ impl Engine {
         let start = Instant::now();
         self.ensure_size(width, height)?;
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
-        let (left_input, right_input) = frame.net.image_pair_mut().ok_or_else(|| {
-            NetworkError::Spec(model::ModelSpecError::Inconsistent(
-                "the encoder needs `left` and `right` inputs".into(),
-            ))
-        })?;
-        let padding = &frame.padding;
-        helper::join_on(
-            self.helper.as_deref(),
-            || image::camera_to_planar_rgb(left.0, left.1, padding, left_input),
-            || image::camera_to_planar_rgb(right.0, right.1, padding, right_input),
-        );
+        for (name, (layout, pixels)) in [("left", left), ("right", right)] {
+            let input = frame.net.image_input(name).ok_or_else(|| {
+                NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
+                    "encoder has no `{name}` input"
+                )))
+            })?;
+            // (On one thread: the ~0.8 ms is memory-bound, and measured no faster on two.)
+            image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
+        }
         if let Some(matcher) = frame.local_match.as_mut() {
             matcher.load_images(left, right);
         }

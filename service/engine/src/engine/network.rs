@@ -11,7 +11,7 @@
 
 use super::census::CensusTerm;
 use super::convex::ConvexUpsampler;
-use super::helper::{join_on, PixelHelper};
+use super::helper::PixelHelper;
 use super::image::Padding;
 use super::lookup::{lookup, CorrLevel};
 use super::model::{ModelSpec, ModelSpecError, TensorSpec};
@@ -175,7 +175,7 @@ impl Network {
         }
     }
 
-    /// Shares the census codes' and each step's lookups' work with `helper`'s thread (none:
+    /// Shares the census codes' and the convex upsampling's work with `helper`'s thread (none:
     /// this thread does it all).
     pub fn set_pixel_helper(&mut self, helper: Option<Arc<PixelHelper>>) {
         self.helper = helper;
@@ -236,19 +236,14 @@ impl Network {
             let (hc, wc) = (b.feature_height, b.feature_width);
             let taps = b.taps.extract_tensor_mut().1;
             let (pyramid, mut fine) = taps.split_at_mut(levels.len() * (2 * radius + 1) * hc * wc);
-            let census = &b.census;
-            // The census taps (most of the lookup's time) here, the pyramid's on the helper.
-            join_on(
-                self.helper.as_deref(),
-                || {
-                    for term in census {
-                        let (this, rest) = std::mem::take(&mut fine).split_at_mut(term.channels() * hc * wc);
-                        term.lookup(disp, hc, wc, this);
-                        fine = rest;
-                    }
-                },
-                || lookup(levels, radius, disp, hc, wc, pyramid),
-            );
+            lookup(levels, radius, disp, hc, wc, pyramid);
+            // (On one thread: splitting these ~1 ms of lookups over the helper measured slower
+            // end to end, the helper's wake-up each step costing about what it saved.)
+            for term in &b.census {
+                let (this, rest) = fine.split_at_mut(term.channels() * hc * wc);
+                term.lookup(disp, hc, wc, this);
+                fine = rest;
+            }
         }
         run_bound(&mut self.update, &b.update_binding[b.current], None, "update")?;
         b.current = 1 - b.current;
@@ -305,12 +300,6 @@ impl Bound {
     /// Feature-grid size: (height, width).
     pub fn feature_size(&self) -> (usize, usize) {
         (self.feature_height, self.feature_width)
-    }
-
-    /// The `left` and `right` encoder inputs at once (to fill them on two threads).
-    pub fn image_pair_mut(&mut self) -> Option<(&mut [f32], &mut [f32])> {
-        let [left, right] = self.images.get_disjoint_mut(["left", "right"]);
-        Some((left?.extract_tensor_mut().1, right?.extract_tensor_mut().1))
     }
 
     /// The bound encoder input `name` (`[1, C, H, W]`), to be filled before [`Network::encode`].
