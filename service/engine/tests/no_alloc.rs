@@ -19,6 +19,13 @@ fn golden_dir() -> std::path::PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden")
 }
 
+/// The engine's own threads (the encoder's watchdog, the pixel helper) start asynchronously;
+/// on a busy machine a thread's start-up can fall inside a counted window and be counted
+/// (seen once in CI-like runs: 1 allocation). Let them park first.
+fn let_background_threads_settle() {
+    std::thread::sleep(std::time::Duration::from_millis(50));
+}
+
 /// One test function: the counter is process-wide, so nothing may run beside it.
 #[test]
 fn steps_and_frames_do_not_allocate_after_warm_up() {
@@ -29,6 +36,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     net.encode(&mut b).unwrap();
     net.step(&mut b).unwrap();
     net.upsample(&mut b).unwrap();
+    let_background_threads_settle();
     let n = allocations_during(|| {
         for _ in 0..10 {
             net.step(&mut b).unwrap();
@@ -38,17 +46,19 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
     assert_eq!(n, 0, "10 iterations + upsample allocated {n} times");
     drop(net);
 
-    // Engine level: a whole frame with LiDAR guidance, tall enough (131 rows) that the local
-    // match splits its rows over the two pixel threads (the default `pixel_threads`).
+    // Engine level: a whole frame with LiDAR guidance, on two pixel threads, tall enough (131
+    // rows) that the local match splits its rows over them.
     let config = EngineConfig {
         model_dir: golden_dir(),
         intra_threads: 1,
+        pixel_threads: 2,
         warm_up_size: [251, 131],
         policy: StopPolicy { max_iters: 6, ..Default::default() },
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();
     engine.warm_up_for(251, 131).unwrap();
+    let_background_threads_settle();
     let (w, h) = (251u32, 131u32);
     let pixels: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);

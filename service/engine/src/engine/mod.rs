@@ -102,8 +102,8 @@ pub struct EngineConfig {
     pub model_dir: PathBuf,
     /// ONNX Runtime intra-op threads per graph (inter-op is always 1).
     pub intra_threads: usize,
-    /// Threads for the Rust pixel stages between the graphs (1 or 2): the census codes, the
-    /// convex upsampling and the local match split their work over a second, persistent
+    /// Threads for the Rust pixel stages between the graphs (1 or 2): with 2, the census codes,
+    /// the convex upsampling and the local match split their work over a second, persistent
     /// thread ([`helper`]), on the core ONNX Runtime's second thread uses while a graph runs.
     pub pixel_threads: usize,
     /// Initial disparity: `"none"`, `"naive"` (sparse points), `"ipbasic"` (pre-filled) or
@@ -140,7 +140,9 @@ impl Default for EngineConfig {
         Self {
             model_dir: crate::models::find("default"),
             intra_threads: 2,
-            pixel_threads: 2,
+            // 2 measured 1.3-2x faster per split stage (micro benches) but no faster end to end:
+            // the step loop ran slower beside the helper thread on the 2026-12-20 VM (README).
+            pixel_threads: 1,
             guidance: Guidance::IpBasic,
             prefill_model: neural::default_dir(),
             prefill: PrefillMethod::default(),

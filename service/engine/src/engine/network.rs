@@ -237,8 +237,8 @@ impl Network {
             let taps = b.taps.extract_tensor_mut().1;
             let (pyramid, mut fine) = taps.split_at_mut(levels.len() * (2 * radius + 1) * hc * wc);
             lookup(levels, radius, disp, hc, wc, pyramid);
-            // (On one thread: splitting these ~1 ms of lookups over the helper measured slower
-            // end to end, the helper's wake-up each step costing about what it saved.)
+            // (On one thread: split over the pixel helper, these ~1 ms of lookups measured no
+            // faster end to end.)
             for term in &b.census {
                 let (this, rest) = fine.split_at_mut(term.channels() * hc * wc);
                 term.lookup(disp, hc, wc, this);
