@@ -176,7 +176,7 @@ fn rust_convex_upsampling_matches_the_reference() {
     let window = Padding::new(w - 5, h - 3, 2 * f);
     assert_eq!((window.left, window.top, window.padded_width(), window.padded_height()), (2, 1, w, h));
     let mut cropped = vec![0.0; (w - 5) * (h - 3)];
-    // (on two pixel threads, as graftd runs it)
+    // (on two pixel threads: the same bits)
     let helper = PixelHelper::spawn().unwrap();
     ConvexUpsampler::new(fh, fw, f, 2).upsample(&disp, &mask, &window, &mut cropped, Some(&helper));
     let mut expected = vec![0.0; cropped.len()];

@@ -1,7 +1,7 @@
 //! A second thread for the engine's Rust pixel stages (issue 15: a 2-core machine).
 //!
 //! ONNX Runtime spreads its graphs over both cores; the Rust stages between them (the local
-//! match, the census codes, the camera conversion) ran on one, leaving the other idle for
+//! match, the census codes, the convex upsampling) ran on one, leaving the other idle for
 //! several ms of every KITTI frame. [`PixelHelper::share`] splits a stage into a few chunks that
 //! the caller's thread and one persistent helper thread claim from a shared counter; the caller
 //! never waits for a helper that has not started (on a loaded machine the helper may not get a
@@ -23,9 +23,9 @@ use std::thread::JoinHandle;
 /// keeps alive until the offer is withdrawn or the helper has reported back.
 struct Offer(*const (dyn Fn() + Sync + 'static));
 
-#[allow(unsafe_code)] // marker impl: see the SAFETY comment below
-                      // SAFETY: the pointee is `Sync` (the bound on `share`'s work), so calling it from the helper
-                      // while the caller calls it too is sound; `share` keeps it alive while the helper may use it.
+#[allow(unsafe_code)]
+// SAFETY: the pointee is `Sync` (the bound on `share`'s work), so calling it from the helper
+// while the caller calls it too is sound; `share` keeps it alive while the helper may use it.
 unsafe impl Send for Offer {}
 
 enum Slot {

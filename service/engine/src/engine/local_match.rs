@@ -169,10 +169,10 @@ pub struct LocalMatcher {
     texture_step: Vec<u16>,
     /// The answer being matched (a copy: the output is written in place).
     source: Vec<f32>,
-    /// The search's scratch for the upper and the lower half of the rows (one per thread).
+    /// The search's scratch, one per pixel thread (caller, helper).
     bands: [Band; 2],
-    /// The second thread that matches the lower half and codes the right image (none: one
-    /// thread does all).
+    /// The second pixel thread, which codes the right image and takes bands of the search
+    /// (none: one thread does all).
     helper: Option<Arc<PixelHelper>>,
 }
 
@@ -241,7 +241,7 @@ impl LocalMatcher {
     }
 
     /// Shares the work of each frame with `helper`'s thread: the right image's codes at load,
-    /// the lower half of the rows in the search (the same bits as one thread).
+    /// bands of the search's rows (the same bits as one thread).
     pub fn with_helper(mut self, helper: Option<Arc<PixelHelper>>) -> Self {
         self.helper = helper;
         self

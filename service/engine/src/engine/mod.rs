@@ -737,7 +737,7 @@ impl Engine {
                     "encoder has no `{name}` input"
                 )))
             })?;
-            // (On one thread: the ~0.8 ms is memory-bound, and measured no faster on two.)
+            // (On one thread: split over the pixel helper, it measured no faster.)
             image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
         }
         if let Some(matcher) = frame.local_match.as_mut() {

@@ -62,7 +62,7 @@ pub struct Network {
     mask: Option<Session>,
     /// Stops an encoder run that passes the time it was given ([`Self::encode_until`]).
     stopper: RunStopper,
-    /// Makes the right image's census codes while this thread makes the left's.
+    /// Shares the census codes and the convex upsampling (none: this thread does all).
     helper: Option<Arc<PixelHelper>>,
 }
 
