@@ -61,8 +61,11 @@ def export(
     parity_size: tuple[int, int] | None = None,
     iters: int = PARITY_ITERS,
     tolerance: float = PARITY_TOLERANCE_PX,
+    max_iters: int | None = None,
 ) -> dict:
     """Export and verify; returns the written model.json content. Raises on a parity failure."""
+    if max_iters is not None and max_iters < 1:
+        raise ValueError(f"max_iters must be at least 1, got {max_iters}")
     if checkpoint is not None and is_probe_checkpoint(str(checkpoint)):
         if config is not None:
             raise ValueError("a checkpoint with fine terms carries its own config: drop --config")
@@ -92,6 +95,9 @@ def export(
         "max_abs_diff_px": diff,
         "tolerance_px": tolerance,
     }
+    if max_iters is not None:
+        # What the held-out anytime curve supports (CONTRACT.md): graftd's default cap.
+        manifest["anytime"] = {"max_iters": max_iters}
     (out / "model.json").write_text(dump_json(manifest))
     if not diff <= tolerance:
         raise RuntimeError(f"parity check failed: max |onnx - torch| = {diff:.3g} px > {tolerance} px")
@@ -108,13 +114,16 @@ def main() -> int:
     parser.add_argument("--parity-size", type=parse_size, help="HxW of the parity check frame (multiple of the pad multiple)")
     parser.add_argument("--iters", type=int, default=PARITY_ITERS)
     parser.add_argument("--tolerance", type=float, default=PARITY_TOLERANCE_PX)
+    parser.add_argument("--max-iters", type=int,
+                        help="the most iterations the model's held-out curve supports (model.json "
+                             "anytime.max_iters; graftd's cap; absent: 8)")
     args = parser.parse_args()
     try:
         manifest = export(
             args.out, resolve_config(args.config), args.checkpoint, args.random_seed,
-            args.name, args.parity_size, args.iters, args.tolerance,
+            args.name, args.parity_size, args.iters, args.tolerance, args.max_iters,
         )
-    except RuntimeError as err:
+    except (RuntimeError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 1
     p = manifest["parity"]

@@ -3,7 +3,8 @@
 # default model's encoder input to RGB + XYZ (new channels zero: step 0 is the default model),
 # fine-tune with the frozen neural pre-fill (models/prefill), export, and rerun the ablation
 # tables of the model card. Resumable (same command); run it with the cores free.
-#   models/rederive_full.sh [STEPS (400)]        GRAFT_TRAIN_THREADS (2), GRAFT_ITERS (12)
+#   models/rederive_full.sh [STEPS (400)]        GRAFT_TRAIN_THREADS (2), GRAFT_ITERS (12),
+#   GRAFT_MAX_ITERS (models/default's anytime.max_iters, else 8): model.json's cap
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -33,7 +34,9 @@ OMP_NUM_THREADS=$threads $py models/train_fusion.py --data "$data/train600" --va
   --init models/default/checkpoint.pth --prefill models/prefill/checkpoint.pth \
   --out "$run" --steps "$steps" --iters "$iters" --threads "$threads" --resume 2>&1 | tee -a "$run/train.log"
 cp "$run/weights.pth" models/full/checkpoint.pth
-$py models/export.py --checkpoint models/full/checkpoint.pth --name graft-cpu-census2-full --out models/full
+max_iters=${GRAFT_MAX_ITERS:-$($py -c 'import json,sys; print(json.load(open(sys.argv[1])).get("anytime", {}).get("max_iters", 8))' models/default/model.json)}
+$py models/export.py --checkpoint models/full/checkpoint.pth --name graft-cpu-census2-full --out models/full \
+  --max-iters "$max_iters"
 
 # The ablation (model card, "Ablation on the held-out sim set"): late fusion = models/default.
 mkdir -p models/eval/ablation

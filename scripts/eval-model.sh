@@ -2,7 +2,8 @@
 # The model card's evaluation in one command: renders the held-out graft-sim set (seed 90210,
 # never used in training; skipped when already there) and scores a model on it with
 # `graftd eval` — guidance none / naive 300 / IP-Basic 300, 1000, 3000 points and 4/8/16 beams
-# at t = 0 (pre-fill alone), 1, 2, 4, 8, 16, 32, plus the anytime budget sweep.
+# at t = 0 (pre-fill alone), 1, 2, 4, 8, 16, 32, plus the anytime budget sweep (up to 32
+# iterations, to show the curve in time; graftd itself stops at the model's anytime.max_iters).
 #
 #   scripts/eval-model.sh [MODEL_DIR (models/default)] [OUT_DIR (models/eval)] [graftd eval options...]
 #
@@ -24,5 +25,5 @@ if [[ ! -f "$data/.complete" ]]; then
 fi
 mkdir -p "$out"
 target/release/graftd eval --dataset "$data" --format sim --model "$model" \
-  --guidance none,naive_300,ipbasic --iters 0,1,2,4,8,16,32 --budget-ms 50,100,200 \
+  --guidance none,naive_300,ipbasic --iters 0,1,2,4,8,16,32 --budget-ms 50,100,200 --budget-max-iters 32 \
   --json "$out/eval.json" --markdown "$out/eval.md" --plot "$out/anytime.png" "$@"

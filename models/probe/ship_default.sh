@@ -3,19 +3,23 @@
 # model card that depends on it (held-out sim, the two real KITTI frames with the local match
 # on and off, the local-match sweep). Run it with the training stopped (quiet cores).
 #   models/probe/ship_default.sh [WEIGHTS (out/probe16/runs/main-census2/weights.pth)]
+#   GRAFT_MAX_ITERS (8): the most iterations its held-out curve supports (model.json's
+#   anytime.max_iters, graftd's cap; the 100 ms rows below run under it, as graftd does).
 # Writes models/default/*, models/eval/*, out/ship/kitti-{census,off}.md and
 # out/local-match/sweep.md. Then: models/rederive_full.sh (models/full from this model).
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
 cd "$root"
 weights=${1:-out/probe16/runs/main-census2/weights.pth}
+max_iters=${GRAFT_MAX_ITERS:-8}
 kitti=../shared/data/kitti-object-sample
 out=out/ship
 mkdir -p "$out"
 py=models/.venv/bin/python
 
 cp "$weights" models/default/checkpoint.pth
-$py models/export.py --checkpoint models/default/checkpoint.pth --name graft-cpu-census2 --out models/default
+$py models/export.py --checkpoint models/default/checkpoint.pth --name graft-cpu-census2 --out models/default \
+  --max-iters "$max_iters"
 scripts/eval-model.sh models/default models/eval
 [[ -f out/sgbm-kitti-object/.complete ]] || {
   $py models/tools/sgbm_reference.py --dataset "$kitti" --out out/sgbm-kitti-object
@@ -23,7 +27,7 @@ scripts/eval-model.sh models/default models/eval
 }
 for lm in census off; do
   target/release/graftd eval --dataset "$kitti" --guidance ipbasic --points 300 --beams \
-    --iters 0,8,16,32 --budget-ms 100 --budget-max-iters 32 --threads 1 --local-match "$lm" \
+    --iters 0,8,16,32 --budget-ms 100 --threads 1 --local-match "$lm" \
     --reference sgbm_nearest=out/sgbm-kitti-object \
     --json "$out/kitti-$lm.json" --markdown "$out/kitti-$lm.md" > "$out/kitti-$lm.txt"
 done
@@ -36,7 +40,7 @@ for id in $(ls "$kitti/image_2" | sed 's/\.png$//'); do
     ln -sf "$(realpath "$kitti/$d")"/$id.* "$one/$d/"
   done
   target/release/graftd eval --dataset "$one" --guidance ipbasic --points 300 --beams \
-    --iters 0,8,16 --budget-ms 100 --budget-max-iters 32 --threads 1 --local-match census \
+    --iters 0,8,16 --budget-ms 100 --threads 1 --local-match census \
     --reference sgbm_nearest=out/sgbm-kitti-object \
     --json "$out/kitti-frame-$id.json" --markdown "$out/kitti-frame-$id.md" > "$out/kitti-frame-$id.txt"
 done

@@ -83,3 +83,23 @@ def test_shapes_follow_model_json_at_another_size(name, exported):
     results = runner.run(images, None, 2)
     assert list(results[-1].shape) == [1, 1, h, w]
     assert disp.shape[2:] == enc["hidden0"].shape[2:]
+
+
+def test_max_iters_is_written_as_the_models_anytime_cap(tmp_path):
+    """export --max-iters N: model.json's `anytime.max_iters` (graftd's default cap); without
+    it no section (graftd then caps at 8), and a cap below 1 is refused before writing."""
+    import export as export_script
+    from graft_models import graft_cpu
+
+    manifest = export_script.export(tmp_path / "capped", config=graft_cpu(), random_seed=0,
+                                    parity_size=(64, 256), iters=2, max_iters=16)
+    assert manifest["anytime"] == {"max_iters": 16}
+    on_disk = json.loads((tmp_path / "capped" / "model.json").read_text())
+    assert on_disk["anytime"] == {"max_iters": 16}
+    plain = export_script.export(tmp_path / "plain", config=graft_cpu(), random_seed=0,
+                                 parity_size=(64, 256), iters=2)
+    assert "anytime" not in plain
+    with pytest.raises(ValueError, match="max_iters"):
+        export_script.export(tmp_path / "zero", config=graft_cpu(), random_seed=0,
+                             parity_size=(64, 256), iters=2, max_iters=0)
+    assert not (tmp_path / "zero" / "model.json").exists()

@@ -21,7 +21,7 @@ fn engine(guidance: &str, top_k: usize, size: (u32, u32)) -> Engine {
         top_k,
         intra_threads: 1,
         warm_up_size: [size.0, size.1],
-        policy: graft_engine::engine::anytime::StopPolicy { max_iters: 3, ..Default::default() },
+        policy: graft_engine::engine::anytime::StopPolicy { max_iters: Some(3), ..Default::default() },
         ..Default::default()
     })
     .unwrap()

@@ -53,7 +53,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         intra_threads: 1,
         pixel_threads: 2,
         warm_up_size: [251, 131],
-        policy: StopPolicy { max_iters: 6, ..Default::default() },
+        policy: StopPolicy { max_iters: Some(6), ..Default::default() },
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();
@@ -114,7 +114,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         guidance: graft_schemas::Guidance::Neural,
         intra_threads: 1,
         warm_up_size: [251, 59],
-        policy: StopPolicy { max_iters: 2, ..Default::default() },
+        policy: StopPolicy { max_iters: Some(2), ..Default::default() },
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();
@@ -135,7 +135,7 @@ fn steps_and_frames_do_not_allocate_after_warm_up() {
         top_k: 100,
         intra_threads: 1,
         warm_up_size: [251, 59],
-        policy: StopPolicy { max_iters: 2, ..Default::default() },
+        policy: StopPolicy { max_iters: Some(2), ..Default::default() },
         ..Default::default()
     };
     let mut engine = Engine::new(config).unwrap();

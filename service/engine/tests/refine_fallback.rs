@@ -66,7 +66,7 @@ fn the_local_match_corrects_a_published_prefill_when_it_fits() {
             model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
             intra_threads: 1,
             warm_up_size: [w, h],
-            policy: StopPolicy { max_iters: 0, ..Default::default() },
+            policy: StopPolicy { max_iters: Some(0), ..Default::default() },
             local_match: LocalMatchConfig { method, ..Default::default() },
             ..Default::default()
         })

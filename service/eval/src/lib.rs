@@ -85,8 +85,9 @@ pub struct EvalConfig {
     pub iters: Vec<u32>,
     /// Time budgets to score (milliseconds from the start of refinement).
     pub budget_ms: Vec<f64>,
-    /// Most iterations a budget run may take.
-    pub budget_max_iters: u32,
+    /// Most iterations a budget run may take; `None`: the model's own cap (`anytime.max_iters`
+    /// in model.json), as graftd runs it.
+    pub budget_max_iters: Option<u32>,
     pub guidance: Vec<GuidanceSpec>,
     pub seed: u64,
     /// First N frames only.
@@ -117,7 +118,7 @@ impl Default for EvalConfig {
             beams: None,
             iters: vec![0, 1, 2, 4, 8, 16, 32],
             budget_ms: Vec::new(),
-            budget_max_iters: 32,
+            budget_max_iters: None,
             guidance: ["none", "naive_300", "ipbasic"].iter().map(|g| g.parse().expect("valid")).collect(),
             seed: 0,
             frames: None,

@@ -98,7 +98,7 @@ fn sim_sweep_records_json_png_and_the_prefill_row() {
     write_sim(&dir);
     let mut config = config(&dir, &["none", "naive", "ipbasic"]);
     config.budget_ms = vec![10_000.0];
-    config.budget_max_iters = 2;
+    config.budget_max_iters = Some(2);
     let report = eval::run(&config).unwrap();
     assert_eq!(report.format, "sim");
     assert_eq!(report.frames, 2);

@@ -249,7 +249,7 @@ fn infer(args: InferArgs) -> Result<()> {
         config.prefill_model = dir;
     }
     if let Some(iters) = args.iters {
-        config.policy.max_iters = iters;
+        config.policy.max_iters = Some(iters);
     }
     config.local_match.method = args.local_match;
     let budget = match (args.budget_ms, args.iters) {
@@ -379,9 +379,9 @@ struct EvalArgs {
     /// Time budgets to score, ms from the start of refinement (the deadline loop).
     #[arg(long, value_delimiter = ',')]
     budget_ms: Vec<f64>,
-    /// Most iterations a budget run may take.
-    #[arg(long, default_value_t = 32)]
-    budget_max_iters: u32,
+    /// Most iterations a budget run may take (default: the model's cap, as graftd runs it).
+    #[arg(long)]
+    budget_max_iters: Option<u32>,
     /// none, naive, ipbasic, neural; a bare name runs every sparsity, NAME_N / NAME_beamsN one
     /// (the model card's: none,naive_300,ipbasic).
     #[arg(long, value_delimiter = ',', default_value = "none,naive_300,ipbasic")]

@@ -16,8 +16,10 @@ pub trait RefinementStep {
 #[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StopPolicy {
-    /// Never run more iterations than this.
-    pub max_iters: u32,
+    /// Never run more iterations than this. Unset (graftd's default): the model's own
+    /// `anytime.max_iters`, the iterations its held-out anytime curve supports
+    /// ([`super::model::AnytimeSpec`]), resolved when the engine loads the model.
+    pub max_iters: Option<u32>,
     /// Stop once the mean |ΔD| of a step (feature pixels) falls below this; 0 disables.
     pub converge_threshold: f32,
     /// Safety margin on the step estimate, in standard deviations of the observed step time.
@@ -38,8 +40,13 @@ pub struct StopPolicy {
 
 impl Default for StopPolicy {
     fn default() -> Self {
-        // The shipped default model refines up to ~8 iterations and drifts beyond (model card).
-        Self { max_iters: 8, converge_threshold: 0.0, margin_sigmas: 3.0, reserve_ms: 4.0, relax_rate: 0.05 }
+        Self {
+            max_iters: None,
+            converge_threshold: 0.0,
+            margin_sigmas: 3.0,
+            reserve_ms: 4.0,
+            relax_rate: 0.05,
+        }
     }
 }
 
@@ -225,6 +232,14 @@ pub struct RunReport {
 
 /// Decides, before each step, whether it fits.
 impl StopPolicy {
+    /// The iteration cap in force (unset: [`AnytimeSpec::UNDECLARED_MAX_ITERS`]; an engine
+    /// sets it from its model first).
+    ///
+    /// [`AnytimeSpec::UNDECLARED_MAX_ITERS`]: super::model::AnytimeSpec::UNDECLARED_MAX_ITERS
+    pub fn max_iters(&self) -> u32 {
+        self.max_iters.unwrap_or(super::model::AnytimeSpec::UNDECLARED_MAX_ITERS)
+    }
+
     /// Whether one more step plus the finishing work (planned together, see
     /// [`CostEstimate::upper_of_sum`]) and the reserve fits between `now` and `deadline`.
     pub fn step_fits(
@@ -338,7 +353,7 @@ impl StopPolicy {
             last_update: 0.0,
         };
         loop {
-            if report.iterations >= self.max_iters {
+            if report.iterations >= self.max_iters() {
                 report.stop = StopReason::MaxIterations;
                 return Ok(report);
             }
@@ -540,7 +555,7 @@ mod tests {
 
     #[test]
     fn a_generous_budget_stops_at_max_iters() {
-        let policy = StopPolicy { max_iters: 4, ..Default::default() };
+        let policy = StopPolicy { max_iters: Some(4), ..Default::default() };
         let mut task = sleeper(0);
         let mut cost = CostEstimate::with_prior(Duration::from_micros(10));
         let finish = CostEstimate::with_prior(Duration::from_micros(10));
@@ -552,7 +567,7 @@ mod tests {
 
     #[test]
     fn convergence_stops_early() {
-        let policy = StopPolicy { max_iters: 32, converge_threshold: 0.1, ..Default::default() };
+        let policy = StopPolicy { max_iters: Some(32), converge_threshold: 0.1, ..Default::default() };
         let mut task = sleeper(0);
         let mut cost = CostEstimate::with_prior(Duration::from_micros(10));
         let finish = CostEstimate::with_prior(Duration::ZERO);
@@ -565,7 +580,7 @@ mod tests {
     #[test]
     fn the_loop_stops_before_the_deadline_not_after() {
         let policy =
-            StopPolicy { max_iters: 1000, margin_sigmas: 3.0, reserve_ms: 0.0, ..Default::default() };
+            StopPolicy { max_iters: Some(1000), margin_sigmas: 3.0, reserve_ms: 0.0, ..Default::default() };
         let mut task = sleeper(2);
         let mut cost = CostEstimate::with_prior(Duration::from_millis(2));
         let finish = CostEstimate::with_prior(Duration::ZERO);

@@ -514,9 +514,11 @@ impl RefinementStep for Step<'_> {
 
 impl Engine {
     /// Loads the model and checks the config.
-    pub fn new(config: EngineConfig) -> Result<Self, EngineError> {
+    pub fn new(mut config: EngineConfig) -> Result<Self, EngineError> {
         config.check()?;
         let spec = ModelSpec::load(&config.model_dir).map_err(NetworkError::from)?;
+        // The cap is the model's unless the config sets one: each model's curve differs.
+        config.policy.max_iters.get_or_insert(spec.anytime.max_iters);
         let mut network = Network::load(spec, SessionOptions { intra_threads: config.intra_threads })?;
         let helper = match config.pixel_threads {
             2 => Some(Arc::new(PixelHelper::spawn()?)),
@@ -587,7 +589,7 @@ impl Engine {
             let left = budget.saturating_sub(needed).as_secs_f64();
             let more =
                 if s.mean() > Duration::ZERO { (left / s.mean().as_secs_f64()).floor() as u32 } else { 0 };
-            (planned, if needed <= budget { (1 + more).min(policy.max_iters.max(1)) } else { 0 })
+            (planned, if needed <= budget { (1 + more).min(policy.max_iters().max(1)) } else { 0 })
         };
         let with_local = self.local_match_on().then(|| f.then(local));
         let (planned, expected_iterations) = plan(self.local_match_on().then_some(local));

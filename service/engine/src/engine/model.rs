@@ -34,9 +34,33 @@ pub struct ModelSpec {
     pub network: NetworkSpec,
     pub init_disparity: InitSpec,
     pub graphs: Graphs,
+    /// How far this model's anytime curve has been validated (absent: [`AnytimeSpec::default`]).
+    #[serde(default)]
+    pub anytime: AnytimeSpec,
     /// Directory the file was read from; graph files are relative to it.
     #[serde(skip)]
     pub dir: PathBuf,
+}
+
+/// `model.json`'s `anytime` section: what the model's evaluation supports (CONTRACT.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnytimeSpec {
+    /// The most iterations the model's held-out curve supports (past it, the answer got worse):
+    /// graftd's iteration cap when `engine.policy.max_iters` is not set.
+    pub max_iters: u32,
+}
+
+impl AnytimeSpec {
+    /// A model that does not say: the cap graftd has used since the first trained models
+    /// (their curves drifted past ~8 iterations).
+    pub const UNDECLARED_MAX_ITERS: u32 = 8;
+}
+
+impl Default for AnytimeSpec {
+    fn default() -> Self {
+        Self { max_iters: Self::UNDECLARED_MAX_ITERS }
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]

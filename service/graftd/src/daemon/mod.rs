@@ -158,6 +158,7 @@ impl Daemon {
             prefix = %names.prefix(),
             model = %engine.spec().name,
             guidance = engine.guidance().name(),
+            max_iters = engine.config().policy.max_iters(),
             budget_ms = config.deadline.budget_ms,
             calibration = if calibration.is_some() { "config" } else { "service" },
             "graftd ready"
