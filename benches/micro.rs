@@ -19,7 +19,7 @@ use graft_client::{transport, CameraPublisher, GraftNode};
 use graft_engine::engine::census::CensusTerm;
 use graft_engine::engine::helper::PixelHelper;
 use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
-use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatcher};
+use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatchMethod, LocalMatcher};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::{CensusSpec, ModelSpec};
 use graft_engine::engine::network::{Bound, Network};
@@ -176,6 +176,30 @@ fn local_match_search(bencher: divan::Bencher, threads: usize) {
     let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h)
         .expect("default config")
         .with_helper(pixel_helper(threads));
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
+    matcher.load_images(
+        (&layout(CameraId::Left), f.left.as_raw()),
+        (&layout(CameraId::Right), f.right.as_raw()),
+    );
+    let truth = f.truth.as_ref().expect("sim frames have truth");
+    let answer: Vec<f32> = (truth.disparity.as_slice().iter().enumerate())
+        .map(|(i, &d)| d + 1.5 * ((i % w) as f32 / 37.0).sin() * ((i / w) as f32 / 23.0).cos())
+        .collect();
+    let mut out = answer.clone();
+    bencher.bench_local(|| {
+        out.copy_from_slice(&answer);
+        matcher.refine(black_box(&mut out))
+    });
+}
+
+/// The semi-global local match (`local_match.method = "semi_global"`: radius 5, 5x5
+/// aggregation, four scan lines; one thread) on the same answer as `local_match_search`.
+#[divan::bench(sample_count = 30)]
+fn local_match_semi_global(bencher: divan::Bencher) {
+    let f = frame();
+    let (w, h) = size();
+    let config = LocalMatchConfig { method: LocalMatchMethod::SemiGlobal, ..Default::default() };
+    let mut matcher = LocalMatcher::new(config, w, h).expect("semi-global config");
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
     matcher.load_images(
         (&layout(CameraId::Left), f.left.as_raw()),

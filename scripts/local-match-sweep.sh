@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Issue 16: the full-resolution local match (engine::local_match) on and off, and its settings
-# swept, on the two shared KITTI frames (300 LiDAR points in, the rest of the scan as truth) and
+# Issue 16: the full-resolution local match (engine::local_match): off, its two methods with and
+# without the LiDAR check, and the census method's settings, on the two shared KITTI frames (300 LiDAR points in, the rest of the scan as truth) and
 # the first 12 held-out sim frames (seed 90210), IP-Basic 300, t = 8. Prints one Markdown table
 # (also written to out/local-match/sweep.md); the model card's local-match table comes from it.
 #   scripts/local-match-sweep.sh [MODEL_DIR]
@@ -34,14 +34,11 @@ row() {
     echo "| $name | $(row "$sim" $flags) | $(row "$kitti" $flags) |"
   done <<'SETTINGS'
 off --local-match off
-default(r3,a9,t10) --local-match census
-no-texture-gate --local-match census --local-match-min-texture 0
-texture-5 --local-match census --local-match-min-texture 5
-texture-15 --local-match census --local-match-min-texture 15
-radius-2 --local-match census --local-match-radius 2
-radius-4 --local-match census --local-match-radius 4
-radius-5 --local-match census --local-match-radius 5
-aggregation-7 --local-match census --local-match-aggregation 7
-aggregation-11 --local-match census --local-match-aggregation 11
+semi_global+lidar-check(default) --local-match semi_global
+semi_global,no-check --local-match semi_global --arbitration off
+census+lidar-check --local-match census
+census,no-check(r3,a9,t10) --local-match census --arbitration off
+census,no-check,no-texture-gate --local-match census --arbitration off --local-match-min-texture 0
+census,no-check,radius-5 --local-match census --arbitration off --local-match-radius 5
 SETTINGS
 } | tee "$out/sweep.md"

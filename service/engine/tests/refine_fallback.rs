@@ -61,7 +61,7 @@ fn the_local_match_corrects_a_published_prefill_when_it_fits() {
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
-    for method in [LocalMatchMethod::Census, LocalMatchMethod::Off] {
+    for method in [LocalMatchMethod::Census, LocalMatchMethod::SemiGlobal, LocalMatchMethod::Off] {
         let mut engine = Engine::new(EngineConfig {
             model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
             intra_threads: 1,
@@ -80,9 +80,11 @@ fn the_local_match_corrects_a_published_prefill_when_it_fits() {
         assert_eq!(report.iterations, 0, "{report:?}");
         let prefill = engine.prefill_disparity().unwrap().to_vec();
         match method {
-            LocalMatchMethod::Census => {
+            LocalMatchMethod::Census | LocalMatchMethod::SemiGlobal => {
                 let stats = report.local_match_stats.expect("the local match ran");
-                assert!(stats.matched > (w * h) as usize / 10, "{stats:?}");
+                assert!(stats.matched > (w * h) as usize / 10, "{method:?}: {stats:?}");
+                // The pre-fill holds the guiding points: no LiDAR check on it.
+                assert_eq!(stats.lidar, None, "{method:?}");
                 assert_ne!(out, prefill);
             }
             LocalMatchMethod::Off => {
@@ -91,5 +93,44 @@ fn the_local_match_corrects_a_published_prefill_when_it_fits() {
             }
         }
         assert!(out.iter().all(|d| d.is_finite() && *d > 0.0), "dense and finite");
+    }
+}
+
+/// The default local match is judged by the frame's LiDAR points when the network ran on a
+/// guided frame (issue 16: the network's answer comes back when the points prefer it), and
+/// published unjudged on an unguided one.
+#[test]
+fn a_guided_frames_match_is_judged_by_its_lidar_points() {
+    use graft_engine::engine::local_match::{LidarVerdict, MIN_GUIDE_POINTS};
+    use graft_schemas::Guidance;
+    let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(5)).unwrap();
+    let f = sim.render(1);
+    let (w, h) = (f.width(), f.height());
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+    let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+    let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
+    let mut engine = Engine::new(EngineConfig {
+        model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
+        intra_threads: 1,
+        warm_up_size: [w, h],
+        ..Default::default()
+    })
+    .unwrap();
+    engine.set_calibration(Some(&f.calib)).unwrap();
+    for guidance in [Guidance::IpBasic, Guidance::None] {
+        engine.load_frame((&ll, f.left.as_raw()), (&rl, f.right.as_raw()), Some(&points), guidance).unwrap();
+        let mut out = vec![0.0; (w * h) as usize];
+        let report = engine.refine(Instant::now() + Duration::from_secs(30), &mut out).unwrap();
+        assert!(report.iterations > 0, "{report:?}");
+        let stats = report.local_match_stats.expect("the local match ran");
+        match (guidance, stats.lidar) {
+            (Guidance::IpBasic, Some(LidarVerdict::Match(a) | LidarVerdict::Network(a))) => {
+                // (the golden model's random weights leave many pixels without a disparity)
+                assert!(a.points >= MIN_GUIDE_POINTS && a.points <= 300, "{a:?}")
+            }
+            (Guidance::None, None) => {}
+            other => panic!("{other:?}"),
+        }
+        assert!(out.iter().all(|d| d.is_finite()), "finite");
     }
 }

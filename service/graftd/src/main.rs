@@ -182,9 +182,12 @@ struct InferArgs {
     /// Run exactly this many iterations (no deadline).
     #[arg(long)]
     iters: Option<u32>,
-    /// The full-resolution census match after upsampling: census or off.
-    #[arg(long, default_value = "census")]
+    /// The full-resolution match after upsampling: semi_global, census or off.
+    #[arg(long, default_value = "semi_global")]
     local_match: graft_engine::engine::local_match::LocalMatchMethod,
+    /// Whether the LiDAR points judge the match per frame: lidar or off.
+    #[arg(long, default_value = "lidar")]
+    arbitration: graft_engine::engine::local_match::Arbitration,
     /// Guidance: none, naive, ipbasic or neural.
     #[arg(long, default_value = "ipbasic")]
     guidance: graft_schemas::Guidance,
@@ -252,6 +255,7 @@ fn infer(args: InferArgs) -> Result<()> {
         config.policy.max_iters = Some(iters);
     }
     config.local_match.method = args.local_match;
+    config.local_match.arbitration = args.arbitration;
     let budget = match (args.budget_ms, args.iters) {
         (Some(ms), _) => Duration::from_secs_f64(ms / 1e3),
         (None, Some(_)) => Duration::from_secs(3600),
@@ -413,9 +417,12 @@ struct EvalArgs {
     /// Where the loop starts under ipbasic guidance: feature_grid or frame_prefill.
     #[arg(long, default_value = "feature_grid")]
     network_init: graft_engine::engine::NetworkInit,
-    /// The full-resolution census match after upsampling: census or off.
-    #[arg(long, default_value = "census")]
+    /// The full-resolution match after upsampling: semi_global, census or off.
+    #[arg(long, default_value = "semi_global")]
     local_match: graft_engine::engine::local_match::LocalMatchMethod,
+    /// Whether the LiDAR points judge the match per frame: lidar or off.
+    #[arg(long, default_value = "lidar")]
+    arbitration: graft_engine::engine::local_match::Arbitration,
     /// Its search radius (px; default as graftd's `engine.local_match`).
     #[arg(long)]
     local_match_radius: Option<usize>,
@@ -464,6 +471,8 @@ fn eval(args: EvalArgs) -> Result<()> {
                 radius: args.local_match_radius.unwrap_or(d.radius),
                 aggregation: args.local_match_aggregation.unwrap_or(d.aggregation),
                 min_texture: args.local_match_min_texture.unwrap_or(d.min_texture),
+                arbitration: args.arbitration,
+                ..d
             }
         },
         references: args.reference,

@@ -43,7 +43,10 @@ use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StopPolicy,
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
 use helper::{HelperSpawnError, PixelHelper};
 use image::Padding;
-use local_match::{LocalMatchConfig, LocalMatchConfigError, LocalMatchMethod, LocalMatchStats, LocalMatcher};
+use local_match::{
+    Arbitration, LidarVerdict, LocalMatchConfig, LocalMatchConfigError, LocalMatchMethod, LocalMatchStats,
+    LocalMatcher,
+};
 use model::ModelSpec;
 use network::{Bound, Network, NetworkError};
 use neural::NeuralPrefill;
@@ -477,6 +480,8 @@ struct FrameBuffers {
     grid: GridPrefill,
     /// The full-resolution pre-fill not run yet: from this sparse depth, with this `f·b`.
     deferred: Option<(SparseSource, f32)>,
+    /// The guiding points of a guided frame (where, and `f·b`): the local match's LiDAR check.
+    guides: Option<(SparseSource, f32)>,
     padded_scratch: Vec<f32>,
     /// The full-resolution census match (None when the config turns it off).
     local_match: Option<LocalMatcher>,
@@ -498,8 +503,31 @@ impl FrameBuffers {
         let upsample = t.elapsed();
         let Some(matcher) = self.local_match.as_mut().filter(|_| local) else { return Ok((upsample, None)) };
         let t = Instant::now();
-        let stats = matcher.refine_until(out, stop_at);
+        let mut stats = matcher.refine_until(out, stop_at);
+        stats.lidar = Self::check_match(matcher, self.guides, &self.scan, &self.sparse_depth, out);
         Ok((upsample, Some((t.elapsed(), stats))))
+    }
+
+    /// The LiDAR check of the match just made into `out` ([`Arbitration::Lidar`]), from the
+    /// frame's guiding points: the projected scan's, or the sparse map's (disparity `f·b / z`).
+    /// None for an unguided frame or with the check off.
+    fn check_match(
+        matcher: &LocalMatcher,
+        guides: Option<(SparseSource, f32)>,
+        scan: &SparseScan,
+        sparse_depth: &[f32],
+        out: &mut [f32],
+    ) -> Option<LidarVerdict> {
+        let (source, fb) = guides.filter(|_| matcher.arbitration() == Arbitration::Lidar)?;
+        Some(match source {
+            SparseSource::Scan => {
+                matcher.arbitrate(out, scan.points().iter().map(|p| (p.pixel as usize, p.disparity)))
+            }
+            SparseSource::Map => matcher.arbitrate(
+                out,
+                sparse_depth.iter().enumerate().filter(|(_, &z)| z > 0.0).map(|(i, &z)| (i, fb / z)),
+            ),
+        })
     }
 }
 
@@ -761,6 +789,7 @@ impl Engine {
         let t = Instant::now();
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         frame.deferred = None;
+        frame.guides = (guidance != Guidance::None).then_some((source, focal_baseline));
         let feature_grid =
             guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
         match guidance {
@@ -917,6 +946,8 @@ impl Engine {
         let fits = self.config.policy.fits(Instant::now(), deadline, &[&self.local_cost]);
         if let Some(matcher) = frame.local_match.as_mut().filter(|_| fits) {
             let t = Instant::now();
+            // No LiDAR check here: the pre-fill holds the guiding points themselves, so it
+            // would always win it.
             let stats = matcher.refine_until(out, deadline.checked_sub(self.config.policy.reserve()));
             report.local_match_stats = Some(stats);
             report.local_match = t.elapsed();
@@ -1189,10 +1220,11 @@ impl Engine {
                 self.network.spec().network.feature_stride,
             ),
             deferred: None,
+            guides: None,
             padded_scratch: vec![0.0; padding.padded_width() * padding.padded_height()],
             local_match: match self.config.local_match.method {
                 LocalMatchMethod::Off => None,
-                LocalMatchMethod::Census => Some(
+                LocalMatchMethod::Census | LocalMatchMethod::SemiGlobal => Some(
                     LocalMatcher::new(self.config.local_match, width, height)
                         .map_err(EngineConfigError::from)?
                         .with_helper(self.helper.clone()),

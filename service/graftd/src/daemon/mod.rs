@@ -14,6 +14,7 @@ pub mod stats;
 pub mod sync;
 
 use config::GraftdConfig;
+use graft_engine::engine::local_match::LidarVerdict;
 use graft_engine::engine::{Engine, EngineError};
 use graft_schemas::time::monotonic_ns;
 use graft_schemas::{
@@ -378,6 +379,7 @@ impl Core {
             calibrations_ignored = s.calibrations_ignored,
             dead_nodes_cleaned = s.dead_nodes_cleaned,
             local_match_skipped = s.local_match_skipped,
+            local_match_rejected = s.local_match_rejected,
             encoder_stopped = s.encoder_stopped,
             network_fits = s.network_fits,
             dropped = s.dropped,
@@ -501,6 +503,9 @@ impl Core {
         }
         if self.engine.local_match_on() && refined.local_match_stats.is_none() {
             self.stats.local_match_skipped += 1;
+        }
+        if let Some(LidarVerdict::Network(_)) = refined.local_match_stats.and_then(|s| s.lidar) {
+            self.stats.local_match_rejected += 1;
         }
         if refined.skipped == Some(graft_engine::engine::anytime::SkipReason::EncoderStopped) {
             self.stats.encoder_stopped += 1;

@@ -43,18 +43,25 @@ pub enum LocalMatchMethod {
     /// The network's upsampled answer is published as it is.
     Off,
     /// 5x5 census, box aggregation, parabola sub-pixel fit (this module).
-    #[default]
     Census,
+    /// The default: the same costs (`semi_global.radius`, `semi_global.aggregation`), aggregated along four
+    /// scan lines with SGM's smoothness penalties before the choice ([`semi_global`]). On the
+    /// real KITTI frames it beats the census method by 1-5 Bad1 points (MODEL_CARD.md), for
+    /// ~5x its time.
+    #[default]
+    SemiGlobal,
 }
 
 impl LocalMatchMethod {
-    pub const ALL: [LocalMatchMethod; 2] = [LocalMatchMethod::Off, LocalMatchMethod::Census];
+    pub const ALL: [LocalMatchMethod; 3] =
+        [LocalMatchMethod::Off, LocalMatchMethod::Census, LocalMatchMethod::SemiGlobal];
 
     /// Its name in `graftd.toml` and on command lines.
     pub fn name(self) -> &'static str {
         match self {
             LocalMatchMethod::Off => "off",
             LocalMatchMethod::Census => "census",
+            LocalMatchMethod::SemiGlobal => "semi_global",
         }
     }
 }
@@ -65,7 +72,7 @@ impl std::str::FromStr for LocalMatchMethod {
         Self::ALL
             .into_iter()
             .find(|m| m.name() == s)
-            .ok_or_else(|| format!("local match `{s}` is not one of off, census"))
+            .ok_or_else(|| format!("local match `{s}` is not one of off, census, semi_global"))
     }
 }
 
@@ -82,7 +89,75 @@ pub struct LocalMatchConfig {
     /// steps capped at 255), for the match to replace the answer: on a plain surface a local
     /// match follows shading and noise, and the network's answer is the better one.
     pub min_texture: f32,
+    /// The `semi_global` method's search (`[engine.local_match.semi_global]`).
+    pub semi_global: SemiGlobalConfig,
+    /// Whether the LiDAR points judge the match ([`Arbitration`]).
+    pub arbitration: Arbitration,
 }
+
+/// The `[engine.local_match.semi_global]` table: the search of [`LocalMatchMethod::SemiGlobal`]
+/// (no texture gate: the path costs carry plain surfaces, and the LiDAR check judges).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SemiGlobalConfig {
+    /// Candidates `round(D) - radius ..= round(D) + radius` (px; at most 7).
+    pub radius: usize,
+    /// Side of the square the census costs are summed over before the paths (odd, px).
+    pub aggregation: usize,
+    /// SGM's P1 and P2 (Hirschmüller 2008): the price of a 1 px step between neighbours and of
+    /// a larger one, in census bits per pixel of the aggregation window.
+    pub small_step: f32,
+    pub large_step: f32,
+}
+
+impl Default for SemiGlobalConfig {
+    fn default() -> Self {
+        // out/sgm prototype sweep (session 11, MODEL_CARD.md): radius 5 over 3 and 4 (KITTI
+        // Bad1 -1.7 and -0.5 points), 8 and 64 over 2/16 .. 24/192; aggregation 5 or 7 equal.
+        Self { radius: 5, aggregation: 5, small_step: 8.0, large_step: 64.0 }
+    }
+}
+
+/// Whether the frame's LiDAR points decide between the network's answer and the match.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Arbitration {
+    /// The match is published only where it agrees with more of the frame's guiding LiDAR
+    /// points (within 1 px) than the network's answer does; otherwise the network's answer is
+    /// (a frame with fewer than [`MIN_GUIDE_POINTS`] usable points keeps the match). On
+    /// held-out sim the network wins, on the real KITTI frames the match does: the points say
+    /// which, per frame.
+    #[default]
+    Lidar,
+    /// The match is always published.
+    Off,
+}
+
+impl Arbitration {
+    pub const ALL: [Arbitration; 2] = [Arbitration::Lidar, Arbitration::Off];
+
+    /// Its name in `graftd.toml` and on command lines.
+    pub fn name(self) -> &'static str {
+        match self {
+            Arbitration::Lidar => "lidar",
+            Arbitration::Off => "off",
+        }
+    }
+}
+
+impl std::str::FromStr for Arbitration {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Self::ALL
+            .into_iter()
+            .find(|a| a.name() == s)
+            .ok_or_else(|| format!("arbitration `{s}` is not one of lidar, off"))
+    }
+}
+
+/// Fewer usable guiding points than this cannot judge a frame (a 1-point difference in 15
+/// is noise): the match is kept.
+pub const MIN_GUIDE_POINTS: usize = 16;
 
 impl Default for LocalMatchConfig {
     fn default() -> Self {
@@ -91,7 +166,14 @@ impl Default for LocalMatchConfig {
         // higher, 4 gains half a point for twice the lanes; aggregation 7 is worse, 11 about
         // equal to 9; without the texture gate sim Bad1 rises 6 points (plain rendered
         // surfaces), at 10 it does not, and KITTI keeps most of its gain.
-        Self { method: LocalMatchMethod::Census, radius: 3, aggregation: 9, min_texture: 10.0 }
+        Self {
+            method: LocalMatchMethod::SemiGlobal,
+            radius: 3,
+            aggregation: 9,
+            min_texture: 10.0,
+            semi_global: SemiGlobalConfig::default(),
+            arbitration: Arbitration::default(),
+        }
     }
 }
 
@@ -104,6 +186,16 @@ pub enum LocalMatchConfigError {
     Aggregation(usize),
     #[error("engine.local_match.min_texture must be within 0..=255, got {0}")]
     MinTexture(f32),
+    #[error("engine.local_match.semi_global.radius must be within 1..={max}, got {0}", max = MAX_RADIUS)]
+    SemiGlobalRadius(usize),
+    #[error("engine.local_match.semi_global.aggregation must be odd and within 1..={max}, got {0}", max = MAX_AGGREGATION)]
+    SemiGlobalAggregation(usize),
+    #[error(
+        "engine.local_match.semi_global: small_step ({small}) and large_step ({large}) must be \
+         finite, 0 <= small_step <= large_step, and 4 paths of (24 + large_step) per window \
+         pixel must fit the sums' 15 bits"
+    )]
+    SemiGlobalPenalties { small: f32, large: f32 },
 }
 
 const MAX_RADIUS: usize = 7;
@@ -113,6 +205,20 @@ const MAX_AGGREGATION: usize = 13;
 const _: () = assert!((NBITS as usize) * MAX_AGGREGATION * MAX_AGGREGATION <= i16::MAX as usize);
 
 impl LocalMatchConfig {
+    /// The search the method runs: `semi_global`'s radius and aggregation, without the texture
+    /// gate, for [`LocalMatchMethod::SemiGlobal`]; the table's own otherwise.
+    fn search(&self) -> Self {
+        match self.method {
+            LocalMatchMethod::SemiGlobal => Self {
+                radius: self.semi_global.radius,
+                aggregation: self.semi_global.aggregation,
+                min_texture: 0.0,
+                ..*self
+            },
+            LocalMatchMethod::Off | LocalMatchMethod::Census => *self,
+        }
+    }
+
     pub fn check(&self) -> Result<(), LocalMatchConfigError> {
         if !(1..=MAX_RADIUS).contains(&self.radius) {
             return Err(LocalMatchConfigError::Radius(self.radius));
@@ -122,6 +228,19 @@ impl LocalMatchConfig {
         }
         if !(0.0..=255.0).contains(&self.min_texture) {
             return Err(LocalMatchConfigError::MinTexture(self.min_texture));
+        }
+        let sg = &self.semi_global;
+        if !(1..=MAX_RADIUS).contains(&sg.radius) {
+            return Err(LocalMatchConfigError::SemiGlobalRadius(sg.radius));
+        }
+        if sg.aggregation.is_multiple_of(2) || !(1..=MAX_AGGREGATION).contains(&sg.aggregation) {
+            return Err(LocalMatchConfigError::SemiGlobalAggregation(sg.aggregation));
+        }
+        if !semi_global::penalties_fit(sg) {
+            return Err(LocalMatchConfigError::SemiGlobalPenalties {
+                small: sg.small_step,
+                large: sg.large_step,
+            });
         }
         Ok(())
     }
@@ -137,6 +256,28 @@ pub struct LocalMatchStats {
     pub kept: usize,
     /// Whether every row was matched (false: stopped at the time it was given).
     pub complete: bool,
+    /// What the LiDAR check said ([`LocalMatcher::arbitrate`]; None when it did not run).
+    pub lidar: Option<LidarVerdict>,
+}
+
+/// The LiDAR check of one frame's match ([`Arbitration::Lidar`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LidarVerdict {
+    /// The match agreed with more points: it is the answer.
+    Match(GuideAgreement),
+    /// The network's answer agreed with as many or more: it is the answer again.
+    Network(GuideAgreement),
+    /// Fewer than [`MIN_GUIDE_POINTS`] usable points (this many): the match is kept.
+    TooFewPoints(usize),
+}
+
+/// How many of a frame's guiding points each answer missed by more than 1 px.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GuideAgreement {
+    /// Points inside the frame where the network had an answer.
+    pub points: usize,
+    pub network_off: usize,
+    pub match_off: usize,
 }
 
 /// Candidates per pixel are held as one lane each of a `[u16; L]` (unused lanes hold the
@@ -174,6 +315,8 @@ pub struct LocalMatcher {
     /// The second pixel thread, which codes the right image and takes bands of the search
     /// (none: one thread does all).
     helper: Option<Arc<PixelHelper>>,
+    /// The semi-global method's volumes (None for the census method).
+    paths: Option<semi_global::Paths>,
 }
 
 /// One band of rows' search scratch.
@@ -213,7 +356,10 @@ impl LocalMatcher {
     /// Buffers for `width × height` frames.
     pub fn new(config: LocalMatchConfig, width: usize, height: usize) -> Result<Self, LocalMatchConfigError> {
         config.check()?;
-        let lanes = lanes_for(config.radius);
+        let config = config.search();
+        let paths = (config.method == LocalMatchMethod::SemiGlobal)
+            .then(|| semi_global::Paths::new(&config.semi_global, config.aggregation, width, height));
+        let lanes = if paths.is_some() { semi_global::LANES } else { lanes_for(config.radius) };
         let slots = config.aggregation + 1;
         let r = WINDOW / 2;
         let band = Band {
@@ -237,6 +383,7 @@ impl LocalMatcher {
             source: vec![0.0; width * height],
             bands: [band.clone(), band],
             helper: None,
+            paths,
         })
     }
 
@@ -273,6 +420,45 @@ impl LocalMatcher {
         );
     }
 
+    /// [`Arbitration::Lidar`] after [`Self::refine_until`]: `answer` is the match, `guides` the
+    /// frame's LiDAR points as (pixel index, disparity px). Where the network's answer (kept
+    /// from the refine) missed no more of them by over 1 px than the match did, it is put back.
+    /// Points outside the frame, or where the network had no answer, are not counted.
+    pub fn arbitrate(
+        &self,
+        answer: &mut [f32],
+        guides: impl IntoIterator<Item = (usize, f32)>,
+    ) -> LidarVerdict {
+        assert_eq!(answer.len(), self.source.len(), "the matcher was made for another size");
+        let mut agreement = GuideAgreement { points: 0, network_off: 0, match_off: 0 };
+        for (pixel, truth) in guides {
+            let (Some(&network), Some(&matched)) = (self.source.get(pixel), answer.get(pixel)) else {
+                continue;
+            };
+            if !(network > 0.0 && truth.is_finite() && truth > 0.0) {
+                continue;
+            }
+            agreement.points += 1;
+            agreement.network_off += usize::from((network - truth).abs() > 1.0);
+            // A non-finite match counts as off.
+            let within = (matched - truth).abs() <= 1.0;
+            agreement.match_off += usize::from(!within);
+        }
+        if agreement.points < MIN_GUIDE_POINTS {
+            LidarVerdict::TooFewPoints(agreement.points)
+        } else if agreement.match_off < agreement.network_off {
+            LidarVerdict::Match(agreement)
+        } else {
+            answer.copy_from_slice(&self.source);
+            LidarVerdict::Network(agreement)
+        }
+    }
+
+    /// Whether [`Self::arbitrate`] is to run after each refine (the config's).
+    pub fn arbitration(&self) -> Arbitration {
+        self.config.arbitration
+    }
+
     /// The codes of the last [`Self::load_images`] (tests).
     pub fn codes(&self) -> (&[u32], &[u32]) {
         (&self.left, &self.right)
@@ -290,6 +476,18 @@ impl LocalMatcher {
         assert_eq!(disparity.len(), self.width * self.height, "the matcher was made for another size");
         self.source.copy_from_slice(disparity);
         let (w, h, lanes) = (self.width, self.height, self.lanes);
+        if let Some(paths) = self.paths.as_mut() {
+            let inputs = SearchInputs {
+                config: &self.config,
+                width: w,
+                height: h,
+                source: &self.source,
+                left: &self.left,
+                right: &self.right,
+                textured: &self.textured,
+            };
+            return paths.refine(&inputs, &mut self.bands[0], disparity, stop_at);
+        }
         let inputs = SearchInputs {
             config: &self.config,
             width: w,
@@ -322,6 +520,7 @@ impl LocalMatcher {
                 matched: all.matched + s.matched,
                 kept: all.kept + s.kept,
                 complete: all.complete && s.complete,
+                lidar: None,
             },
         )
     }
@@ -356,13 +555,46 @@ impl SearchInputs<'_> {
         out: &mut [f32],
         stop_at: Option<Instant>,
     ) -> LocalMatchStats {
-        let (w, h) = (self.width, self.height);
+        let (w, y0, y1) = (self.width, rows.start, rows.end);
+        let mut stats = LocalMatchStats { complete: true, ..Default::default() };
+        let c = self.config;
+        let reached = self.window_rows::<L>(band, rows, stop_at, |y, column| {
+            let row = y * w..(y + 1) * w;
+            let s = choose_row::<L>(
+                &self.source[row.clone()],
+                column,
+                &self.textured[row],
+                c.radius,
+                c.aggregation,
+                &mut out[(y - y0) * w..(y - y0 + 1) * w],
+            );
+            stats.matched += s.matched;
+            stats.kept += s.kept;
+        });
+        if reached < y1 {
+            stats.kept += (y1 - reached) * w;
+            stats.complete = false;
+        }
+        stats
+    }
+
+    /// Calls `each(y, sums)` for each row `y` of `rows` in order, `sums` being its window's
+    /// cost sums `[width][L]`, streamed through `band`'s ring; stops at the first row boundary
+    /// (checked every 16 rows) past `stop_at`. Returns the first row not visited (`rows.end`
+    /// when all were).
+    fn window_rows<const L: usize>(
+        &self,
+        band: &mut Band,
+        rows: Range<usize>,
+        stop_at: Option<Instant>,
+        mut each: impl FnMut(usize, &[u16]),
+    ) -> usize {
+        let h = self.height;
         let (y0, y1) = (rows.start, rows.end);
         let half = self.config.aggregation / 2;
         let slots = self.config.aggregation + 1;
-        let mut stats = LocalMatchStats { complete: true, ..Default::default() };
         if y0 >= y1 {
-            return stats;
+            return y1;
         }
         // Rows clamp(y - half ..= y + half) are summed for output row y (edges replicated):
         // the distinct rows of the first window go into the ring (at most 2·half + 1 of the
@@ -377,9 +609,7 @@ impl SearchInputs<'_> {
         }
         for y in y0..y1 {
             if (y - y0) % 16 == 0 && stop_at.is_some_and(|t| Instant::now() >= t) {
-                stats.kept += (y1 - y) * w;
-                stats.complete = false;
-                break;
+                return y;
             }
             if y > y0 {
                 // Row clamp(y + half) enters, clamp(y - half - 1) leaves.
@@ -390,20 +620,9 @@ impl SearchInputs<'_> {
                 let leave = y.saturating_sub(half + 1).min(h - 1);
                 band.slide(enter % slots, Some(leave % slots));
             }
-            let row = y * w..(y + 1) * w;
-            let c = self.config;
-            let s = choose_row::<L>(
-                &self.source[row.clone()],
-                &band.column,
-                &self.textured[row],
-                c.radius,
-                c.aggregation,
-                &mut out[(y - y0) * w..(y - y0 + 1) * w],
-            );
-            stats.matched += s.matched;
-            stats.kept += s.kept;
+            each(y, &band.column);
         }
-        stats
+        y1
     }
 
     /// Row `y`'s raw costs, boxed horizontally into ring slot `slot` of `band`.
@@ -439,6 +658,8 @@ macro_rules! pixel_loop {
         $item
     };
 }
+
+mod semi_global;
 
 pixel_loop! {
 /// One row's raw costs `[width][L]`: lane c is disparity round(D) + c - radius, i.e. right
@@ -580,7 +801,7 @@ fn choose_row<const L: usize>(
         matched += choose_pixels::<L, 1>(&planes, &[source[x]], &[textured[x]], w, radius, aggregation, &mut d);
         out[x] = d[0];
     }
-    LocalMatchStats { matched, kept: w - matched, complete: true }
+    LocalMatchStats { matched, kept: w - matched, complete: true, lidar: None }
 }
 }
 
@@ -1213,7 +1434,7 @@ mod tests {
         for (radius, off_by, constant, within) in
             [(3, 1.4f32, 0.0f32, 0.12), (5, 3.4, 0.0, 0.2), (3, 0.0, 0.45, 0.12)]
         {
-            let config = LocalMatchConfig { radius, ..Default::default() };
+            let config = LocalMatchConfig { radius, ..census() };
             let mut m = matcher(config, w, h, &left, &right);
             let answer: Vec<f32> = (0..w * h)
                 .map(|i| {
@@ -1237,7 +1458,7 @@ mod tests {
             [(160, 130, 3, 9), (97, 151, 5, 13), (128, 133, 1, 1), (64, 127, 3, 9)]
         {
             let (left, right) = pair(w, h, 17.6);
-            let config = LocalMatchConfig { radius, aggregation, ..Default::default() };
+            let config = LocalMatchConfig { radius, aggregation, ..census() };
             let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Mono8, w as u32, h as u32);
             let mut one = matcher(config, w, h, &left, &right);
             let mut two =
@@ -1257,25 +1478,131 @@ mod tests {
         }
     }
 
+    fn semi_global() -> LocalMatchConfig {
+        LocalMatchConfig { method: LocalMatchMethod::SemiGlobal, ..LocalMatchConfig::default() }
+    }
+
+    fn census() -> LocalMatchConfig {
+        LocalMatchConfig { method: LocalMatchMethod::Census, ..LocalMatchConfig::default() }
+    }
+
     #[test]
     fn stopped_early_the_rows_not_reached_keep_the_answer() {
         let (w, h, truth) = (128, 64, 15.4f32);
         let (left, right) = pair(w, h, truth);
-        let mut m = matcher(LocalMatchConfig::default(), w, h, &left, &right);
-        let answer = vec![truth + 0.8; w * h];
+        for config in [census(), semi_global()] {
+            let mut m = matcher(config, w, h, &left, &right);
+            let answer = vec![truth + 0.8; w * h];
+            let mut d = answer.clone();
+            let stats = m.refine_until(&mut d, Some(Instant::now()));
+            assert!(!stats.complete && stats.matched == 0, "{stats:?}");
+            assert_eq!(d, answer);
+            let stats = m.refine_until(&mut d, Some(Instant::now() + std::time::Duration::from_secs(60)));
+            assert!(stats.complete && stats.matched > 0, "{stats:?}");
+        }
+    }
+
+    #[test]
+    fn the_semi_global_match_recovers_a_sub_pixel_disparity_and_steps_with_the_surface() {
+        // Two surfaces, one above the other (a 6 px step at row 48: no occlusion along a
+        // scan line), under a wavy answer off by up to 2.4 px: the lines must neither smooth
+        // the step away nor leave the waves.
+        let (w, h) = (192, 96);
+        let truth = |y: usize| if y < 48 { 20.3f32 } else { 26.3 };
+        let t = |u: f32, v: f32| {
+            128.0
+                + 40.0 * (0.9 * u + 0.3 * v).sin()
+                + 30.0 * (0.37 * u - 0.8 * v + 1.0).sin()
+                + 25.0 * (1.7 * u + 0.1 * v + 2.0).sin()
+                + 20.0 * (0.13 * u + 1.1 * v).sin()
+        };
+        let image = |shift: bool| -> Vec<u8> {
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f32, i / w);
+                    let u = if shift { x + truth(y) } else { x };
+                    t(u, y as f32).round().clamp(0.0, 255.0) as u8
+                })
+                .collect()
+        };
+        let (left, right) = (image(false), image(true));
+        let mut m = matcher(semi_global(), w, h, &left, &right);
+        let answer: Vec<f32> = (0..w * h)
+            .map(|i| truth(i / w) + 2.4 * ((i % w) as f32 / 9.0).sin() * ((i / w) as f32 / 7.0).cos())
+            .collect();
         let mut d = answer.clone();
-        let stats = m.refine_until(&mut d, Some(Instant::now()));
-        assert!(!stats.complete && stats.matched == 0, "{stats:?}");
-        assert_eq!(d, answer);
-        let stats = m.refine_until(&mut d, Some(Instant::now() + std::time::Duration::from_secs(60)));
-        assert!(stats.complete && stats.matched > 0, "{stats:?}");
+        let stats = m.refine(&mut d);
+        let error = |v: &[f32], ys: std::ops::Range<usize>| {
+            let (mut sum, mut n) = (0.0, 0);
+            for y in ys.clone() {
+                for x in 40..w - 8 {
+                    sum += (v[y * w + x] - truth(y)).abs();
+                    n += 1;
+                }
+            }
+            sum / n as f32
+        };
+        for (side, ys) in [("upper surface", 4..44), ("lower surface", 52..92)] {
+            let (before, after) = (error(&answer, ys.clone()), error(&d, ys));
+            assert!(before > 0.8, "{side}: the answer starts {before} px off");
+            assert!(after < 0.3, "{side}: mean error {before} -> {after} px");
+        }
+        assert!(stats.matched > w * h / 2, "{stats:?}");
+        assert_eq!(stats.matched + stats.kept, w * h);
+    }
+
+    #[test]
+    fn the_lidar_check_keeps_the_answer_that_more_points_agree_with() {
+        let (w, h) = (64, 16);
+        let (left, right) = pair(w, h, 10.0);
+        let mut m = matcher(census(), w, h, &left, &right);
+        // The refine keeps the network's answer (here: 10 everywhere) for the check.
+        let mut network = vec![10.0f32; w * h];
+        m.refine(&mut network);
+        let source = m.source.clone();
+        let matched: Vec<f32> = source.iter().map(|v| v + 0.5).collect();
+        let points = |truth: f32, n: usize| -> Vec<(usize, f32)> {
+            (0..n).map(|i| (i * 37 % (w * h), truth)).collect()
+        };
+        let exact = |i: usize, t: f32| (i, t);
+
+        // The match is within 1 px of points at its value + 0.2, the network is not.
+        let mut answer = matched.clone();
+        let far: Vec<(usize, f32)> =
+            points(0.0, 20).into_iter().map(|(i, _)| exact(i, matched[i] + 0.2)).collect();
+        let shifted: Vec<(usize, f32)> = far.iter().map(|&(i, t)| (i, t + 0.6)).collect();
+        match m.arbitrate(&mut answer, shifted.iter().copied()) {
+            LidarVerdict::Match(a) => {
+                assert!(a.points == 20 && a.match_off == 0 && a.network_off == 20, "{a:?}")
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(answer, matched);
+
+        // Points at the network's values: the network's answer is put back.
+        let on_network: Vec<(usize, f32)> = far.iter().map(|&(i, _)| (i, source[i] - 0.9)).collect();
+        match m.arbitrate(&mut answer, on_network.iter().copied()) {
+            LidarVerdict::Network(a) => assert!(a.network_off == 0 && a.match_off == 20, "{a:?}"),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(answer, source);
+
+        // A tie goes to the network; too few points (or none usable) keep the match.
+        let mut answer = matched.clone();
+        let tie: Vec<(usize, f32)> = far.iter().map(|&(i, _)| (i, source[i] + 0.25)).collect();
+        assert!(matches!(m.arbitrate(&mut answer, tie.iter().copied()), LidarVerdict::Network(_)));
+        let mut answer = matched.clone();
+        let hostile = [(usize::MAX, 3.0), (0, f32::NAN), (1, -2.0), (2, 0.0), (3, f32::INFINITY)];
+        let few = far.iter().take(MIN_GUIDE_POINTS - 1).copied().chain(hostile);
+        assert_eq!(m.arbitrate(&mut answer, few), LidarVerdict::TooFewPoints(MIN_GUIDE_POINTS - 1));
+        assert_eq!(answer, matched);
     }
 
     #[test]
     fn a_plain_surface_keeps_the_answer() {
         let (w, h) = (96, 40);
         let plain = vec![90u8; w * h];
-        let mut m = matcher(LocalMatchConfig::default(), w, h, &plain, &plain);
+        let mut m = matcher(census(), w, h, &plain, &plain);
         let answer: Vec<f32> = (0..w * h).map(|i| 10.0 + (i % 7) as f32 * 0.3).collect();
         let mut d = answer.clone();
         let stats = m.refine(&mut d);
@@ -1287,18 +1614,20 @@ mod tests {
     fn hostile_or_missing_disparities_are_kept_and_nothing_non_finite_appears() {
         let (w, h, truth) = (128, 48, 12.6f32);
         let (left, right) = pair(w, h, truth);
-        let mut m = matcher(LocalMatchConfig::default(), w, h, &left, &right);
-        let hostile = [0.0, -3.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, w as f32, 1e-30];
-        let answer: Vec<f32> = (0..w * h)
-            .map(|i| if i % 5 == 0 { hostile[(i / 5) % hostile.len()] } else { truth + 0.8 })
-            .collect();
-        let mut d = answer.clone();
-        m.refine(&mut d);
-        for (i, (&a, &b)) in answer.iter().zip(&d).enumerate() {
-            if !(a > 0.0 && a < w as f32) {
-                assert!(a.to_bits() == b.to_bits(), "pixel {i}: {a} became {b}");
-            } else {
-                assert!(b.is_finite() && b > 0.0, "pixel {i}: {a} became {b}");
+        for config in [census(), semi_global()] {
+            let mut m = matcher(config, w, h, &left, &right);
+            let hostile = [0.0, -3.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 1e30, w as f32, 1e-30];
+            let answer: Vec<f32> = (0..w * h)
+                .map(|i| if i % 5 == 0 { hostile[(i / 5) % hostile.len()] } else { truth + 0.8 })
+                .collect();
+            let mut d = answer.clone();
+            m.refine(&mut d);
+            for (i, (&a, &b)) in answer.iter().zip(&d).enumerate() {
+                if !(a > 0.0 && a < w as f32) {
+                    assert!(a.to_bits() == b.to_bits(), "pixel {i}: {a} became {b}");
+                } else {
+                    assert!(b.is_finite() && b > 0.0, "pixel {i}: {a} became {b}");
+                }
             }
         }
     }
@@ -1307,9 +1636,19 @@ mod tests {
     fn tiny_frames_are_matched_without_panicking() {
         for (w, h) in [(1, 1), (2, 1), (3, 2), (7, 5), (9, 1), (17, 3)] {
             let (left, right) = pair(w, h, 1.3);
-            for radius in [1, 3, 7] {
-                let config =
-                    LocalMatchConfig { radius, aggregation: 13, min_texture: 0.0, ..Default::default() };
+            for (radius, method) in [1, 3, 7]
+                .into_iter()
+                .flat_map(|r| [(r, LocalMatchMethod::Census), (r, LocalMatchMethod::SemiGlobal)])
+            {
+                let semi_global = SemiGlobalConfig { radius, ..Default::default() };
+                let config = LocalMatchConfig {
+                    method,
+                    radius,
+                    aggregation: 13,
+                    min_texture: 0.0,
+                    semi_global,
+                    ..Default::default()
+                };
                 let mut m = matcher(config, w, h, &left, &right);
                 let mut d = vec![1.5f32; w * h];
                 let stats = m.refine(&mut d);
@@ -1321,7 +1660,7 @@ mod tests {
 
     #[test]
     fn the_config_is_checked() {
-        let ok = LocalMatchConfig::default();
+        let ok = census();
         assert_eq!(ok.check(), Ok(()));
         let bad = [
             LocalMatchConfig { radius: 0, ..ok },
@@ -1330,6 +1669,16 @@ mod tests {
             LocalMatchConfig { aggregation: MAX_AGGREGATION + 2, ..ok },
             LocalMatchConfig { min_texture: f32::NAN, ..ok },
             LocalMatchConfig { min_texture: -1.0, ..ok },
+            LocalMatchConfig { semi_global: SemiGlobalConfig { radius: 0, ..ok.semi_global }, ..ok },
+            LocalMatchConfig {
+                semi_global: SemiGlobalConfig { radius: MAX_RADIUS + 1, ..ok.semi_global },
+                ..ok
+            },
+            LocalMatchConfig { semi_global: SemiGlobalConfig { aggregation: 4, ..ok.semi_global }, ..ok },
+            LocalMatchConfig {
+                semi_global: SemiGlobalConfig { large_step: f32::INFINITY, ..ok.semi_global },
+                ..ok
+            },
         ];
         for config in bad {
             assert!(config.check().is_err(), "{config:?} passed");
@@ -1435,7 +1784,7 @@ mod tests {
         // two 16-pixel vector steps and a tail; grey (MONO8 x 3) up to 765
         let (w, h) = (41, 7);
         let grey: Vec<u8> = (0..w * h).map(|i| ((i * 37 + i / w * 11) % 256) as u8).collect();
-        let m = matcher(LocalMatchConfig::default(), w, h, &grey, &grey);
+        let m = matcher(census(), w, h, &grey, &grey);
         let at = |x: isize, y: isize| {
             let (x, y) = (x.clamp(0, w as isize - 1) as usize, y.clamp(0, h as isize - 1) as usize);
             grey[y * w + x]
