@@ -157,9 +157,8 @@ fn census_lookup(bencher: divan::Bencher) {
 fn local_match_codes(bencher: divan::Bencher, threads: usize) {
     let f = frame();
     let (w, h) = size();
-    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h)
-        .expect("default config")
-        .with_helper(pixel_helper(threads));
+    let mut matcher =
+        LocalMatcher::new(census_match(), w, h).expect("census config").with_helper(pixel_helper(threads));
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
     let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
     bencher.bench_local(|| {
@@ -167,15 +166,19 @@ fn local_match_codes(bencher: divan::Bencher, threads: usize) {
     });
 }
 
-/// The local match's search after upsampling (radius 3, 9x9 aggregation) around an answer off
-/// the truth by a smooth ±1.5 px, codes already computed.
+/// The census method of the local match (`local_match.method = "census"`).
+fn census_match() -> LocalMatchConfig {
+    LocalMatchConfig { method: LocalMatchMethod::Census, ..Default::default() }
+}
+
+/// The census local match's search after upsampling (radius 3, 9x9 aggregation) around an
+/// answer off the truth by a smooth ±1.5 px, codes already computed.
 #[divan::bench(args = PIXEL_THREADS)]
 fn local_match_search(bencher: divan::Bencher, threads: usize) {
     let f = frame();
     let (w, h) = size();
-    let mut matcher = LocalMatcher::new(LocalMatchConfig::default(), w, h)
-        .expect("default config")
-        .with_helper(pixel_helper(threads));
+    let mut matcher =
+        LocalMatcher::new(census_match(), w, h).expect("census config").with_helper(pixel_helper(threads));
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
     matcher.load_images(
         (&layout(CameraId::Left), f.left.as_raw()),
@@ -192,8 +195,8 @@ fn local_match_search(bencher: divan::Bencher, threads: usize) {
     });
 }
 
-/// The semi-global local match (`local_match.method = "semi_global"`: radius 5, 5x5
-/// aggregation, four scan lines; one thread) on the same answer as `local_match_search`.
+/// The semi-global local match (the default `local_match.method`: radius 5, 5x5 aggregation,
+/// four scan lines; one thread) on the same answer as `local_match_search`.
 #[divan::bench(sample_count = 30)]
 fn local_match_semi_global(bencher: divan::Bencher) {
     let f = frame();

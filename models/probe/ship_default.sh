@@ -5,7 +5,7 @@
 #   models/probe/ship_default.sh [WEIGHTS (out/probe16/runs/main-census2/weights.pth)]
 #   GRAFT_MAX_ITERS (8): the most iterations its held-out curve supports (model.json's
 #   anytime.max_iters, graftd's cap; the 100 ms rows below run under it, as graftd does).
-# Writes models/default/*, models/eval/*, out/ship/kitti-{census,off}.md and
+# Writes models/default/*, models/eval/*, out/ship/kitti-{semi_global,census,off}.md and
 # out/local-match/sweep.md. Then: models/rederive_full.sh (models/full from this model).
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
@@ -25,8 +25,8 @@ scripts/eval-model.sh models/default models/eval
   $py models/tools/sgbm_reference.py --dataset "$kitti" --out out/sgbm-kitti-object
   touch out/sgbm-kitti-object/.complete
 }
-for lm in census off; do
-  target/release/graftd eval --dataset "$kitti" --guidance ipbasic --points 300 --beams \
+for lm in semi_global census off; do
+  target/release/graftd eval --dataset "$kitti" --guidance ipbasic,none --points 300 --beams \
     --iters 0,8,16,32 --budget-ms 100 --threads 1 --local-match "$lm" \
     --reference sgbm_nearest=out/sgbm-kitti-object \
     --json "$out/kitti-$lm.json" --markdown "$out/kitti-$lm.md" > "$out/kitti-$lm.txt"
@@ -39,10 +39,12 @@ for id in $(ls "$kitti/image_2" | sed 's/\.png$//'); do
     mkdir -p "$one/$d"
     ln -sf "$(realpath "$kitti/$d")"/$id.* "$one/$d/"
   done
-  target/release/graftd eval --dataset "$one" --guidance ipbasic --points 300 --beams \
-    --iters 0,8,16 --budget-ms 100 --threads 1 --local-match census \
-    --reference sgbm_nearest=out/sgbm-kitti-object \
-    --json "$out/kitti-frame-$id.json" --markdown "$out/kitti-frame-$id.md" > "$out/kitti-frame-$id.txt"
+  for lm in semi_global census; do
+    target/release/graftd eval --dataset "$one" --guidance ipbasic,none --points 300 --beams \
+      --iters 0,8,16 --budget-ms 100 --threads 1 --local-match "$lm" \
+      --reference sgbm_nearest=out/sgbm-kitti-object \
+      --json "$out/kitti-frame-$id-$lm.json" --markdown "$out/kitti-frame-$id-$lm.md" > "$out/kitti-frame-$id-$lm.txt"
+  done
 done
 scripts/local-match-sweep.sh models/default
 echo "shipped $weights: models/eval/eval.md, $out/kitti-*.md, out/local-match/sweep.md"
