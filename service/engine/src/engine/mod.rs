@@ -393,6 +393,8 @@ pub struct Engine {
     finish_cost: CostEstimate,
     /// The full-resolution local match after upsampling (when configured).
     local_cost: CostEstimate,
+    /// The census search's, when it is the semi-global method's fallback.
+    census_cost: CostEstimate,
     /// The deferred full-resolution pre-fill, run when it is the answer after all, with the
     /// configured method ...
     fallback_cost: CostEstimate,
@@ -414,6 +416,7 @@ struct IdleCosts {
     step: CostEstimate,
     finish: CostEstimate,
     local: CostEstimate,
+    census: CostEstimate,
 }
 
 /// The calibration, and its projector and early-fusion inputs at the frame size (made at
@@ -489,21 +492,24 @@ struct FrameBuffers {
 }
 
 impl FrameBuffers {
-    /// Upsamples the network's answer into `out` and, when configured and `local`, matches it
-    /// once more at full resolution (the census codes were computed at load).
+    /// Upsamples the network's answer into `out` and, with a `local` method (the configured
+    /// one or its census fallback), matches it once more at full resolution (the census codes
+    /// were computed at load).
     fn finish_into(
         &mut self,
         network: &mut Network,
         out: &mut [f32],
-        local: bool,
+        local: Option<LocalMatchMethod>,
         stop_at: Option<Instant>,
     ) -> Result<(Duration, Option<(Duration, LocalMatchStats)>), NetworkError> {
         let t = Instant::now();
         network.upsample_into(&mut self.net, &self.padding, out)?;
         let upsample = t.elapsed();
-        let Some(matcher) = self.local_match.as_mut().filter(|_| local) else { return Ok((upsample, None)) };
+        let (Some(matcher), Some(method)) = (self.local_match.as_mut(), local) else {
+            return Ok((upsample, None));
+        };
         let t = Instant::now();
-        let mut stats = matcher.refine_until(out, stop_at);
+        let mut stats = matcher.refine_until_with(method, out, stop_at);
         stats.lidar = Self::check_match(matcher, self.guides, &self.scan, &self.sparse_depth, out);
         Ok((upsample, Some((t.elapsed(), stats))))
     }
@@ -574,6 +580,7 @@ impl Engine {
             step_cost: CostEstimate::with_prior(ms(config.step_prior_ms)),
             finish_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
             local_cost: CostEstimate::with_prior(ms(config.local_match_prior_ms)),
+            census_cost: CostEstimate::with_prior(ms(config.local_match_prior_ms)),
             // measured at warm-up (a synthetic scan), then on every frame that runs it
             fallback_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
             quick_fallback_cost: CostEstimate::with_prior(ms(config.finish_prior_ms)),
@@ -603,7 +610,7 @@ impl Engine {
     /// warm-up (idle), leaving `before_network` for what runs before it (ingest, camera
     /// input, projection, the network's start). None before a warm-up.
     pub fn network_fit(&self, budget: Duration, before_network: Duration) -> Option<NetworkFit> {
-        let IdleCosts { encoder: e, step: s, finish: f, local } = self.idle_costs.as_ref()?;
+        let IdleCosts { encoder: e, step: s, finish: f, local, .. } = self.idle_costs.as_ref()?;
         let policy = &self.config.policy;
         let deferred =
             self.guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
@@ -943,16 +950,21 @@ impl Engine {
         let mut report = Refinement { deferred_prefill: t.elapsed(), ..result? };
         // The network did not fit; the local match may still (it is a fraction of its cost):
         // the published pre-fill then gets the same full-resolution correction.
-        let fits = self.config.policy.fits(Instant::now(), deadline, &[&self.local_cost]);
-        if let Some(matcher) = frame.local_match.as_mut().filter(|_| fits) {
+        let (method, fallback) = local_methods(self.config.local_match.method);
+        let now = Instant::now();
+        let policy = &self.config.policy;
+        let method = method
+            .filter(|_| policy.fits(now, deadline, &[&self.local_cost]))
+            .or_else(|| fallback.filter(|_| policy.fits(now, deadline, &[&self.census_cost])));
+        if let (Some(matcher), Some(method)) = (frame.local_match.as_mut(), method) {
             let t = Instant::now();
             // No LiDAR check here: the pre-fill holds the guiding points themselves, so it
             // would always win it.
-            let stats = matcher.refine_until(out, deadline.checked_sub(self.config.policy.reserve()));
+            let stats = matcher.refine_until_with(method, out, deadline.checked_sub(policy.reserve()));
             report.local_match_stats = Some(stats);
             report.local_match = t.elapsed();
             if stats.complete {
-                self.local_cost.observe(report.local_match);
+                self.observe_local(method, report.local_match);
             }
         }
         Ok(report)
@@ -1002,8 +1014,14 @@ impl Engine {
             fallback,
         );
         let relax = policy.relax_rate;
+        let (method, fallback_method) = local_methods(self.config.local_match.method);
         let local = match plan {
-            NetworkPlan::Run { local_match } => local_match,
+            NetworkPlan::Run { local_match: true } => method,
+            // The configured match does not fit: its census fallback may (a semi-global one).
+            NetworkPlan::Run { local_match: false } => fallback_method.filter(|_| {
+                let with_census = self.finish_cost.then(&self.census_cost);
+                policy.fits(start, deadline, &[&self.encoder_cost, &self.step_cost, &with_census])
+            }),
             NetworkPlan::Skip(reason) => {
                 tracing::debug!(
                     left_ms = deadline.saturating_duration_since(start).as_secs_f64() * 1e3,
@@ -1017,21 +1035,27 @@ impl Engine {
                     self.encoder_cost.relax_towards(&idle.encoder, relax);
                     self.finish_cost.relax_towards(&idle.finish, relax);
                     self.local_cost.relax_towards(&idle.local, relax);
+                    self.census_cost.relax_towards(&idle.census, relax);
                 }
                 report.skipped = Some(reason);
                 return Ok(report);
             }
         };
-        let with_local = self.finish_cost.then(&self.local_cost);
-        if local_on && !local {
+        if local_on && local != method {
             tracing::debug!(
                 local_match_ms = self.local_cost.mean().as_secs_f64() * 1e3,
+                census_fallback = local.is_some(),
                 "local match skipped: it does not fit beside the encoder, one step and upsampling"
             );
             if let Some(idle) = &self.idle_costs {
                 self.local_cost.relax_towards(&idle.local, relax);
+                if local.is_none() {
+                    self.census_cost.relax_towards(&idle.census, relax);
+                }
             }
         }
+        let local_cost =
+            |m: LocalMatchMethod| if Some(m) == method { &self.local_cost } else { &self.census_cost };
         // A stall beyond the plan's margin: the encoder is stopped where the fallback still
         // makes the deadline (a frame late by a whole encoder run otherwise).
         let stop_at = policy.latest_start(deadline, &[fallback]);
@@ -1052,7 +1076,10 @@ impl Engine {
         // A hiccup of the machine (a preempted ONNX Runtime thread: up to a scheduler slice on
         // a loaded machine) can hit whichever stage runs last; the step decisions already
         // plan for the step's and the upsampling's recent worst, add the encoder's.
-        let finish = if local { with_local } else { self.finish_cost };
+        let finish = match local {
+            Some(m) => self.finish_cost.then(local_cost(m)),
+            None => self.finish_cost,
+        };
         let finish = finish.with_excess_at_least(self.encoder_cost.excess());
         let run = self.config.policy.run(
             &mut Step(&mut self.network, &mut frame.net),
@@ -1070,6 +1097,20 @@ impl Engine {
             }
             return Ok(report);
         }
+        // Steps that ran long can leave no room for the planned match: its census fallback
+        // then, if that fits.
+        let policy = &self.config.policy;
+        let local = match local {
+            Some(m)
+                if Some(m) != fallback_method
+                    && !policy.fits(Instant::now(), deadline, &[&self.finish_cost.then(local_cost(m))]) =>
+            {
+                fallback_method.filter(|_| {
+                    policy.fits(Instant::now(), deadline, &[&self.finish_cost.then(&self.census_cost)])
+                })
+            }
+            other => other,
+        };
         // The local match stops at the deadline less the reserve (a hiccup before it would
         // otherwise make the frame late): the rows it did not reach keep the network's answer.
         let stop_at = deadline.checked_sub(self.config.policy.reserve());
@@ -1079,7 +1120,7 @@ impl Engine {
         if let Some((time, stats)) = matched {
             (report.local_match, report.local_match_stats) = (time, Some(stats));
             if stats.complete {
-                self.local_cost.observe(time);
+                self.observe_local(stats.method, time);
             }
         }
         Ok(report)
@@ -1088,6 +1129,20 @@ impl Engine {
     /// Whether the config turns the full-resolution local match on.
     pub fn local_match_on(&self) -> bool {
         self.config.local_match.method != LocalMatchMethod::Off
+    }
+
+    /// The configured local match (None: off) and its cheaper fallback (`census`, for the
+    /// semi-global method).
+    fn local_methods(&self) -> (Option<LocalMatchMethod>, Option<LocalMatchMethod>) {
+        local_methods(self.config.local_match.method)
+    }
+
+    /// Learns a local match's time: the configured method's estimate, or its fallback's.
+    fn observe_local(&mut self, method: LocalMatchMethod, time: Duration) {
+        match self.local_methods() {
+            (_, Some(fallback)) if method == fallback => self.census_cost.observe(time),
+            _ => self.local_cost.observe(time),
+        }
     }
 
     /// Refines the loaded frame for exactly `max(checkpoints)` iterations, ignoring the
@@ -1101,6 +1156,7 @@ impl Engine {
         out: &mut [f32],
         mut report: impl FnMut(u32, &[f32]),
     ) -> Result<(), EngineError> {
+        let (method, _) = self.local_methods();
         let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
         let (width, height) = (frame.padding.width, frame.padding.height);
         if out.len() != width * height {
@@ -1128,7 +1184,7 @@ impl Engine {
             self.network.step(&mut frame.net)?;
             self.step_cost.observe(t.elapsed());
             if checkpoints.contains(&i) {
-                let (upsample, matched) = frame.finish_into(&mut self.network, out, true, None)?;
+                let (upsample, matched) = frame.finish_into(&mut self.network, out, method, None)?;
                 self.finish_cost.observe(upsample);
                 if let Some((time, _)) = matched {
                     self.local_cost.observe(time);
@@ -1256,9 +1312,10 @@ impl Engine {
     }
 
     fn measure_costs_into(&mut self, frame: &mut FrameBuffers, out: &mut [f32]) -> Result<(), EngineError> {
+        let (method, fallback) = self.local_methods();
         self.network.encode(&mut frame.net)?;
         self.network.step(&mut frame.net)?;
-        frame.finish_into(&mut self.network, out, true, None)?;
+        frame.finish_into(&mut self.network, out, method, None)?;
         let net = &mut frame.net;
         if let Some(neural) = &mut self.neural {
             neural.run()?;
@@ -1266,7 +1323,7 @@ impl Engine {
         // The least of each stage's runs is its uncontended cost: what a skipped stage relaxes
         // back to. A warm-up on a busy machine measures means far above it, and relaxing to
         // those would keep a stage that does fit skipped for good.
-        let mut least = [Duration::MAX; 4];
+        let mut least = [Duration::MAX; 5];
         for _ in 0..3 {
             let t = Instant::now();
             self.network.encode(net)?;
@@ -1280,12 +1337,18 @@ impl Engine {
             self.step_cost.observe(t.elapsed());
         }
         for _ in 0..3 {
-            let (upsample, matched) = frame.finish_into(&mut self.network, out, true, None)?;
+            let (upsample, matched) = frame.finish_into(&mut self.network, out, method, None)?;
             least[2] = least[2].min(upsample);
             self.finish_cost.observe(upsample);
             if let Some((time, _)) = matched {
                 least[3] = least[3].min(time);
                 self.local_cost.observe(time);
+            }
+            if fallback.is_some() {
+                if let (_, Some((time, _))) = frame.finish_into(&mut self.network, out, fallback, None)? {
+                    least[4] = least[4].min(time);
+                    self.census_cost.observe(time);
+                }
             }
         }
         frame.net.disparity_mut().fill(0.0);
@@ -1320,6 +1383,7 @@ impl Engine {
             step: baseline(least[1], &self.step_cost),
             finish: baseline(least[2], &self.finish_cost),
             local: baseline(least[3], &self.local_cost),
+            census: baseline(least[4], &self.census_cost),
         });
         tracing::debug!(
             encoder_ms = self.encoder_cost.mean().as_secs_f64() * 1e3,
@@ -1331,6 +1395,16 @@ impl Engine {
             "engine warmed up"
         );
         Ok(())
+    }
+}
+
+/// The local match `method` runs as (None: off) and its cheaper fallback (`census`, for the
+/// semi-global method).
+fn local_methods(method: LocalMatchMethod) -> (Option<LocalMatchMethod>, Option<LocalMatchMethod>) {
+    match method {
+        LocalMatchMethod::Off => (None, None),
+        LocalMatchMethod::Census => (Some(LocalMatchMethod::Census), None),
+        LocalMatchMethod::SemiGlobal => (Some(LocalMatchMethod::SemiGlobal), Some(LocalMatchMethod::Census)),
     }
 }
 

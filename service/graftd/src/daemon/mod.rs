@@ -379,6 +379,7 @@ impl Core {
             calibrations_ignored = s.calibrations_ignored,
             dead_nodes_cleaned = s.dead_nodes_cleaned,
             local_match_skipped = s.local_match_skipped,
+            local_match_fallback = s.local_match_fallback,
             local_match_rejected = s.local_match_rejected,
             encoder_stopped = s.encoder_stopped,
             network_fits = s.network_fits,
@@ -504,8 +505,13 @@ impl Core {
         if self.engine.local_match_on() && refined.local_match_stats.is_none() {
             self.stats.local_match_skipped += 1;
         }
-        if let Some(LidarVerdict::Network(_)) = refined.local_match_stats.and_then(|s| s.lidar) {
-            self.stats.local_match_rejected += 1;
+        if let Some(stats) = refined.local_match_stats {
+            if stats.method != self.engine.config().local_match.method {
+                self.stats.local_match_fallback += 1;
+            }
+            if let Some(LidarVerdict::Network(_)) = stats.lidar {
+                self.stats.local_match_rejected += 1;
+            }
         }
         if refined.skipped == Some(graft_engine::engine::anytime::SkipReason::EncoderStopped) {
             self.stats.encoder_stopped += 1;

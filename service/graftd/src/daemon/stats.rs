@@ -53,6 +53,9 @@ pub struct Stats {
     pub dead_nodes_cleaned: u64,
     /// Results published without the configured local match because it did not fit.
     pub local_match_skipped: u64,
+    /// Results matched by the cheaper census method because the configured semi-global match
+    /// did not fit.
+    pub local_match_fallback: u64,
     /// Results whose local match the frame's LiDAR points rejected (the network's answer
     /// agreed with as many of them: it is published instead; `local_match.arbitration`).
     pub local_match_rejected: u64,
@@ -92,6 +95,7 @@ impl Default for Stats {
             calibrations_ignored: 0,
             dead_nodes_cleaned: 0,
             local_match_skipped: 0,
+            local_match_fallback: 0,
             local_match_rejected: 0,
             encoder_stopped: 0,
             drops: Default::default(),
@@ -123,6 +127,7 @@ pub struct Summary {
     pub calibrations_ignored: u64,
     pub dead_nodes_cleaned: u64,
     pub local_match_skipped: u64,
+    pub local_match_fallback: u64,
     pub local_match_rejected: u64,
     pub encoder_stopped: u64,
     pub dropped: u64,
@@ -218,6 +223,7 @@ impl Stats {
             calibrations_ignored: self.calibrations_ignored,
             dead_nodes_cleaned: self.dead_nodes_cleaned,
             local_match_skipped: self.local_match_skipped,
+            local_match_fallback: self.local_match_fallback,
             local_match_rejected: self.local_match_rejected,
             encoder_stopped: self.encoder_stopped,
             dropped: self.drops.iter().flatten().sum(),

@@ -258,6 +258,8 @@ pub struct LocalMatchStats {
     pub complete: bool,
     /// What the LiDAR check said ([`LocalMatcher::arbitrate`]; None when it did not run).
     pub lidar: Option<LidarVerdict>,
+    /// The method that ran (a semi-global matcher may have run its census fallback).
+    pub method: LocalMatchMethod,
 }
 
 /// The LiDAR check of one frame's match ([`Arbitration::Lidar`]).
@@ -315,8 +317,20 @@ pub struct LocalMatcher {
     /// The second pixel thread, which codes the right image and takes bands of the search
     /// (none: one thread does all).
     helper: Option<Arc<PixelHelper>>,
-    /// The semi-global method's volumes (None for the census method).
-    paths: Option<semi_global::Paths>,
+    /// The semi-global method's search (its radius and aggregation), band scratch and volumes
+    /// (None for the census method).
+    semi_global: Option<(LocalMatchConfig, Band, semi_global::Paths)>,
+}
+
+impl Band {
+    fn new(width: usize, lanes: usize, aggregation: usize) -> Self {
+        Band {
+            raw: vec![0; width * lanes],
+            first: vec![0; width],
+            ring: vec![0; (aggregation + 1) * width * lanes],
+            column: vec![0; width * lanes],
+        }
+    }
 }
 
 /// One band of rows' search scratch.
@@ -356,18 +370,16 @@ impl LocalMatcher {
     /// Buffers for `width × height` frames.
     pub fn new(config: LocalMatchConfig, width: usize, height: usize) -> Result<Self, LocalMatchConfigError> {
         config.check()?;
-        let config = config.search();
-        let paths = (config.method == LocalMatchMethod::SemiGlobal)
-            .then(|| semi_global::Paths::new(&config.semi_global, config.aggregation, width, height));
-        let lanes = if paths.is_some() { semi_global::LANES } else { lanes_for(config.radius) };
-        let slots = config.aggregation + 1;
+        // The census search is always there: it is the semi-global method's cheap fallback.
+        let lanes = lanes_for(config.radius);
         let r = WINDOW / 2;
-        let band = Band {
-            raw: vec![0; width * lanes],
-            first: vec![0; width],
-            ring: vec![0; slots * width * lanes],
-            column: vec![0; width * lanes],
-        };
+        let band = Band::new(width, lanes, config.aggregation);
+        let semi_global = (config.method == LocalMatchMethod::SemiGlobal).then(|| {
+            let search = config.search();
+            let band = Band::new(width, semi_global::LANES, search.aggregation);
+            let paths = semi_global::Paths::new(&config.semi_global, search.aggregation, width, height);
+            (search, band, paths)
+        });
         let grey = vec![0; (width + 2 * r) * (height + 2 * r)];
         Ok(Self {
             config,
@@ -383,7 +395,7 @@ impl LocalMatcher {
             source: vec![0.0; width * height],
             bands: [band.clone(), band],
             helper: None,
-            paths,
+            semi_global,
         })
     }
 
@@ -469,16 +481,40 @@ impl LocalMatcher {
         self.refine_until(disparity, None)
     }
 
-    /// [`Self::refine`], stopping at the first row boundary (checked every 16 rows) past
-    /// `stop_at`: rows are written in place top down, so the rows not reached keep the
-    /// answer they had, and the result is valid whenever it stops (`stats.complete` says).
+    /// [`Self::refine_until_with`] the configured method.
     pub fn refine_until(&mut self, disparity: &mut [f32], stop_at: Option<Instant>) -> LocalMatchStats {
+        self.refine_until_with(self.config.method, disparity, stop_at)
+    }
+
+    /// The configured method, or `Census` (a semi-global matcher's cheap fallback: the same
+    /// codes, its own search) when that is all the time allows.
+    pub fn methods(&self) -> (LocalMatchMethod, Option<LocalMatchMethod>) {
+        let fallback = self.semi_global.is_some().then_some(LocalMatchMethod::Census);
+        (self.config.method, fallback)
+    }
+
+    /// Matches `disparity` in place with `method` (`SemiGlobal` only on a semi-global matcher,
+    /// else the census search runs; `Off` matches nothing), stopping at a row boundary past
+    /// `stop_at`: the census search writes rows top down and checks every 16, the semi-global
+    /// one writes rows in its second pass, bottom up; the rows not reached keep the answer they
+    /// had, so the result is valid whenever it stops (`stats.complete` says).
+    pub fn refine_until_with(
+        &mut self,
+        method: LocalMatchMethod,
+        disparity: &mut [f32],
+        stop_at: Option<Instant>,
+    ) -> LocalMatchStats {
         assert_eq!(disparity.len(), self.width * self.height, "the matcher was made for another size");
-        self.source.copy_from_slice(disparity);
         let (w, h, lanes) = (self.width, self.height, self.lanes);
-        if let Some(paths) = self.paths.as_mut() {
+        if method == LocalMatchMethod::Off {
+            return LocalMatchStats { matched: 0, kept: w * h, complete: true, lidar: None, method };
+        }
+        self.source.copy_from_slice(disparity);
+        if let (LocalMatchMethod::SemiGlobal, Some((search, band, paths))) =
+            (method, self.semi_global.as_mut())
+        {
             let inputs = SearchInputs {
-                config: &self.config,
+                config: search,
                 width: w,
                 height: h,
                 source: &self.source,
@@ -486,8 +522,9 @@ impl LocalMatcher {
                 right: &self.right,
                 textured: &self.textured,
             };
-            return paths.refine(&inputs, &mut self.bands[0], disparity, stop_at);
+            return LocalMatchStats { method, ..paths.refine(&inputs, band, disparity, stop_at) };
         }
+        let method = LocalMatchMethod::Census;
         let inputs = SearchInputs {
             config: &self.config,
             width: w,
@@ -499,7 +536,7 @@ impl LocalMatcher {
         };
         let [caller, helper_band] = &mut self.bands;
         let Some(helper) = self.helper.as_deref().filter(|_| h >= BANDS * MIN_BAND_ROWS) else {
-            return inputs.refine_band(lanes, caller, 0..h, disparity, stop_at);
+            return LocalMatchStats { method, ..inputs.refine_band(lanes, caller, 0..h, disparity, stop_at) };
         };
         // Each band streams its own window of rows (the sums at its first row are made from
         // scratch): the same sums, so the same bits, as one pass.
@@ -515,12 +552,13 @@ impl LocalMatcher {
             *lock(&stats[i]) = inputs.refine_band(lanes, &mut band, rows, out, stop_at);
         });
         stats.iter().map(|s| *lock(s)).fold(
-            LocalMatchStats { complete: true, ..Default::default() },
+            LocalMatchStats { complete: true, method, ..Default::default() },
             |all, s| LocalMatchStats {
                 matched: all.matched + s.matched,
                 kept: all.kept + s.kept,
                 complete: all.complete && s.complete,
                 lidar: None,
+                method,
             },
         )
     }
@@ -801,7 +839,7 @@ fn choose_row<const L: usize>(
         matched += choose_pixels::<L, 1>(&planes, &[source[x]], &[textured[x]], w, radius, aggregation, &mut d);
         out[x] = d[0];
     }
-    LocalMatchStats { matched, kept: w - matched, complete: true, lidar: None }
+    LocalMatchStats { matched, kept: w - matched, complete: true, lidar: None, method: LocalMatchMethod::Census }
 }
 }
 
@@ -1549,6 +1587,28 @@ mod tests {
         }
         assert!(stats.matched > w * h / 2, "{stats:?}");
         assert_eq!(stats.matched + stats.kept, w * h);
+    }
+
+    #[test]
+    fn a_semi_global_matcher_runs_the_census_search_as_its_fallback() {
+        let (w, h, truth) = (160, 64, 18.3f32);
+        let (left, right) = pair(w, h, truth);
+        let answer: Vec<f32> = (0..w * h).map(|i| truth + 1.2 * ((i % w) as f32 / 13.0).sin()).collect();
+        let mut alone = matcher(census(), w, h, &left, &right);
+        let mut sg = matcher(semi_global(), w, h, &left, &right);
+        assert_eq!(alone.methods(), (LocalMatchMethod::Census, None));
+        assert_eq!(sg.methods(), (LocalMatchMethod::SemiGlobal, Some(LocalMatchMethod::Census)));
+        let (mut a, mut b, mut c) = (answer.clone(), answer.clone(), answer.clone());
+        let sa = alone.refine(&mut a);
+        let sb = sg.refine_until_with(LocalMatchMethod::Census, &mut b, None);
+        assert_eq!((sa.method, sb.method), (LocalMatchMethod::Census, LocalMatchMethod::Census));
+        assert_eq!(a, b, "the fallback is the census method, bit for bit");
+        let sc = sg.refine(&mut c);
+        assert_eq!(sc.method, LocalMatchMethod::SemiGlobal);
+        assert_ne!(b, c);
+        let mut d = answer.clone();
+        let off = sg.refine_until_with(LocalMatchMethod::Off, &mut d, None);
+        assert_eq!((off.matched, d), (0, answer));
     }
 
     #[test]

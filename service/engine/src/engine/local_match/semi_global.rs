@@ -113,7 +113,7 @@ impl Paths {
             }
         });
         if reached < h {
-            return LocalMatchStats { matched: 0, kept: w * h, complete: false, lidar: None };
+            return LocalMatchStats { kept: w * h, complete: false, ..Default::default() };
         }
         // Pass 2, bottom up in pairs: the other two lines, then each row's choice.
         let mut stats = LocalMatchStats { complete: true, ..Default::default() };
