@@ -14,9 +14,12 @@
 //!
 //! Two passes over the frame: the first streams the rows' window sums into a cost volume and
 //! runs the left-to-right and top-down lines into a second volume; the second runs the other
-//! two bottom up and chooses each row as soon as its four sums are complete. Both volumes are
-//! `[height][width][16]` u16 (16 lanes: up to 15 candidates and the rounding offsets' lane),
-//! made at the frame size; nothing is allocated per frame. One thread (the lines are serial).
+//! two bottom up and chooses each row as soon as its four sums are complete. Both passes take
+//! rows in pairs: a line's steps are a serial chain per row, and two rows' chains interleaved
+//! keep the core busy (the AVX2 rows; the portable ones run the pair's rows one after the
+//! other, the same bits). Both volumes are `[height][width][16]` u16 (16 lanes: up to 15
+//! candidates and the rounding offsets' lane), made at the frame size; nothing is allocated per
+//! frame. One thread.
 
 use super::{
     choose_row, Band, LocalMatchStats, SearchInputs, SemiGlobalConfig, MAX_AGGREGATION, MAX_RADIUS, NBITS,
@@ -36,7 +39,7 @@ const CHOICE_MAX: u32 = i16::MAX as u32;
 const WORST: u16 = i16::MAX as u16;
 
 /// Whether 4 paths of the largest window sum plus P2 fit the choice's signed 16-bit compare
-/// (and one path stays below [`INF`]), at every allowed aggregation.
+/// (and one path stays below [`INF`]) at the config's aggregation.
 pub(super) fn penalties_fit(config: &SemiGlobalConfig) -> bool {
     let (small, large) = (config.small_step, config.large_step);
     if !(small.is_finite() && large.is_finite() && 0.0 <= small && small <= large) {
