@@ -623,9 +623,14 @@ fn sigterm_mid_stream_exits_cleanly() {
     let (status, log) = graftd.wait_exit(Duration::from_secs(30));
     assert!(status.success(), "exit {status}:\n{log}");
     assert!(log.contains("exit=Terminated"), "{log}");
-    // The rig stops cleanly too: what is left behind is then graftd's alone (a SIGKILLed rig
-    // relies on the dead-node cleanup of the last node dropped, which raced on a loaded CI).
-    let _ = rig.stop();
+    // What is left behind must be graftd's alone. graft-rig ends by SIGINT's default action
+    // (it has no cleanup of its own), so its node is a dead one: clean it up here, once the
+    // rig is reaped, rather than rely on the cleanup when the test's node drops, which raced
+    // with the rig's exit in a full parallel run (2026-12-20: the rig's files were left).
+    let (rig_status, rig_log) = rig.stop();
+    if !rig_status.success() {
+        assert!(node.cleanup_dead_nodes() <= 1, "only the rig's node is dead: {rig_log}");
+    }
     drop((subscriber, node));
     finish(domain);
 }
