@@ -171,23 +171,30 @@ fn census_match() -> LocalMatchConfig {
     LocalMatchConfig { method: LocalMatchMethod::Census, ..Default::default() }
 }
 
-/// The census local match's search after upsampling (radius 3, 9x9 aggregation) around an
-/// answer off the truth by a smooth ±1.5 px, codes already computed.
-#[divan::bench(args = PIXEL_THREADS)]
-fn local_match_search(bencher: divan::Bencher, threads: usize) {
+/// A matcher of `config` with the frame's codes loaded, and an answer off the truth by a smooth
+/// ±1.5 px: what the local-match benches refine.
+fn matcher_and_answer(config: LocalMatchConfig, threads: usize) -> (LocalMatcher, Vec<f32>) {
     let f = frame();
     let (w, h) = size();
     let mut matcher =
-        LocalMatcher::new(census_match(), w, h).expect("census config").with_helper(pixel_helper(threads));
+        LocalMatcher::new(config, w, h).expect("valid config").with_helper(pixel_helper(threads));
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
     matcher.load_images(
         (&layout(CameraId::Left), f.left.as_raw()),
         (&layout(CameraId::Right), f.right.as_raw()),
     );
     let truth = f.truth.as_ref().expect("sim frames have truth");
-    let answer: Vec<f32> = (truth.disparity.as_slice().iter().enumerate())
+    let answer = (truth.disparity.as_slice().iter().enumerate())
         .map(|(i, &d)| d + 1.5 * ((i % w) as f32 / 37.0).sin() * ((i / w) as f32 / 23.0).cos())
         .collect();
+    (matcher, answer)
+}
+
+/// The census local match's search after upsampling (radius 3, 9x9 aggregation), codes already
+/// computed.
+#[divan::bench(args = PIXEL_THREADS)]
+fn local_match_search(bencher: divan::Bencher, threads: usize) {
+    let (mut matcher, answer) = matcher_and_answer(census_match(), threads);
     let mut out = answer.clone();
     bencher.bench_local(|| {
         out.copy_from_slice(&answer);
@@ -199,19 +206,8 @@ fn local_match_search(bencher: divan::Bencher, threads: usize) {
 /// four scan lines; one thread) on the same answer as `local_match_search`.
 #[divan::bench(sample_count = 30)]
 fn local_match_semi_global(bencher: divan::Bencher) {
-    let f = frame();
-    let (w, h) = size();
     let config = LocalMatchConfig { method: LocalMatchMethod::SemiGlobal, ..Default::default() };
-    let mut matcher = LocalMatcher::new(config, w, h).expect("semi-global config");
-    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
-    matcher.load_images(
-        (&layout(CameraId::Left), f.left.as_raw()),
-        (&layout(CameraId::Right), f.right.as_raw()),
-    );
-    let truth = f.truth.as_ref().expect("sim frames have truth");
-    let answer: Vec<f32> = (truth.disparity.as_slice().iter().enumerate())
-        .map(|(i, &d)| d + 1.5 * ((i % w) as f32 / 37.0).sin() * ((i / w) as f32 / 23.0).cos())
-        .collect();
+    let (mut matcher, answer) = matcher_and_answer(config, 1);
     let mut out = answer.clone();
     bencher.bench_local(|| {
         out.copy_from_slice(&answer);

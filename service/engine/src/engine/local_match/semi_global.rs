@@ -16,8 +16,8 @@
 //! runs the left-to-right and top-down lines into a second volume; the second runs the other
 //! two bottom up and chooses each row as soon as its four sums are complete. Both passes take
 //! rows in pairs: a line's steps are a serial chain per row, and two rows' chains interleaved
-//! keep the core busy (the AVX2 rows; the portable ones run the pair's rows one after the
-//! other, the same bits). Both volumes are `[height][width][16]` u16 (16 lanes: up to 15
+//! keep the core busy (the AVX2 pair; the portable rows, which also take a frame's odd last
+//! row, run a pair's rows one after the other, the same bits). Both volumes are `[height][width][16]` u16 (16 lanes: up to 15
 //! candidates and the rounding offsets' lane), made at the frame size; nothing is allocated per
 //! frame. One thread.
 
@@ -360,11 +360,6 @@ fn forward_row(
     vertical: &mut [u16],
     out: &mut [u16],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        avx2::forward_row(costs, bases, above, valid, (small, large), vertical, out);
-        return;
-    }
     let mut line = [0u16; LANES];
     let mut next = [0u16; LANES];
     for (x, &b) in bases.iter().enumerate() {
@@ -404,11 +399,6 @@ fn backward_row(
     vertical: &mut [u16],
     total: &mut [u16],
 ) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        avx2::backward_row(costs, forward, bases, below, valid, (small, large), vertical, total);
-        return;
-    }
     let w = bases.len();
     let mut line = [0u16; LANES];
     let mut next = [0u16; LANES];
@@ -439,9 +429,9 @@ fn backward_row(
 }
 }
 
-/// The lines' rows in AVX2: one pixel's 16 lanes are one register, the lane moves of shifts
-/// -1, 0 and 1 are byte alignments (other shifts take the portable [`step`]); the same bits as
-/// the portable rows (tested).
+/// The lines' pairs of rows in AVX2: one pixel's 16 lanes are one register, the lane moves of
+/// shifts -1, 0 and 1 are byte alignments (other shifts take the portable [`step`]); the same
+/// bits as the portable rows (tested: single rows run those).
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::{INF, LANES, WORST};
@@ -456,55 +446,6 @@ mod avx2 {
         large: __m256i,
         valid_lanes: [u16; LANES],
         penalties: (u16, u16),
-    }
-
-    /// [`super::forward_row`], the same result.
-    /// # Panics
-    /// If the CPU lacks AVX2 (callers check) or the slices' lengths disagree.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn forward_row(
-        costs: &[u16],
-        bases: &[i32],
-        above: Option<&[i32]>,
-        valid: &[u16; LANES],
-        penalties: (u16, u16),
-        vertical: &mut [u16],
-        out: &mut [u16],
-    ) {
-        assert!(std::arch::is_x86_feature_detected!("avx2"));
-        let n = bases.len() * LANES;
-        assert!(costs.len() >= n && vertical.len() >= n && out.len() >= n);
-        assert!(above.is_none_or(|a| a.len() >= bases.len()));
-        // SAFETY: AVX2 is present (checked above); the lengths are checked.
-        #[allow(unsafe_code)]
-        unsafe {
-            forward_row_avx2(costs, bases, above, valid, penalties, vertical, out)
-        }
-    }
-
-    /// [`super::backward_row`], the same result.
-    /// # Panics
-    /// If the CPU lacks AVX2 (callers check) or the slices' lengths disagree.
-    #[allow(clippy::too_many_arguments)]
-    pub(super) fn backward_row(
-        costs: &[u16],
-        forward: &[u16],
-        bases: &[i32],
-        below: Option<&[i32]>,
-        valid: &[u16; LANES],
-        penalties: (u16, u16),
-        vertical: &mut [u16],
-        total: &mut [u16],
-    ) {
-        assert!(std::arch::is_x86_feature_detected!("avx2"));
-        let n = bases.len() * LANES;
-        assert!(costs.len() >= n && forward.len() >= n && vertical.len() >= n && total.len() >= n);
-        assert!(below.is_none_or(|b| b.len() >= bases.len()));
-        // SAFETY: AVX2 is present (checked above); the lengths are checked.
-        #[allow(unsafe_code)]
-        unsafe {
-            backward_row_avx2(costs, forward, bases, below, valid, penalties, vertical, total)
-        }
     }
 
     /// [`super::forward_rows`] of two rows (`bases`: both rows'), the same result as one
@@ -731,65 +672,6 @@ mod avx2 {
         super::step(&p, shift, &c, &k.valid_lanes, k.penalties.0, k.penalties.1, &mut o);
         load(&o)
     }
-
-    #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx2")]
-    fn forward_row_avx2(
-        costs: &[u16],
-        bases: &[i32],
-        above: Option<&[i32]>,
-        valid: &[u16; LANES],
-        penalties: (u16, u16),
-        vertical: &mut [u16],
-        out: &mut [u16],
-    ) {
-        let k = consts(valid, penalties);
-        let mut line = k.inf;
-        for (x, &b) in bases.iter().enumerate() {
-            let lanes = x * LANES..(x + 1) * LANES;
-            let cost = load(&costs[lanes.clone()]);
-            line = if x == 0 { start(cost, &k) } else { step(line, bases[x - 1] - b, cost, &k) };
-            let column = match above {
-                None => start(cost, &k),
-                Some(above) => step(load(&vertical[lanes.clone()]), above[x] - b, cost, &k),
-            };
-            store(&mut vertical[lanes.clone()], column);
-            store(&mut out[lanes], _mm256_add_epi16(line, column));
-        }
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx2")]
-    fn backward_row_avx2(
-        costs: &[u16],
-        forward: &[u16],
-        bases: &[i32],
-        below: Option<&[i32]>,
-        valid: &[u16; LANES],
-        penalties: (u16, u16),
-        vertical: &mut [u16],
-        total: &mut [u16],
-    ) {
-        let k = consts(valid, penalties);
-        let worst = _mm256_set1_epi16(WORST as i16);
-        let offsets = _mm256_setr_epi16(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1);
-        let w = bases.len();
-        let mut line = k.inf;
-        for x in (0..w).rev() {
-            let b = bases[x];
-            let lanes = x * LANES..(x + 1) * LANES;
-            let cost = load(&costs[lanes.clone()]);
-            line = if x + 1 == w { start(cost, &k) } else { step(line, bases[x + 1] - b, cost, &k) };
-            let column = match below {
-                None => start(cost, &k),
-                Some(below) => step(load(&vertical[lanes.clone()]), below[x] - b, cost, &k),
-            };
-            store(&mut vertical[lanes.clone()], column);
-            let sum = _mm256_add_epi16(_mm256_add_epi16(load(&forward[lanes.clone()]), line), column);
-            let sum = _mm256_or_si256(_mm256_and_si256(sum, k.valid), _mm256_andnot_si256(k.valid, worst));
-            store(&mut total[lanes], _mm256_blendv_epi8(sum, cost, offsets));
-        }
-    }
 }
 
 #[cfg(test)]
@@ -863,7 +745,8 @@ mod tests {
         let valid = lane_mask(k);
         let (small, large) = (i64::from(paths.small), i64::from(paths.large));
         let want = reference(&paths.cost, &paths.base, w, h, k, small, large);
-        // One row at a time, and in pairs as `refine` runs them (h is odd: a last single row).
+        // One row at a time (the portable rows) and in pairs as `refine` runs them (the AVX2 pair
+        // where the CPU has it; h is odd: a last single row).
         for pairs in [false, true] {
             let rows = |y: usize| if pairs && y + 1 < h { 2 } else { 1 };
             let mut y = 0;
