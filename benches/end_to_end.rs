@@ -199,8 +199,12 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     };
     let drops = stat("dropped");
     let encoder_stopped = stat("encoder_stopped");
-    let (match_skipped, match_fallback, match_rejected) =
-        (stat("local_match_skipped"), stat("local_match_fallback"), stat("local_match_rejected"));
+    let (match_skipped, match_rested, match_fallback, match_rejected) = (
+        stat("local_match_skipped"),
+        stat("local_match_rested"),
+        stat("local_match_fallback"),
+        stat("local_match_rejected"),
+    );
     let miss_rate = missed as f64 / received as f64 * 100.0;
     let iter_median = {
         let mut acc = 0;
@@ -238,7 +242,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
         "the encoder ran on {encoded} of {received} frames (stopped past its time on {encoder_stopped})"
     );
     println!(
-        "local match: skipped on {match_skipped}, census fallback on {match_fallback}, rejected by the LiDAR check on {match_rejected} (graftd's counters)"
+        "local match: skipped on {match_skipped}, census fallback on {match_fallback}, rejected by the LiDAR check on {match_rejected}, rested after rejections on {match_rested} (graftd's counters)"
     );
     for line in &late {
         println!("  late: {line}");
@@ -262,7 +266,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
             "stage_medians_ms": stage_medians.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
             "cpu_ms_per_frame": cpu_per_frame_ms, "peak_rss_mib": peak_rss_mib, "dropped": drops,
             "encoder_stopped": encoder_stopped,
-            "local_match": {"skipped": match_skipped, "census_fallback": match_fallback, "rejected": match_rejected},
+            "local_match": {"skipped": match_skipped, "census_fallback": match_fallback, "rejected": match_rejected, "rested": match_rested},
         });
         std::fs::write(path, serde_json::to_string_pretty(&json)?)?;
     }

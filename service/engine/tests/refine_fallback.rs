@@ -134,3 +134,72 @@ fn a_guided_frames_match_is_judged_by_its_lidar_points() {
         assert!(out.iter().all(|d| d.is_finite()), "finite");
     }
 }
+
+/// A match the LiDAR check keeps rejecting rests (`local_match.rest`): after three rejected
+/// guided frames the match is skipped and the network's answer published, one frame in ten
+/// probes it again; unguided frames are never judged, so never rest; off, it never rests.
+/// The census match with the highest texture gate changes no pixel, so that the network's
+/// answer ties it on every point and the check rejects it on every frame, whatever the
+/// golden model's random weights answer.
+#[test]
+fn a_match_the_lidar_check_keeps_rejecting_rests_and_is_probed_again() {
+    use graft_engine::engine::local_match::{LidarVerdict, LocalMatchConfig, LocalMatchMethod, RestConfig};
+    use graft_schemas::Guidance;
+    let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(5)).unwrap();
+    let f = sim.render(1);
+    let (w, h) = (f.width(), f.height());
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+    let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+    let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
+    let engine = |rest| {
+        let mut engine = Engine::new(EngineConfig {
+            model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
+            intra_threads: 1,
+            warm_up_size: [w, h],
+            local_match: LocalMatchConfig {
+                method: LocalMatchMethod::Census,
+                min_texture: 255.0,
+                rest,
+                ..Default::default()
+            },
+            ..Default::default()
+        })
+        .unwrap();
+        engine.set_calibration(Some(&f.calib)).unwrap();
+        engine
+    };
+    let mut out = vec![0.0; (w * h) as usize];
+    // Whether the frame rested, and its answer.
+    let mut run = |engine: &mut Engine, guidance| {
+        engine.load_frame((&ll, f.left.as_raw()), (&rl, f.right.as_raw()), Some(&points), guidance).unwrap();
+        let report = engine.refine(Instant::now() + Duration::from_secs(30), &mut out).unwrap();
+        assert!(report.iterations > 0, "{report:?}");
+        match (guidance, report.local_match_rested, report.local_match_stats.map(|s| s.lidar)) {
+            (Guidance::IpBasic, false, Some(Some(LidarVerdict::Network(_)))) => {}
+            (Guidance::IpBasic, true, None) => {}
+            (Guidance::None, false, Some(None)) => {}
+            other => panic!("{guidance:?}: {other:?} ({report:?})"),
+        }
+        (report.local_match_rested, out.clone())
+    };
+
+    let mut rests = engine(RestConfig { after_rejections: 3, probe_every: 10 });
+    let (_, rejected) = run(&mut rests, Guidance::IpBasic);
+    let rested: Vec<bool> = (1..23).map(|_| run(&mut rests, Guidance::IpBasic).0).collect();
+    let expected: Vec<bool> = (1..23).map(|i| i >= 3 && i != 12 && i != 22).collect();
+    assert_eq!(rested, expected, "frames 1..23: three rejected, nine rest, a probe, nine rest, a probe");
+    let (was_rested, answer) = run(&mut rests, Guidance::IpBasic);
+    assert!(was_rested);
+    assert_eq!(answer, rejected, "a rested frame publishes the network's answer, as a rejected one");
+    // Unguided frames are not judged: the match runs, and the guided frames still rest.
+    assert!(!run(&mut rests, Guidance::None).0);
+    assert!(run(&mut rests, Guidance::IpBasic).0);
+    // Another rig: the memory starts over.
+    let mut other = f.calib.clone();
+    other.velo_to_cam[(0, 3)] += 0.01;
+    rests.set_calibration(Some(&other)).unwrap();
+    assert!(!run(&mut rests, Guidance::IpBasic).0);
+
+    let mut never = engine(RestConfig { after_rejections: 0, ..Default::default() });
+    assert!((0..6).all(|_| !run(&mut never, Guidance::IpBasic).0), "off: the match runs on every frame");
+}

@@ -45,7 +45,7 @@ use helper::{HelperSpawnError, PixelHelper};
 use image::Padding;
 use local_match::{
     Arbitration, LidarVerdict, LocalMatchConfig, LocalMatchConfigError, LocalMatchMethod, LocalMatchStats,
-    LocalMatcher,
+    LocalMatcher, RejectionMemory,
 };
 use model::ModelSpec;
 use network::{Bound, Network, NetworkError};
@@ -290,6 +290,9 @@ pub struct Refinement {
     pub local_match: Duration,
     /// What it changed (None when it did not run).
     pub local_match_stats: Option<LocalMatchStats>,
+    /// Whether the match rested on this guided frame: the LiDAR check rejected it on the
+    /// frames before ([`local_match::RestConfig`]); the network's answer is published.
+    pub local_match_rested: bool,
     /// The full-resolution pre-fill run at the end because it was the answer (only with
     /// [`NetworkInit::FeatureGrid`]; zero otherwise).
     pub deferred_prefill: Duration,
@@ -488,6 +491,8 @@ struct FrameBuffers {
     padded_scratch: Vec<f32>,
     /// The full-resolution census match (None when the config turns it off).
     local_match: Option<LocalMatcher>,
+    /// The LiDAR check's recent verdicts (reset with the frame size and the rig).
+    match_rest: RejectionMemory,
     loaded: bool,
 }
 
@@ -685,6 +690,10 @@ impl Engine {
             Some(c) => {
                 c.check().map_err(ProjectionError::from)?;
                 self.rig = Some(Rig { calibration: c.clone(), projector: None, xyz: None });
+                // Another rig: what the check said about the last one's scenes does not hold.
+                if let Some(frame) = self.frame.as_mut() {
+                    frame.match_rest = RejectionMemory::default();
+                }
             }
         }
         Ok(())
@@ -962,6 +971,7 @@ impl Engine {
             // would always win it.
             let stats = matcher.refine_until_with(method, out, deadline.checked_sub(policy.reserve()));
             report.local_match_stats = Some(stats);
+            report.local_match_rested = false;
             report.local_match = t.elapsed();
             if stats.complete {
                 self.observe_local(method, report.local_match);
@@ -994,10 +1004,17 @@ impl Engine {
 
     /// [`Self::refine`]'s loop; writes `out` only when a step ran and upsampling succeeded.
     fn refine_into(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
-        let local_on = self.local_match_on();
+        let local_match = self.config.local_match;
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let mut report = Refinement::default();
         let start = Instant::now();
+        // A match the LiDAR check keeps rejecting rests on guided frames: the network's answer
+        // would be published anyway, and the match's time goes to its steps.
+        let judged = frame.guides.is_some() && local_match.arbitration == Arbitration::Lidar;
+        report.local_match_rested = local_match.method != LocalMatchMethod::Off
+            && judged
+            && frame.match_rest.rest_next(&local_match.rest);
+        let local_on = local_match.method != LocalMatchMethod::Off && !report.local_match_rested;
         // The network runs only where even a slow encoder leaves time to publish the pre-fill
         // instead, and one step and the upsampling likely fit after it; the local match is
         // planned in when it fits too (StopPolicy::plan_network). Skipped stages relax to
@@ -1014,7 +1031,8 @@ impl Engine {
             fallback,
         );
         let relax = policy.relax_rate;
-        let (method, fallback_method) = local_methods(self.config.local_match.method);
+        let (method, fallback_method) =
+            if local_on { local_methods(local_match.method) } else { (None, None) };
         let local = match plan {
             NetworkPlan::Run { local_match: true } => method,
             // The configured match does not fit: its census fallback may (a semi-global one).
@@ -1119,6 +1137,9 @@ impl Engine {
         self.finish_cost.observe(upsample);
         if let Some((time, stats)) = matched {
             (report.local_match, report.local_match_stats) = (time, Some(stats));
+            if let Some(verdict) = stats.lidar {
+                frame.match_rest.record(verdict);
+            }
             if stats.complete {
                 self.observe_local(stats.method, time);
             }
@@ -1286,6 +1307,7 @@ impl Engine {
                         .with_helper(self.helper.clone()),
                 ),
             },
+            match_rest: RejectionMemory::default(),
             loaded: false,
         });
         self.warm_up()

@@ -379,6 +379,7 @@ impl Core {
             calibrations_ignored = s.calibrations_ignored,
             dead_nodes_cleaned = s.dead_nodes_cleaned,
             local_match_skipped = s.local_match_skipped,
+            local_match_rested = s.local_match_rested,
             local_match_fallback = s.local_match_fallback,
             local_match_rejected = s.local_match_rejected,
             encoder_stopped = s.encoder_stopped,
@@ -502,7 +503,9 @@ impl Core {
         if refined.iterations == 0 {
             status.insert(ResultStatus::PREFILL_ONLY);
         }
-        if self.engine.local_match_on() && refined.local_match_stats.is_none() {
+        if refined.local_match_rested {
+            self.stats.local_match_rested += 1;
+        } else if self.engine.local_match_on() && refined.local_match_stats.is_none() {
             self.stats.local_match_skipped += 1;
         }
         if let Some(stats) = refined.local_match_stats {

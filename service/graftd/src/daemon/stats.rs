@@ -53,6 +53,9 @@ pub struct Stats {
     pub dead_nodes_cleaned: u64,
     /// Results published without the configured local match because it did not fit.
     pub local_match_skipped: u64,
+    /// Guided results published without the local match because the LiDAR check rejected it
+    /// on the frames before (`local_match.rest`): the network's answer, with the time.
+    pub local_match_rested: u64,
     /// Results matched by the cheaper census method because the configured semi-global match
     /// did not fit.
     pub local_match_fallback: u64,
@@ -95,6 +98,7 @@ impl Default for Stats {
             calibrations_ignored: 0,
             dead_nodes_cleaned: 0,
             local_match_skipped: 0,
+            local_match_rested: 0,
             local_match_fallback: 0,
             local_match_rejected: 0,
             encoder_stopped: 0,
@@ -127,6 +131,7 @@ pub struct Summary {
     pub calibrations_ignored: u64,
     pub dead_nodes_cleaned: u64,
     pub local_match_skipped: u64,
+    pub local_match_rested: u64,
     pub local_match_fallback: u64,
     pub local_match_rejected: u64,
     pub encoder_stopped: u64,
@@ -223,6 +228,7 @@ impl Stats {
             calibrations_ignored: self.calibrations_ignored,
             dead_nodes_cleaned: self.dead_nodes_cleaned,
             local_match_skipped: self.local_match_skipped,
+            local_match_rested: self.local_match_rested,
             local_match_fallback: self.local_match_fallback,
             local_match_rejected: self.local_match_rejected,
             encoder_stopped: self.encoder_stopped,

@@ -93,6 +93,64 @@ pub struct LocalMatchConfig {
     pub semi_global: SemiGlobalConfig,
     /// Whether the LiDAR points judge the match ([`Arbitration`]).
     pub arbitration: Arbitration,
+    /// When a match the check keeps rejecting rests (`[engine.local_match.rest]`).
+    pub rest: RestConfig,
+}
+
+/// The `[engine.local_match.rest]` table: after `after_rejections` guided frames in a row whose
+/// match the LiDAR check rejected, the match rests (its answer would be the network's anyway,
+/// and its time goes to the network's steps), and one guided frame in `probe_every` runs it
+/// again, in case the scene has changed. On the sim rig's frames the check rejects the
+/// semi-global match on every frame (MODEL_CARD.md), on the real KITTI frames it keeps it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RestConfig {
+    /// 0: the match never rests.
+    pub after_rejections: u32,
+    /// 1: every frame probes (the match never rests).
+    pub probe_every: u32,
+}
+
+impl Default for RestConfig {
+    fn default() -> Self {
+        // A second of frames at 10 Hz between probes: a scene the match suits comes back to it
+        // within a second.
+        Self { after_rejections: 3, probe_every: 10 }
+    }
+}
+
+/// The LiDAR check's recent verdicts on guided frames ([`RestConfig`]): whether the next
+/// guided frame runs the match or rests.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RejectionMemory {
+    /// Guided frames in a row whose match the check rejected.
+    rejected_in_a_row: u32,
+    /// Frames rested since the last probe.
+    rested: u32,
+}
+
+impl RejectionMemory {
+    /// Whether the next guided frame rests (counted as rested when it does); after
+    /// `probe_every - 1` rested frames one probes.
+    pub fn rest_next(&mut self, config: &RestConfig) -> bool {
+        let resting = config.after_rejections > 0 && self.rejected_in_a_row >= config.after_rejections;
+        if resting && self.rested + 1 < config.probe_every {
+            self.rested += 1;
+            true
+        } else {
+            self.rested = 0;
+            false
+        }
+    }
+
+    /// Learns a guided frame's verdict: a rejection lengthens the streak, a kept match ends
+    /// it (and the rest).
+    pub fn record(&mut self, verdict: LidarVerdict) {
+        match verdict {
+            LidarVerdict::Network(_) => self.rejected_in_a_row = self.rejected_in_a_row.saturating_add(1),
+            LidarVerdict::Match(_) | LidarVerdict::TooFewPoints(_) => *self = Self::default(),
+        }
+    }
 }
 
 /// The `[engine.local_match.semi_global]` table: the search of [`LocalMatchMethod::SemiGlobal`]
@@ -173,6 +231,7 @@ impl Default for LocalMatchConfig {
             min_texture: 10.0,
             semi_global: SemiGlobalConfig::default(),
             arbitration: Arbitration::default(),
+            rest: RestConfig::default(),
         }
     }
 }
@@ -196,7 +255,12 @@ pub enum LocalMatchConfigError {
          pixel must fit the sums' 15 bits"
     )]
     SemiGlobalPenalties { small: f32, large: f32 },
+    #[error("engine.local_match.rest.probe_every must be within 1..={max}, got {0}", max = MAX_PROBE_EVERY)]
+    ProbeEvery(u32),
 }
+
+/// Frames between probes of a resting match, at most (a minute at 10 Hz).
+const MAX_PROBE_EVERY: u32 = 600;
 
 const MAX_RADIUS: usize = 7;
 /// Every window sum is a u16: the texture's (steps capped at 255: 255 · 13² < 65536), the
@@ -241,6 +305,9 @@ impl LocalMatchConfig {
                 small: sg.small_step,
                 large: sg.large_step,
             });
+        }
+        if !(1..=MAX_PROBE_EVERY).contains(&self.rest.probe_every) {
+            return Err(LocalMatchConfigError::ProbeEvery(self.rest.probe_every));
         }
         Ok(())
     }
@@ -1865,5 +1932,57 @@ mod tests {
                 assert_eq!(m.codes().0[y as usize * w + x as usize], code, "({x}, {y})");
             }
         }
+    }
+
+    /// Three rejections in a row rest the match; one frame in ten probes; a kept match (or
+    /// too few points to judge) ends the rest; 0 never rests.
+    #[test]
+    fn a_match_the_check_keeps_rejecting_rests_and_probes() {
+        let a = GuideAgreement { points: 100, network_off: 10, match_off: 20 };
+        let (rejected, kept) = (LidarVerdict::Network(a), LidarVerdict::Match(a));
+        let config = RestConfig { after_rejections: 3, probe_every: 10 };
+        let mut memory = RejectionMemory::default();
+        for _ in 0..3 {
+            assert!(!memory.rest_next(&config));
+            memory.record(rejected);
+        }
+        // Nine rest, the tenth probes; rejected again, nine more rest.
+        for round in 0..2 {
+            for i in 0..9 {
+                assert!(memory.rest_next(&config), "round {round}, frame {i}");
+            }
+            assert!(!memory.rest_next(&config), "round {round}: the probe");
+            memory.record(rejected);
+        }
+        assert!(memory.rest_next(&config));
+        // A probe the check keeps ends the rest at once.
+        for _ in 0..8 {
+            memory.rest_next(&config);
+        }
+        assert!(!memory.rest_next(&config));
+        memory.record(kept);
+        assert!(!memory.rest_next(&config));
+        // Too few points keep the match: no rest either.
+        for _ in 0..3 {
+            memory.record(rejected);
+        }
+        memory.record(LidarVerdict::TooFewPoints(3));
+        assert!(!memory.rest_next(&config));
+        // Turned off: never.
+        let mut memory = RejectionMemory::default();
+        for config in [
+            RestConfig { after_rejections: 0, probe_every: 10 },
+            RestConfig { after_rejections: 3, probe_every: 1 },
+        ] {
+            for _ in 0..20 {
+                memory.record(rejected);
+                assert!(!memory.rest_next(&config), "{config:?}");
+            }
+        }
+        let bad = LocalMatchConfig {
+            rest: RestConfig { after_rejections: 3, probe_every: 0 },
+            ..Default::default()
+        };
+        assert_eq!(bad.check(), Err(LocalMatchConfigError::ProbeEvery(0)));
     }
 }
