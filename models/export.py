@@ -25,6 +25,7 @@ import json
 import sys
 from pathlib import Path
 
+from graft_models.anytime import Damping
 from graft_models.config import PRESETS, GraftConfig, preset
 from graft_models.fine import is_probe_checkpoint, load_probe
 from graft_models.model import load_checkpoint
@@ -62,10 +63,13 @@ def export(
     iters: int = PARITY_ITERS,
     tolerance: float = PARITY_TOLERANCE_PX,
     max_iters: int | None = None,
+    damping: Damping | None = None,
 ) -> dict:
     """Export and verify; returns the written model.json content. Raises on a parity failure."""
     if max_iters is not None and max_iters < 1:
         raise ValueError(f"max_iters must be at least 1, got {max_iters}")
+    if damping is not None and max_iters is None:
+        raise ValueError("a damping is part of the model's anytime curve: give max_iters with it")
     if checkpoint is not None and is_probe_checkpoint(str(checkpoint)):
         if config is not None:
             raise ValueError("a checkpoint with fine terms carries its own config: drop --config")
@@ -98,6 +102,9 @@ def export(
     if max_iters is not None:
         # What the held-out anytime curve supports (CONTRACT.md): graftd's default cap.
         manifest["anytime"] = {"max_iters": max_iters}
+        if damping is not None:
+            # How graftd's loop damps the steps past `after` (CONTRACT.md §4).
+            manifest["anytime"]["damping"] = damping.to_json()
     (out / "model.json").write_text(dump_json(manifest))
     if not diff <= tolerance:
         raise RuntimeError(f"parity check failed: max |onnx - torch| = {diff:.3g} px > {tolerance} px")
@@ -117,11 +124,14 @@ def main() -> int:
     parser.add_argument("--max-iters", type=int,
                         help="the most iterations the model's held-out curve supports (model.json "
                              "anytime.max_iters; graftd's cap; absent: 8)")
+    parser.add_argument("--damping", type=Damping.parse,
+                        help="AFTER:RATE: the loop damps step AFTER + k by RATE^(k+1) (model.json "
+                             "anytime.damping, CONTRACT.md §4; needs --max-iters)")
     args = parser.parse_args()
     try:
         manifest = export(
             args.out, resolve_config(args.config), args.checkpoint, args.random_seed,
-            args.name, args.parity_size, args.iters, args.tolerance, args.max_iters,
+            args.name, args.parity_size, args.iters, args.tolerance, args.max_iters, args.damping,
         )
     except (RuntimeError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)

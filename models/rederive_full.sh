@@ -4,7 +4,8 @@
 # fine-tune with the frozen neural pre-fill (models/prefill), export, and rerun the ablation
 # tables of the model card. Resumable (same command); run it with the cores free.
 #   models/rederive_full.sh [STEPS (400)]        GRAFT_TRAIN_THREADS (2), GRAFT_ITERS (12),
-#   GRAFT_MAX_ITERS (models/default's anytime.max_iters, else 8): model.json's cap
+#   GRAFT_MAX_ITERS (models/default's anytime.max_iters, else 8): model.json's cap,
+#   GRAFT_DAMPING (models/default's anytime.damping as AFTER:RATE, else none)
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -35,8 +36,11 @@ OMP_NUM_THREADS=$threads $py models/train_fusion.py --data "$data/train600" --va
   --out "$run" --steps "$steps" --iters "$iters" --threads "$threads" --resume 2>&1 | tee -a "$run/train.log"
 cp "$run/weights.pth" models/full/checkpoint.pth
 max_iters=${GRAFT_MAX_ITERS:-$($py -c 'import json,sys; print(json.load(open(sys.argv[1])).get("anytime", {}).get("max_iters", 8))' models/default/model.json)}
+damping=${GRAFT_DAMPING:-$($py -c 'import json,sys; d=json.load(open(sys.argv[1])).get("anytime", {}).get("damping"); print(str(d["after"]) + ":" + str(d["rate"]) if d else "")' models/default/model.json)}
+damping_args=()
+[[ -n $damping ]] && damping_args=(--damping "$damping")
 $py models/export.py --checkpoint models/full/checkpoint.pth --name graft-cpu-census2-full --out models/full \
-  --max-iters "$max_iters"
+  --max-iters "$max_iters" "${damping_args[@]}"
 
 # The ablation (model card, "Ablation on the held-out sim set"): late fusion = models/default.
 mkdir -p models/eval/ablation

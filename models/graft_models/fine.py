@@ -44,6 +44,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from .anytime import Damping
 from .config import GraftConfig, graft_cpu
 from .corr import corr_pyramid, correlation_volume, lookup
 from .extractor import trunk_strides
@@ -278,7 +279,7 @@ class ProbeStereo(GraftStereo):
         return torch.cat([coarse, *self.fine_taps(enc, disp)], dim=1)
 
     def forward(self, left, right, init_disp=None, iters=12, left_xyz=None, right_xyz=None,
-                test_mode=False, return_all=None):
+                test_mode=False, return_all=None, damping: Damping | None = None):
         stride = self.cfg.feature_stride
         if left.shape[-2] % stride or left.shape[-1] % stride:
             raise ValueError(f"input H and W must be multiples of {stride}")
@@ -289,7 +290,15 @@ class ProbeStereo(GraftStereo):
         for itr in range(iters):
             disp = disp.detach()
             corr = self.all_taps(enc, disp)
-            hidden, delta = self.step(hidden, enc.context, corr, disp)
+            new_hidden, delta = self.step(hidden, enc.context, corr, disp)
+            # The model's damping, as graftd's loop applies it (CONTRACT.md §4): the step's
+            # change of the hidden states (the upsampling mask's source) and of the disparity.
+            scale = 1.0 if damping is None else damping.scale(itr)
+            if scale < 1.0:
+                hidden = [h + scale * (n - h) for h, n in zip(hidden, new_hidden)]
+                delta = delta * scale
+            else:
+                hidden = new_hidden
             disp = disp + delta.float()
             keep = (return_all is not None and (itr + 1) in return_all) or (
                 return_all is None and (not test_mode or itr == iters - 1))

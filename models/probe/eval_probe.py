@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 
+from graft_models.anytime import Damping
 from graft_models.fine import load_probe
 from graft_models.data import MAX_DISP, SimDataset, initial_disparity
 from graft_models.geometry import InputPadder
@@ -47,6 +48,9 @@ def main() -> int:
     p.add_argument("--crop", default=None,
                    help="HxW: evaluate the centre crop of each frame (the training crop size, to tell "
                         "a frame-size effect from a guidance one)")
+    p.add_argument("--damping", type=Damping.parse, default=None,
+                   help="AFTER:RATE: damp the steps past AFTER as graftd does with a model's "
+                        "anytime.damping (CONTRACT.md §4)")
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -77,13 +81,15 @@ def main() -> int:
                 per[g][0].append(metrics(init, gt))
             init_full = np.zeros_like(gt) if init is None else init
             (init_p,) = padder.pad(torch.from_numpy(init_full)[None, None])
-            preds = model(left, right, init_p, iters=max(report), return_all=set(report))
+            preds = model(left, right, init_p, iters=max(report), return_all=set(report),
+                          damping=args.damping)
             for tt, pr in zip(report, preds):
                 per[g][tt].append(metrics(padder.unpad(pr)[0, 0].numpy(), gt))
     table = {g: {str(tt): {k: float(np.mean([m[k] for m in ms])) for k in ms[0]}
                  for tt, ms in by_t.items() if ms} for g, by_t in per.items()}
     res = {"checkpoint": str(args.checkpoint), "config": model.pcfg.name, "frames": len(ids),
-           "data": str(args.data), "crop": args.crop, "seconds": round(time.time() - t0, 1), "table": table}
+           "data": str(args.data), "crop": args.crop,
+           "damping": None if args.damping is None else args.damping.to_json(), "seconds": round(time.time() - t0, 1), "table": table}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1))
     for g, by_t in table.items():

@@ -4,7 +4,8 @@
 # on and off, the local-match sweep). Run it with the training stopped (quiet cores).
 #   models/probe/ship_default.sh [WEIGHTS (out/probe16/runs/main-census2/weights.pth)]
 #   GRAFT_MAX_ITERS (8): the most iterations its held-out curve supports (model.json's
-#   anytime.max_iters, graftd's cap; the 100 ms rows below run under it, as graftd does).
+#   anytime.max_iters, graftd's cap; the 100 ms rows below run under it, as graftd does);
+#   GRAFT_DAMPING (none): AFTER:RATE, the loop's damping of the later steps (anytime.damping).
 # Writes models/default/*, models/eval/*, out/ship/kitti-{semi_global,census,off}.md and
 # out/local-match/sweep.md. Then: models/rederive_full.sh (models/full from this model).
 set -euo pipefail
@@ -12,6 +13,8 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)
 cd "$root"
 weights=${1:-out/probe16/runs/main-census2/weights.pth}
 max_iters=${GRAFT_MAX_ITERS:-8}
+damping=()
+[[ -n ${GRAFT_DAMPING:-} ]] && damping=(--damping "$GRAFT_DAMPING")
 kitti=../shared/data/kitti-object-sample
 out=out/ship
 mkdir -p "$out"
@@ -19,7 +22,7 @@ py=models/.venv/bin/python
 
 cp "$weights" models/default/checkpoint.pth
 $py models/export.py --checkpoint models/default/checkpoint.pth --name graft-cpu-census2 --out models/default \
-  --max-iters "$max_iters"
+  --max-iters "$max_iters" "${damping[@]}"
 scripts/eval-model.sh models/default models/eval
 [[ -f out/sgbm-kitti-object/.complete ]] || {
   $py models/tools/sgbm_reference.py --dataset "$kitti" --out out/sgbm-kitti-object

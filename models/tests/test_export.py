@@ -103,3 +103,22 @@ def test_max_iters_is_written_as_the_models_anytime_cap(tmp_path):
         export_script.export(tmp_path / "zero", config=graft_cpu(), random_seed=0,
                              parity_size=(64, 256), iters=2, max_iters=0)
     assert not (tmp_path / "zero" / "model.json").exists()
+
+
+def test_damping_is_written_beside_the_cap(tmp_path):
+    """export --damping AFTER:RATE: `anytime.damping` (CONTRACT.md §4, graftd's loop); it needs
+    a cap, and a rate that settles."""
+    import export as export_script
+    from graft_models import graft_cpu
+    from graft_models.anytime import Damping
+
+    manifest = export_script.export(tmp_path / "damped", config=graft_cpu(), random_seed=0,
+                                    parity_size=(64, 256), iters=2, max_iters=32,
+                                    damping=Damping.parse("8:0.7"))
+    assert manifest["anytime"] == {"max_iters": 32, "damping": {"after": 8, "rate": 0.7}}
+    with pytest.raises(ValueError, match="max_iters"):
+        export_script.export(tmp_path / "uncapped", config=graft_cpu(), random_seed=0,
+                             parity_size=(64, 256), iters=2, damping=Damping(8, 0.7))
+    for bad in ["0:0.5", "8:1.0", "8:-0.1"]:
+        with pytest.raises(ValueError, match="damping"):
+            Damping.parse(bad)

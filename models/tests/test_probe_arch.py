@@ -59,3 +59,29 @@ def test_candidates_run_and_train(name):
     assert len(out) == 2 and out[-1].shape == (2, 1, 64, 128)
     out[-1].mean().backward()
     assert model.update_block.encoder.convc1.weight.grad is not None
+
+
+def test_damping_scales_the_steps_past_after_and_settles_the_answer():
+    """graft_models.anytime.Damping (CONTRACT.md §4): steps before `after` are whole, step
+    `after + k` makes rate^(k+1) of its change; with rate 0 the answer stops moving (the
+    disparity and the hidden states that make the upsampling mask), with none it is the
+    undamped loop's exactly."""
+    import torch
+    from graft_models.anytime import Damping
+    from graft_models.fine import ProbeStereo, candidates
+
+    d = Damping(2, 0.5)
+    assert [d.scale(i) for i in range(5)] == [1.0, 1.0, 0.5, 0.25, 0.125]
+    torch.manual_seed(0)
+    model = ProbeStereo(candidates()["census2"]).eval()
+    h, w = 64, 128
+    left, right = torch.rand(1, 3, h, w) * 255, torch.rand(1, 3, h, w) * 255
+    init = torch.full((1, 1, h, w), 8.0)
+    with torch.no_grad():
+        plain = model(left, right, init, iters=5, return_all={2, 5})
+        frozen = model(left, right, init, iters=5, return_all={2, 5}, damping=Damping(2, 0.0))
+        none = model(left, right, init, iters=5, return_all={2, 5}, damping=None)
+    assert torch.equal(frozen[0], plain[0])
+    assert torch.equal(frozen[1], frozen[0])
+    assert not torch.equal(plain[1], plain[0])
+    assert all(torch.equal(a, b) for a, b in zip(none, plain))

@@ -1,5 +1,6 @@
 //! Issue 16 item 4: the iteration cap is the model's (`anytime.max_iters` in model.json, what
-//! its held-out curve supports) unless graftd's config sets one. Real ONNX Runtime sessions on
+//! its held-out curve supports) unless graftd's config sets one; the loop damps the steps as
+//! the model's `anytime.damping` says. Real ONNX Runtime sessions on
 //! the golden model, a generous deadline, so that only the cap stops the loop.
 
 use graft_engine::engine::anytime::StopPolicy;
@@ -17,7 +18,12 @@ fn golden_dir() -> PathBuf {
 
 /// The golden model with `anytime.max_iters = cap` written into a copy of its model.json.
 fn golden_with_cap(cap: u32) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("graft-iteration-cap-{}-{cap}", std::process::id()));
+    golden_with_anytime(&format!("cap-{cap}"), serde_json::json!({ "max_iters": cap }))
+}
+
+/// The golden model with `anytime` set to `anytime` in a copy of its model.json.
+fn golden_with_anytime(tag: &str, anytime: serde_json::Value) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("graft-iteration-cap-{}-{tag}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     for entry in std::fs::read_dir(golden_dir()).unwrap() {
         let path = entry.unwrap().path();
@@ -28,13 +34,13 @@ fn golden_with_cap(cap: u32) -> PathBuf {
     let text = std::fs::read_to_string(golden_dir().join("model.json")).unwrap();
     let mut json: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert!(json.get("anytime").is_none(), "the golden model declares no cap");
-    json["anytime"] = serde_json::json!({ "max_iters": cap });
+    json["anytime"] = anytime;
     std::fs::write(dir.join("model.json"), serde_json::to_string_pretty(&json).unwrap()).unwrap();
     dir
 }
 
-/// Iterations one frame runs with a minute to spare.
-fn iterations(model_dir: PathBuf, policy: StopPolicy) -> (u32, Option<u32>) {
+/// An engine on `model_dir` with one guided sim frame loaded, and the frame's size.
+fn loaded(model_dir: PathBuf, policy: StopPolicy) -> (Engine, usize) {
     let sim = Simulator::new(SceneConfig::default().with_size(256, 96).with_seed(4)).unwrap();
     let frame = sim.render(0);
     let (w, h) = (frame.width(), frame.height());
@@ -57,9 +63,62 @@ fn iterations(model_dir: PathBuf, policy: StopPolicy) -> (u32, Option<u32>) {
             engine.guidance(),
         )
         .unwrap();
-    let mut out = vec![0.0; (w * h) as usize];
+    (engine, (w * h) as usize)
+}
+
+/// Iterations one frame runs with a minute to spare.
+fn iterations(model_dir: PathBuf, policy: StopPolicy) -> (u32, Option<u32>) {
+    let (mut engine, n) = loaded(model_dir, policy);
+    let mut out = vec![0.0; n];
     let report = engine.refine(Instant::now() + Duration::from_secs(60), &mut out).unwrap();
     (report.iterations, engine.config().policy.max_iters)
+}
+
+/// The answers after each of `checkpoints` steps (one encoder run).
+fn answers(model_dir: PathBuf, checkpoints: &[u32]) -> Vec<Vec<f32>> {
+    let (mut engine, n) = loaded(model_dir, StopPolicy::default());
+    let mut out = vec![0.0; n];
+    let mut answers = Vec::new();
+    engine.refine_checkpoints(checkpoints, &mut out, |_, a| answers.push(a.to_vec())).unwrap();
+    answers
+}
+
+/// `anytime.damping` (CONTRACT.md §4): the steps past `after` change the disparity and the
+/// hidden states by `rate^k` of their change: with rate 0 the answer after 5 steps is the
+/// one after 2 bit for bit; with 0.5 it moves, but less than undamped; steps up to `after`
+/// are the undamped model's exactly.
+#[test]
+fn the_models_damping_settles_the_steps_past_after() {
+    let undamped = answers(golden_dir(), &[2, 5]);
+    let frozen = golden_with_anytime(
+        "damp-0",
+        serde_json::json!({ "max_iters": 8, "damping": { "after": 2, "rate": 0.0 } }),
+    );
+    let halved = golden_with_anytime(
+        "damp-05",
+        serde_json::json!({ "max_iters": 8, "damping": { "after": 2, "rate": 0.5 } }),
+    );
+    let frozen_answers = answers(frozen.clone(), &[2, 5]);
+    let halved_answers = answers(halved.clone(), &[2, 5]);
+    assert_eq!(frozen_answers[0], undamped[0], "steps up to `after` are undamped");
+    assert_eq!(halved_answers[0], undamped[0]);
+    assert_ne!(undamped[1], undamped[0], "the golden model moves between t = 2 and 5");
+    assert_eq!(frozen_answers[1], frozen_answers[0], "rate 0: nothing changes after `after`");
+    let moved = |a: &[f32], b: &[f32]| a.iter().zip(b).map(|(x, y)| f64::from((x - y).abs())).sum::<f64>();
+    let (halved_moved, undamped_moved) =
+        (moved(&halved_answers[1], &halved_answers[0]), moved(&undamped[1], &undamped[0]));
+    assert!(halved_moved > 0.0 && halved_moved < undamped_moved, "{halved_moved} vs {undamped_moved}");
+    // A damping that cannot settle is refused at load.
+    let bad = golden_with_anytime(
+        "damp-bad",
+        serde_json::json!({ "max_iters": 8, "damping": { "after": 2, "rate": 1.0 } }),
+    );
+    let err =
+        Engine::new(EngineConfig { model_dir: bad.clone(), ..Default::default() }).err().expect("refused");
+    assert!(err.to_string().contains("anytime.damping"), "{err}");
+    for dir in [frozen, halved, bad] {
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 }
 
 #[test]

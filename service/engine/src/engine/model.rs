@@ -43,12 +43,37 @@ pub struct ModelSpec {
 }
 
 /// `model.json`'s `anytime` section: what the model's evaluation supports (CONTRACT.md).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AnytimeSpec {
     /// The most iterations the model's held-out curve supports (past it, the answer got worse):
     /// graftd's iteration cap when `engine.policy.max_iters` is not set.
     pub max_iters: u32,
+    /// How the loop damps the steps past the ones the model improves in (absent: none).
+    #[serde(default)]
+    pub damping: Option<Damping>,
+}
+
+/// `anytime.damping` (CONTRACT.md §4): steps `0 .. after-1` add their whole increment, step
+/// `after + k` adds `rate^(k+1)` of it, so that the disparity settles where the trained
+/// model's increments would keep a bias that adds up (the drift past ~8 iterations).
+/// Python: `graft_models.anytime.Damping`.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Damping {
+    pub after: u32,
+    pub rate: f64,
+}
+
+impl Damping {
+    /// The share of step `step`'s (0-based) increment that is added; as Python computes it (in
+    /// f64, rounded to f32 once).
+    pub fn scale(&self, step: u32) -> f32 {
+        match step.checked_sub(self.after) {
+            None => 1.0,
+            Some(k) => self.rate.powi(k.saturating_add(1).min(i32::MAX as u32) as i32) as f32,
+        }
+    }
 }
 
 impl AnytimeSpec {
@@ -59,7 +84,7 @@ impl AnytimeSpec {
 
 impl Default for AnytimeSpec {
     fn default() -> Self {
-        Self { max_iters: Self::UNDECLARED_MAX_ITERS }
+        Self { max_iters: Self::UNDECLARED_MAX_ITERS, damping: None }
     }
 }
 
@@ -249,6 +274,11 @@ impl ModelSpec {
     fn check(&self) -> Result<(), ModelSpecError> {
         let n = &self.network;
         let fail = |m: String| Err(ModelSpecError::Inconsistent(m));
+        if let Some(d) = self.anytime.damping {
+            if d.after == 0 || !(0.0..1.0).contains(&d.rate) {
+                return fail(format!("anytime.damping needs after >= 1 and 0 <= rate < 1, got {d:?}"));
+            }
+        }
         if n.corr_levels == 0 || n.corr_levels > 8 {
             return fail(format!("corr_levels {} outside 1..=8", n.corr_levels));
         }

@@ -82,6 +82,8 @@ pub struct Bound {
     /// Two sets of hidden states, level 0 first; `current` says which holds the latest.
     hidden: [Vec<Tensor<f32>>; 2],
     current: usize,
+    /// Steps run since the encoder (the damping's index, [`super::model::Damping`]).
+    steps: u32,
     /// Looked-up correlation taps (update input): the pyramid's, then each fine term's.
     taps: Tensor<f32>,
     /// The fixed fine matching terms (codes made at encode, looked up per step).
@@ -218,11 +220,12 @@ impl Network {
         };
         run?;
         b.current = 0;
+        b.steps = 0;
         Ok(RunEnd::Completed)
     }
 
-    /// One refinement: lookup at the current disparity, update graph, `D += ΔD`.
-    /// Returns the mean |ΔD| in feature pixels.
+    /// One refinement: lookup at the current disparity, update graph, `D += s ΔD` (`s`: the
+    /// model's damping of this step, 1 without). Returns the mean |s ΔD| in feature pixels.
     pub fn step(&mut self, b: &mut Bound) -> Result<f32, NetworkError> {
         self.check(b)?;
         let radius = self.spec.network.corr_radius;
@@ -246,11 +249,27 @@ impl Network {
             }
         }
         run_bound(&mut self.update, &b.update_binding[b.current], None, "update")?;
+        let scale = self.spec.anytime.damping.map_or(1.0, |d| d.scale(b.steps));
+        b.steps = b.steps.saturating_add(1);
+        if scale < 1.0 {
+            // The damped step changes the hidden states by the same share (they make the
+            // upsampling mask): h += s (h_out - h), as graft_models does it.
+            let [a, c] = &mut b.hidden;
+            let (old, new) = if b.current == 0 { (&*a, c) } else { (&*c, a) };
+            for (old, new) in old.iter().zip(new.iter_mut()) {
+                let old = old.extract_tensor().1;
+                for (n, o) in new.extract_tensor_mut().1.iter_mut().zip(old) {
+                    *n = o + scale * (*n - o);
+                }
+            }
+        }
         b.current = 1 - b.current;
         let delta = b.delta.extract_tensor().1;
         let disp = b.disp.extract_tensor_mut().1;
         let mut total = 0.0f64;
         for (d, dd) in disp.iter_mut().zip(delta) {
+            // (x 1.0 is exact: an undamped step adds the increment bit for bit)
+            let dd = dd * scale;
             *d += dd;
             total += dd.abs() as f64;
         }
@@ -487,6 +506,7 @@ impl Bound {
             corr: corr.into_iter().map(|(_, t, row)| (t, row)).collect(),
             hidden,
             current: 0,
+            steps: 0,
             taps,
             census: spec.network.fine.iter().map(|t| CensusTerm::new(t.census(), height, width)).collect(),
             disp,
