@@ -623,14 +623,12 @@ fn sigterm_mid_stream_exits_cleanly() {
     let (status, log) = graftd.wait_exit(Duration::from_secs(30));
     assert!(status.success(), "exit {status}:\n{log}");
     assert!(log.contains("exit=Terminated"), "{log}");
-    // What is left behind must be graftd's alone. graft-rig ends by SIGINT's default action
-    // (it has no cleanup of its own), so its node is a dead one: clean it up here, once the
-    // rig is reaped, rather than rely on the cleanup when the test's node drops, which raced
-    // with the rig's exit in a full parallel run (2026-12-20: the rig's files were left).
+    // What is left behind must be graftd's alone: graft-rig stops on SIGINT and drops its
+    // node (no dead node of its own to clean up; 2026-12-20, before its handler, the rig's
+    // files were left when the cleanup raced with its exit).
     let (rig_status, rig_log) = rig.stop();
-    if !rig_status.success() {
-        assert!(node.cleanup_dead_nodes() <= 1, "only the rig's node is dead: {rig_log}");
-    }
+    assert!(rig_status.success() && rig_log.contains("graft-rig done"), "exit {rig_status}: {rig_log}");
+    assert_eq!(node.cleanup_dead_nodes(), 0, "no dead node: {rig_log}");
     drop((subscriber, node));
     finish(domain);
 }

@@ -7,6 +7,7 @@ use clap::Parser;
 use graft::rig::{render_frames, SimRig};
 use graft_client::GraftNode;
 use graft_sim::SceneConfig;
+use iceoryx2_bb_posix::signal::SignalHandler;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -83,7 +84,11 @@ fn main() -> Result<()> {
     let period = Duration::from_secs_f64(1.0 / args.rate_hz.max(0.1));
     let mut next = Instant::now();
     let mut sent = 0u64;
-    while args.frames == 0 || sent < args.frames {
+    // SIGINT and SIGTERM end the loop (iceoryx2's handler records them; the first call installs
+    // it): the node is dropped, so no dead node is left for peers to clean up.
+    let stop_requested = SignalHandler::termination_requested;
+    stop_requested();
+    while (args.frames == 0 || sent < args.frames) && !stop_requested() {
         let id = args.start_id + sent;
         let deadline = if args.deadline_ms > 0.0 {
             graft_client::schemas::time::monotonic_ns() + (args.deadline_ms * 1e6) as u64
