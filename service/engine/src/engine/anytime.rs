@@ -20,16 +20,22 @@ pub struct StopPolicy {
     /// `anytime.max_iters`, the iterations its held-out anytime curve supports
     /// ([`super::model::AnytimeSpec`]), resolved when the engine loads the model.
     pub max_iters: Option<u32>,
-    /// Stop once the mean |ΔD| of a step (feature pixels) falls below this; 0 disables.
+    /// Stop once the mean |ΔD| of a step (feature pixels, as the loop added it: damped past a
+    /// model's `anytime.damping`) falls below this; 0 disables. 0.002 (0.03 frame px at
+    /// stride 16): the default model's damped steps get there 4-5 steps past t = 8, where the
+    /// rest of the damped tail adds under 0.005 feature px and the held-out curve is flat
+    /// (MODEL_CARD.md); running them anyway kept frames near their deadline for nothing
+    /// (end-to-end bench `--load`, cap 16: 1 late in 300).
     pub converge_threshold: f32,
     /// Safety margin on the step estimate, in standard deviations of the observed step time.
     pub margin_sigmas: f32,
     /// Time kept free after the last step for upsampling and publishing, on top of its
-    /// running estimate, in milliseconds. 4 ms: with the census model a frame runs up to its
+    /// running estimate, in milliseconds. 5 ms: with the census model a frame runs up to its
     /// deadline, and with the other core busy publishing and waking the subscriber took up
     /// to ~4 ms more (end-to-end bench `--load`: 1 % late at 1 ms, none at 3 ms; with the
-    /// local match after upsampling 1 in 900 at 3 ms, 2026-12-18, a busier machine). The
-    /// local match stops at the deadline less this reserve.
+    /// local match after upsampling 1 in 900 at 3 ms, 2026-12-18, a busier machine; with the
+    /// damped model's cap of 16, where nearly every `--load` frame runs to its deadline,
+    /// 2 in 900 at 4 ms, 2026-12-20). The local match stops at the deadline less this reserve.
     pub reserve_ms: f32,
     /// A skipped stage is not measured, so a cost estimate inflated by a load spike would
     /// keep it skipped forever: each frame that skips a stage moves its estimate this
@@ -42,9 +48,9 @@ impl Default for StopPolicy {
     fn default() -> Self {
         Self {
             max_iters: None,
-            converge_threshold: 0.0,
+            converge_threshold: 0.002,
             margin_sigmas: 3.0,
-            reserve_ms: 4.0,
+            reserve_ms: 5.0,
             relax_rate: 0.05,
         }
     }
@@ -579,8 +585,13 @@ mod tests {
 
     #[test]
     fn the_loop_stops_before_the_deadline_not_after() {
-        let policy =
-            StopPolicy { max_iters: Some(1000), margin_sigmas: 3.0, reserve_ms: 0.0, ..Default::default() };
+        let policy = StopPolicy {
+            max_iters: Some(1000),
+            converge_threshold: 0.0,
+            margin_sigmas: 3.0,
+            reserve_ms: 0.0,
+            ..Default::default()
+        };
         let mut task = sleeper(2);
         let mut cost = CostEstimate::with_prior(Duration::from_millis(2));
         let finish = CostEstimate::with_prior(Duration::ZERO);
