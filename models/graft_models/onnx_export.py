@@ -23,6 +23,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 from torch.export import Dim
 
+from .anytime import Damping
 from .config import GraftConfig
 from .corr import lookup
 from .fine import census_codes, fine_disparity, fine_lookup
@@ -419,6 +420,9 @@ class GraphRunner:
         self.radius = net["corr_radius"]
         self.stride = net["feature_stride"]
         self.fine = net.get("fine", [])
+        damping = self.manifest.get("anytime", {}).get("damping")
+        # The model's damping of the later steps, as graftd's loop applies it (CONTRACT.md §4).
+        self.damping = None if damping is None else Damping(damping["after"], damping["rate"])
 
     def _names(self, graph: str, key: str) -> list[str]:
         return [t["name"] for t in self.manifest["graphs"][graph][key]]
@@ -478,8 +482,14 @@ class GraphRunner:
             corr = self.lookup(enc, disp, codes)
             feeds = {**hidden, **context, "corr": corr, "disp": disp}
             outs = self.update(feeds)
-            hidden = {f"hidden{l}": outs[f"hidden{l}_out"] for l in range(self.levels)}
-            new_disp = (disp + outs["delta_disp"]).astype(np.float32)
+            scale = 1.0 if self.damping is None else self.damping.scale(itr)
+            if scale < 1.0:
+                s = np.float32(scale)
+                hidden = {k: (h + s * (outs[f"{k}_out"] - h)).astype(np.float32) for k, h in hidden.items()}
+                new_disp = (disp + outs["delta_disp"] * s).astype(np.float32)
+            else:
+                hidden = {f"hidden{l}": outs[f"hidden{l}_out"] for l in range(self.levels)}
+                new_disp = (disp + outs["delta_disp"]).astype(np.float32)
             full = self.upsample(hidden["hidden0"], new_disp)
             if record is not None:
                 record.append({"stage": "iteration", "iteration": itr, "inputs": feeds, "outputs": outs,

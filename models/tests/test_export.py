@@ -122,3 +122,18 @@ def test_damping_is_written_beside_the_cap(tmp_path):
     for bad in ["0:0.5", "8:1.0", "8:-0.1"]:
         with pytest.raises(ValueError, match="damping"):
             Damping.parse(bad)
+    # The Python twin of graftd's loop applies it: rate 0 freezes the answer after `after`
+    # steps, bit for bit; the steps before it are the undamped loop's.
+    frozen = export_script.export(tmp_path / "frozen", config=graft_cpu(), random_seed=0,
+                                  parity_size=(64, 256), iters=2, max_iters=8, damping=Damping(2, 0.0))
+    assert frozen["anytime"]["damping"] == {"after": 2, "rate": 0.0}
+    plain_dir = tmp_path / "plain"
+    export_script.export(plain_dir, config=graft_cpu(), random_seed=0, parity_size=(64, 256), iters=2)
+    rng = np.random.default_rng(1)
+    images = {n: (rng.random((1, 3, 64, 256)) * 255).astype(np.float32) for n in ("left", "right")}
+    init = np.full((1, 1, 64, 256), 8.0, np.float32)
+    damped = GraphRunner(tmp_path / "frozen").run(images, init, 5)
+    undamped = GraphRunner(plain_dir).run(images, init, 5)
+    assert np.array_equal(damped[1], undamped[1])
+    assert np.array_equal(damped[4], damped[1])
+    assert not np.array_equal(undamped[4], undamped[1])
