@@ -9,7 +9,7 @@ from dataclasses import dataclass
 class Damping:
     """Steps `0 .. after-1` make their whole change; step `after + k` makes `rate**(k + 1)` of
     it, to the disparity and to the hidden states alike (the convex upsampling's mask comes
-    from the hidden state: damping the disparity alone leaves two thirds of the drift), so that
+    from the hidden state: damping the disparity alone left most of the drift), so that
     the answer settles past the iterations the model improves in (its changes keep a bias there
     that adds up: the drift of issue 16)."""
 

@@ -89,7 +89,8 @@ def main() -> int:
                  for tt, ms in by_t.items() if ms} for g, by_t in per.items()}
     res = {"checkpoint": str(args.checkpoint), "config": model.pcfg.name, "frames": len(ids),
            "data": str(args.data), "crop": args.crop,
-           "damping": None if args.damping is None else args.damping.to_json(), "seconds": round(time.time() - t0, 1), "table": table}
+           "damping": None if args.damping is None else args.damping.to_json(),
+           "seconds": round(time.time() - t0, 1), "table": table}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(res, indent=1))
     for g, by_t in table.items():

@@ -10,18 +10,22 @@ use graft_sim::{SceneConfig, Simulator};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+/// The golden model on one intra-op thread, warmed up at the test frame's size.
+fn golden_config(w: u32, h: u32) -> EngineConfig {
+    EngineConfig {
+        model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
+        intra_threads: 1,
+        warm_up_size: [w, h],
+        ..Default::default()
+    }
+}
+
 #[test]
 fn a_frame_without_steps_publishes_its_own_prefill_not_the_previous_answer() {
     let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(3)).unwrap();
     let (a, b) = (sim.render(0), sim.render(5));
     let (w, h) = (a.width(), a.height());
-    let mut engine = Engine::new(EngineConfig {
-        model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
-        intra_threads: 1,
-        warm_up_size: [w, h],
-        ..Default::default()
-    })
-    .unwrap();
+    let mut engine = Engine::new(golden_config(w, h)).unwrap();
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let load = |engine: &mut Engine, f: &graft_sim::Frame| {
@@ -63,12 +67,9 @@ fn the_local_match_corrects_a_published_prefill_when_it_fits() {
     let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
     for method in [LocalMatchMethod::Census, LocalMatchMethod::SemiGlobal, LocalMatchMethod::Off] {
         let mut engine = Engine::new(EngineConfig {
-            model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
-            intra_threads: 1,
-            warm_up_size: [w, h],
             policy: StopPolicy { max_iters: Some(0), ..Default::default() },
             local_match: LocalMatchConfig { method, ..Default::default() },
-            ..Default::default()
+            ..golden_config(w, h)
         })
         .unwrap();
         engine.set_calibration(Some(&f.calib)).unwrap();
@@ -109,13 +110,7 @@ fn a_guided_frames_match_is_judged_by_its_lidar_points() {
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
-    let mut engine = Engine::new(EngineConfig {
-        model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
-        intra_threads: 1,
-        warm_up_size: [w, h],
-        ..Default::default()
-    })
-    .unwrap();
+    let mut engine = Engine::new(golden_config(w, h)).unwrap();
     engine.set_calibration(Some(&f.calib)).unwrap();
     for guidance in [Guidance::IpBasic, Guidance::None] {
         engine.load_frame((&ll, f.left.as_raw()), (&rl, f.right.as_raw()), Some(&points), guidance).unwrap();
@@ -153,16 +148,13 @@ fn a_match_the_lidar_check_keeps_rejecting_rests_and_is_probed_again() {
     let points = sample_visible_points(&f.scan.points, &f.calib, w as usize, h as usize, 300, 1);
     let engine = |rest| {
         let mut engine = Engine::new(EngineConfig {
-            model_dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/golden"),
-            intra_threads: 1,
-            warm_up_size: [w, h],
             local_match: LocalMatchConfig {
                 method: LocalMatchMethod::Census,
                 min_texture: 255.0,
                 rest,
                 ..Default::default()
             },
-            ..Default::default()
+            ..golden_config(w, h)
         })
         .unwrap();
         engine.set_calibration(Some(&f.calib)).unwrap();
