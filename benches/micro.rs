@@ -203,11 +203,12 @@ fn local_match_search(bencher: divan::Bencher, threads: usize) {
 }
 
 /// The semi-global local match (the default `local_match.method`: radius 5, 5x5 aggregation,
-/// four scan lines; one thread) on the same answer as `local_match_search`.
-#[divan::bench(sample_count = 30)]
-fn local_match_semi_global(bencher: divan::Bencher) {
+/// four scan lines; its top and bottom parts on the pixel threads) on the same answer as
+/// `local_match_search`.
+#[divan::bench(args = PIXEL_THREADS, sample_count = 30)]
+fn local_match_semi_global(bencher: divan::Bencher, threads: usize) {
     let config = LocalMatchConfig { method: LocalMatchMethod::SemiGlobal, ..Default::default() };
-    let (mut matcher, answer) = matcher_and_answer(config, 1);
+    let (mut matcher, answer) = matcher_and_answer(config, threads);
     let mut out = answer.clone();
     bencher.bench_local(|| {
         out.copy_from_slice(&answer);

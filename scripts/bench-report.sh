@@ -5,8 +5,8 @@
 #   2. per-stage cost of one KITTI frame (real sample 000001, 300 points, 8 iterations,
 #      30 repeats) with the IP-Basic and the neural pre-fill;
 #   3. the end-to-end bench, 1,000 frames at 10 Hz, idle and with a competing busy process,
-#      each also with two pixel threads (`engine.pixel_threads = 2`, side by side), and the
-#      full model (early + late fusion) idle.
+#      each also with one pixel thread (`engine.pixel_threads = 1`, side by side with the
+#      default 2), and the full model (early + late fusion) idle.
 # Writes out/report/*.txt and *.json.
 #   scripts/bench-report.sh [FRAMES (1000)]
 set -euo pipefail
@@ -33,17 +33,17 @@ stages late-ipbasic models/default ipbasic
 [[ -f models/prefill/prefill.json ]] && stages late-neural models/default neural
 [[ -f models/full/model.json ]] && stages full models/full neural
 
-two_threads=$out/two-pixel-threads.toml
-printf '[engine]\npixel_threads = 2\n' >"$two_threads"
+one_thread=$out/one-pixel-thread.toml
+printf '[engine]\npixel_threads = 1\n' >"$one_thread"
 e2e() { # NAME ARGS...
   local name=$1
   shift
   cargo bench --locked -q --bench end_to_end -- --frames "$frames" "$@" --json "$out/e2e-$name.json" | tee "$out/e2e-$name.txt"
 }
 e2e idle
-e2e idle-2-pixel-threads --graftd-config "$two_threads"
+e2e idle-1-pixel-thread --graftd-config "$one_thread"
 e2e load --load
-e2e load-2-pixel-threads --load --graftd-config "$two_threads"
+e2e load-1-pixel-thread --load --graftd-config "$one_thread"
 if [[ -f models/full/model.json ]]; then
   cargo bench --locked -q --bench end_to_end -- --frames "$frames" --model models/full --guidance neural \
     --json "$out/e2e-full-idle.json" | tee "$out/e2e-full-idle.txt"

@@ -94,6 +94,8 @@ pub struct EvalConfig {
     pub frames: Option<usize>,
     /// ONNX Runtime intra-op threads.
     pub threads: usize,
+    /// The engine's pixel threads (`engine.pixel_threads`: 1, or 2 with a helper thread).
+    pub pixel_threads: usize,
     /// Draw a progress bar on stderr.
     pub progress: bool,
     /// Where the loop starts from under `ipbasic` guidance.
@@ -123,6 +125,7 @@ impl Default for EvalConfig {
             seed: 0,
             frames: None,
             threads: 2,
+            pixel_threads: EngineConfig::default().pixel_threads,
             progress: false,
             network_init: NetworkInit::default(),
             local_match: LocalMatchConfig::default(),
@@ -276,6 +279,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
         model_dir: config.model_dir.clone(),
         prefill_model: config.prefill_model.clone(),
         intra_threads: config.threads,
+        pixel_threads: config.pixel_threads,
         network_init: config.network_init,
         warm_up_size: [0, 0],
         ..Default::default()

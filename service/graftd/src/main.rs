@@ -405,6 +405,9 @@ struct EvalArgs {
     /// ONNX Runtime intra-op threads.
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// The engine's pixel threads (graftd's `engine.pixel_threads`; default as graftd's).
+    #[arg(long)]
+    pixel_threads: Option<usize>,
     /// Write the records as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -462,6 +465,9 @@ fn eval(args: EvalArgs) -> Result<()> {
         seed: args.seed,
         frames: args.frames,
         threads: args.threads,
+        pixel_threads: args
+            .pixel_threads
+            .unwrap_or(graft_engine::engine::EngineConfig::default().pixel_threads),
         progress: true,
         network_init: args.network_init,
         local_match: {

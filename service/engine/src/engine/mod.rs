@@ -143,9 +143,11 @@ impl Default for EngineConfig {
         Self {
             model_dir: crate::models::find("default"),
             intra_threads: 2,
-            // 2 measured 1.3-2x faster per split stage (micro benches) but no faster end to end:
-            // the step loop ran slower beside the helper thread on the 2026-12-20 VM (README).
-            pixel_threads: 1,
+            // 2 since the semi-global match splits its two phases over both threads (11.5 ->
+            // 6.0 ms, micro bench): end to end it was as fast or faster, idle and with the other
+            // core busy, and on the real frames at tight budgets more accurate (README,
+            // 2026-12-20 late; before, the step loop had measured slower beside the helper).
+            pixel_threads: 2,
             guidance: Guidance::IpBasic,
             prefill_model: neural::default_dir(),
             prefill: PrefillMethod::default(),

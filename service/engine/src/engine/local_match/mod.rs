@@ -384,9 +384,9 @@ pub struct LocalMatcher {
     /// The second pixel thread, which codes the right image and takes bands of the search
     /// (none: one thread does all).
     helper: Option<Arc<PixelHelper>>,
-    /// The semi-global method's search (its radius and aggregation), band scratch and volumes
-    /// (None for the census method).
-    semi_global: Option<(LocalMatchConfig, Band, semi_global::Paths)>,
+    /// The semi-global method's search (its radius and aggregation), band scratch (one per
+    /// pixel thread) and volumes (None for the census method).
+    semi_global: Option<(LocalMatchConfig, [Band; 2], semi_global::Paths)>,
 }
 
 impl Band {
@@ -445,7 +445,7 @@ impl LocalMatcher {
             let search = config.search();
             let band = Band::new(width, semi_global::LANES, search.aggregation);
             let paths = semi_global::Paths::new(&config.semi_global, search.aggregation, width, height);
-            (search, band, paths)
+            (search, [band.clone(), band], paths)
         });
         let grey = vec![0; (width + 2 * r) * (height + 2 * r)];
         Ok(Self {
@@ -589,7 +589,12 @@ impl LocalMatcher {
                 right: &self.right,
                 textured: &self.textured,
             };
-            return LocalMatchStats { method, ..paths.refine(&inputs, band, disparity, stop_at) };
+            let [top, bottom] = band;
+            let helper = self.helper.as_deref();
+            return LocalMatchStats {
+                method,
+                ..paths.refine(&inputs, [top, bottom], helper, disparity, stop_at)
+            };
         }
         let method = LocalMatchMethod::Census;
         let inputs = SearchInputs {
@@ -1580,6 +1585,35 @@ mod tests {
             assert!(sa.matched > 0);
             let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a), bits(&b), "{w}x{h} r{radius} a{aggregation}");
+        }
+    }
+
+    #[test]
+    fn the_semi_global_parts_on_two_threads_give_the_bits_of_one() {
+        let helper = Arc::new(PixelHelper::spawn().expect("helper thread"));
+        // Odd and even parts, a single middle pair, and frames too short to split.
+        for (w, h) in [(160, 130), (97, 151), (64, 127), (50, 6), (45, 5), (50, 3), (33, 2), (40, 1)] {
+            let (left, right) = pair(w, h, 17.6);
+            let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Mono8, w as u32, h as u32);
+            let mut one = matcher(semi_global(), w, h, &left, &right);
+            let mut two = LocalMatcher::new(semi_global(), w, h)
+                .expect("valid config")
+                .with_helper(Some(helper.clone()));
+            two.load_images((&layout(CameraId::Left), &left), (&layout(CameraId::Right), &right));
+            let answer: Vec<f32> = (0..w * h)
+                .map(|i| 17.6 + 1.3 * ((i % w) as f32 / 9.0).sin() + 0.01 * (i / w) as f32)
+                .collect();
+            let (mut a, mut b) = (answer.clone(), answer.clone());
+            for _ in 0..3 {
+                // (again on the same buffers: nothing of a frame carries into the next)
+                a.copy_from_slice(&answer);
+                b.copy_from_slice(&answer);
+                let (sa, sb) = (one.refine(&mut a), two.refine(&mut b));
+                assert_eq!(sa, sb, "{w}x{h}");
+                assert!(sa.complete && sa.matched > 0 && sa.matched + sa.kept == w * h, "{w}x{h}: {sa:?}");
+                let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a), bits(&b), "{w}x{h}");
+            }
         }
     }
 

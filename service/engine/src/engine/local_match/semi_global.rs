@@ -12,18 +12,27 @@
 //! by `round(D_q) - round(D_p)` first. Out of the band (a shift past it) a candidate has no
 //! predecessor but the P2 jump.
 //!
-//! Two passes over the frame: the first streams the rows' window sums into a cost volume and
-//! runs the left-to-right and top-down lines into a second volume; the second runs the other
-//! two bottom up and chooses each row as soon as its four sums are complete. Both passes take
-//! rows in pairs: a line's steps are a serial chain per row, and two rows' chains interleaved
-//! keep the core busy (the AVX2 pair; the portable rows, which also take a frame's odd last
-//! row, run a pair's rows one after the other, the same bits). Both volumes are `[height][width][16]` u16 (16 lanes: up to 15
+//! The frame is split at a middle row into a top and a bottom part, and matched in two phases,
+//! each part on one pixel thread (with a helper; one after the other without, the same bits):
+//! first, the top part streams its rows' window sums into a cost volume and runs the
+//! left-to-right and top-down lines down to the middle, while the bottom part makes its window
+//! sums and runs the right-to-left and bottom-up lines up to the middle, each into its rows
+//! of a second volume; then each part runs the other two lines through the other part's rows
+//! (top-down through the bottom part, bottom-up through the top part), adds the two lines
+//! that part stored, and chooses each row as soon as its four sums are complete. (Before: the
+//! same two volumes and lines, in a first pass top down and a second bottom up on one thread,
+//! 21 ms at 1242x375 on the AVX-512 EPYC VM.) The lines take rows in pairs: a line's steps are
+//! a serial chain per row, and two rows' chains interleaved keep the core busy (the AVX2 pair;
+//! the portable rows, which also take a part's odd last row, run a pair's rows one after the
+//! other, the same bits). Both volumes are `[height][width][16]` u16 (16 lanes: up to 15
 //! candidates and the rounding offsets' lane), made at the frame size; nothing is allocated per
-//! frame. One thread.
+//! frame.
 
 use super::{
     choose_row, Band, LocalMatchStats, SearchInputs, SemiGlobalConfig, MAX_AGGREGATION, MAX_RADIUS, NBITS,
 };
+use crate::engine::helper::{join_on, PixelHelper};
+use std::ops::Range;
 use std::time::Instant;
 
 /// Lanes per pixel: the candidates (at most 2·MAX_RADIUS + 1) and the rounding offsets' lane.
@@ -58,12 +67,17 @@ pub(super) struct Paths {
     large: u16,
     /// `[h][w][LANES]`: each pixel's window sums (the last lane: its rounding offsets').
     cost: Vec<u16>,
-    /// `[h][w][LANES]`: left-to-right + top-down sums (first pass), for the second.
-    forward: Vec<u16>,
-    /// The vertical line's sums of the previous row, `[w][LANES]`.
+    /// `[h][w][LANES]`: the first phase's two lines: left-to-right + top-down in the top part's
+    /// rows, right-to-left + bottom-up in the bottom part's.
+    stored: Vec<u16>,
+    /// The top-down line's sums of the previous row, `[w][LANES]`.
     vertical: Vec<u16>,
-    /// Two rows' four-path sums, the choice's input (the lower row first).
+    /// The bottom-up line's sums of the previous (lower) row, `[w][LANES]`.
+    vertical_up: Vec<u16>,
+    /// Two rows' four-path sums, the choice's input, in the top part (the lower row first).
     total: Vec<u16>,
+    /// The same in the bottom part (the upper row first).
+    total_down: Vec<u16>,
     /// Each pixel's rounded answer (the lanes' origin), `[h][w]`.
     base: Vec<i32>,
     /// The choice's texture mask: every pixel (the paths carry plain surfaces).
@@ -80,20 +94,24 @@ impl Paths {
             small: units(config.small_step),
             large: units(config.large_step),
             cost: vec![0; volume],
-            forward: vec![0; volume],
+            stored: vec![0; volume],
             vertical: vec![0; width * LANES],
+            vertical_up: vec![0; width * LANES],
             total: vec![0; 2 * width * LANES],
+            total_down: vec![0; 2 * width * LANES],
             base: vec![0; width * height],
             textured: vec![true; width],
         }
     }
 
-    /// Matches `out` (the answer `inputs.source`) in place; rows not reached by `stop_at`
-    /// keep the answer (the second pass writes from the bottom up).
+    /// Matches `out` (the answer `inputs.source`) in place, the parts on this thread and
+    /// `helper`'s (`bands`: their window scratch); rows not reached by `stop_at` keep the
+    /// answer (the second phase writes each part's rows from the middle out).
     pub(super) fn refine(
         &mut self,
         inputs: &SearchInputs<'_>,
-        band: &mut Band,
+        bands: [&mut Band; 2],
+        helper: Option<&PixelHelper>,
         out: &mut [f32],
         stop_at: Option<Instant>,
     ) -> LocalMatchStats {
@@ -103,71 +121,129 @@ impl Paths {
             // The lanes' origin, as super::row_starts rounds it.
             *b = if d0 > 0.0 && d0 < w as f32 { (d0 + 0.5) as i32 } else { 0 };
         }
-        // Pass 1: window sums into `cost`, the forward lines of each pair of rows as soon as
-        // both are there (two rows' left-to-right lines are two independent chains: the
-        // AVX2 rows interleave them).
         let n = w * LANES;
-        let reached = inputs.window_rows::<LANES>(band, 0..h, stop_at, |y, sums| {
-            self.cost[y * n..(y + 1) * n].copy_from_slice(sums);
-            if y % 2 == 1 {
-                self.forward_lines(y - 1, 2, w, &valid);
-            } else if y + 1 == h {
-                self.forward_lines(y, 1, w, &valid);
-            }
-        });
-        if reached < h {
+        // An even middle: the top part's rows pair up from row 0 and from the middle up.
+        let mid = (h / 2) & !1;
+        let lines = Lines { base: &self.base, width: w, valid, penalties: (self.small, self.large) };
+        let (cost_top, cost_bottom) = self.cost.split_at_mut(mid * n);
+        let (stored_top, stored_bottom) = self.stored.split_at_mut(mid * n);
+        let (down, up) = (&mut self.vertical[..], &mut self.vertical_up[..]);
+        let [band_top, band_bottom] = bands;
+        // Phase 1: window sums and the first two lines of each part.
+        let (mut top_done, mut bottom_done) = (false, false);
+        join_on(
+            helper,
+            || {
+                let reached = inputs.window_rows::<LANES>(band_top, 0..mid, stop_at, |y, sums| {
+                    cost_top[y * n..(y + 1) * n].copy_from_slice(sums);
+                    if y % 2 == 1 {
+                        let rows = y - 1..y + 1;
+                        lines.down::<false>(
+                            rows,
+                            &cost_top[(y - 1) * n..],
+                            down,
+                            &[],
+                            &mut stored_top[(y - 1) * n..],
+                        );
+                    }
+                });
+                top_done = reached == mid;
+            },
+            || {
+                let reached = inputs.window_rows::<LANES>(band_bottom, mid..h, stop_at, |y, sums| {
+                    cost_bottom[(y - mid) * n..(y - mid + 1) * n].copy_from_slice(sums);
+                });
+                bottom_done = reached == h
+                    && lines.up_through(mid..h, cost_bottom, None, up, stored_bottom, stop_at, |_, _| {});
+            },
+        );
+        if !(top_done && bottom_done) {
             return LocalMatchStats { kept: w * h, complete: false, ..Default::default() };
         }
-        // Pass 2, bottom up in pairs: the other two lines, then each row's choice.
-        let mut stats = LocalMatchStats { complete: true, ..Default::default() };
+        // Phase 2: the other two lines through each part, and the choice of its rows.
         let (radius, aggregation) = (inputs.config.radius, inputs.config.aggregation);
-        let mut end = h; // rows end.. are done
-        while end > 0 {
-            if (h - end) % 16 == 0 && stop_at.is_some_and(|t| Instant::now() >= t) {
-                stats.kept += end * w;
-                stats.complete = false;
-                break;
-            }
-            let rows = if end >= 2 { 2 } else { 1 };
-            let top = end - rows;
-            self.backward_lines(top, rows, w, h, &valid);
-            for y in (top..end).rev() {
-                let row = y * w..(y + 1) * w;
-                let s = choose_row::<LANES>(
-                    &inputs.source[row.clone()],
-                    &self.total[(end - 1 - y) * n..(end - y) * n],
-                    &self.textured,
-                    radius,
-                    aggregation,
-                    &mut out[row],
-                );
-                stats.matched += s.matched;
-                stats.kept += s.kept;
-            }
-            end = top;
+        let textured = &self.textured;
+        let choose = |y: usize, total: &[u16], out: &mut [f32], stats: &mut LocalMatchStats| {
+            let row = y * w..(y + 1) * w;
+            let s = choose_row::<LANES>(&inputs.source[row], total, textured, radius, aggregation, out);
+            stats.matched += s.matched;
+            stats.kept += s.kept;
+        };
+        let (out_top, out_bottom) = out.split_at_mut(mid * w);
+        let (total_up, total_down) = (&mut self.total[..], &mut self.total_down[..]);
+        let mut top = LocalMatchStats { complete: true, ..Default::default() };
+        let mut bottom = top;
+        join_on(
+            helper,
+            || {
+                // Top down through the bottom part: left-to-right + top-down onto its stored lines.
+                let mut y = mid;
+                while y < h {
+                    if (y - mid).is_multiple_of(16) && stop_at.is_some_and(|t| Instant::now() >= t) {
+                        bottom.kept += (h - y) * w;
+                        bottom.complete = false;
+                        break;
+                    }
+                    let rows = if h - y >= 2 { 2 } else { 1 };
+                    let at = (y - mid) * n..(y - mid + rows) * n;
+                    let total = &mut total_down[..rows * n];
+                    lines.down::<true>(
+                        y..y + rows,
+                        &cost_bottom[at.clone()],
+                        down,
+                        &stored_bottom[at],
+                        total,
+                    );
+                    for r in 0..rows {
+                        let row = &mut out_bottom[(y + r - mid) * w..(y + r - mid + 1) * w];
+                        choose(y + r, &total[r * n..(r + 1) * n], row, &mut bottom);
+                    }
+                    y += rows;
+                }
+            },
+            || {
+                // Bottom up through the top part: right-to-left + bottom-up onto its stored lines.
+                let stored = Some(&*stored_top);
+                let finished =
+                    lines.up_through(0..mid, cost_top, stored, up, total_up, stop_at, |y, total| {
+                        choose(y, total, &mut out_top[y * w..(y + 1) * w], &mut top)
+                    });
+                if !finished {
+                    top.complete = false;
+                }
+            },
+        );
+        // Rows of the top part not reached (it goes up from the middle): counted here.
+        let chosen_top = top.matched + top.kept;
+        top.kept += mid * w - chosen_top;
+        LocalMatchStats {
+            matched: top.matched + bottom.matched,
+            kept: top.kept + bottom.kept,
+            complete: top.complete && bottom.complete,
+            ..Default::default()
         }
-        stats
     }
 
     /// Pass 1 for rows `y..y + rows` (1 or 2; their costs in `cost`, rows above done): the
-    /// left-to-right and top-down lines' sums into `forward`.
+    /// left-to-right and top-down lines' sums into `forward` (the test's whole-frame order).
+    #[cfg(test)]
     fn forward_lines(&mut self, y: usize, rows: usize, w: usize, valid: &[u16; LANES]) {
         let n = w * LANES;
-        let above = y.checked_sub(1).map(|u| &self.base[u * w..(u + 1) * w]);
-        let (costs, bases) = (&self.cost[y * n..(y + rows) * n], &self.base[y * w..(y + rows) * w]);
-        let out = &mut self.forward[y * n..(y + rows) * n];
-        forward_rows(costs, bases, above, valid, (self.small, self.large), &mut self.vertical, out);
+        let lines = Lines { base: &self.base, width: w, valid: *valid, penalties: (self.small, self.large) };
+        let out = &mut self.stored[y * n..(y + rows) * n];
+        lines.down::<false>(y..y + rows, &self.cost[y * n..(y + rows) * n], &mut self.vertical, &[], out);
     }
 
     /// Pass 2 for rows `y..y + rows` (1 or 2; rows below done): the right-to-left and
     /// bottom-up lines, and the four-path sums into `total` (the lower row first).
+    #[cfg(test)]
     fn backward_lines(&mut self, y: usize, rows: usize, w: usize, h: usize, valid: &[u16; LANES]) {
         let n = w * LANES;
         let end = y + rows;
         let below = (end < h).then(|| &self.base[end * w..(end + 1) * w]);
-        backward_rows(
+        backward_rows::<true>(
             &self.cost[y * n..end * n],
-            &self.forward[y * n..end * n],
+            &self.stored[y * n..end * n],
             &self.base[y * w..end * w],
             below,
             valid,
@@ -178,11 +254,142 @@ impl Paths {
     }
 }
 
+/// What every line of a frame shares: the lanes' origins, the valid lanes, the penalties.
+#[derive(Clone, Copy)]
+struct Lines<'a> {
+    /// Each pixel's rounded answer, `[h][w]`.
+    base: &'a [i32],
+    width: usize,
+    valid: [u16; LANES],
+    penalties: (u16, u16),
+}
+
+impl Lines<'_> {
+    fn bases(&self, rows: Range<usize>) -> &[i32] {
+        &self.base[rows.start * self.width..rows.end * self.width]
+    }
+
+    /// The left-to-right and top-down lines for `rows` (1 or 2; `cost`: theirs, from its
+    /// start; `vertical`: the top-down sums of the row above). `COMBINE`: `out` gets the four-path
+    /// sums for the choice with `stored` (the rows' other two lines), the upper row first; else
+    /// the two lines' sum.
+    fn down<const COMBINE: bool>(
+        &self,
+        rows: Range<usize>,
+        cost: &[u16],
+        vertical: &mut [u16],
+        stored: &[u16],
+        out: &mut [u16],
+    ) {
+        let above = rows.start.checked_sub(1).map(|u| self.bases(u..u + 1));
+        let n = rows.len() * self.width * LANES;
+        let stored = if COMBINE { &stored[..n] } else { stored };
+        let (cost, out) = (&cost[..n], &mut out[..n]);
+        forward_rows::<COMBINE>(
+            cost,
+            self.bases(rows),
+            above,
+            &self.valid,
+            self.penalties,
+            vertical,
+            stored,
+            out,
+        );
+    }
+
+    /// The right-to-left and bottom-up lines through `rows`, bottom up in pairs (`cost`, and
+    /// `stored` if given, from `rows.start`; `vertical`: the bottom-up sums of the row below
+    /// `rows`). With `stored` (the rows' other two lines): the four-path sums of each row into
+    /// `out`'s first row, handed to `each(y, sums)`; without: the two lines' sums into `out`'s
+    /// rows. Stops at a row boundary (every 16 rows) past `stop_at`; says whether it finished.
+    #[allow(clippy::too_many_arguments)]
+    fn up_through(
+        &self,
+        rows: Range<usize>,
+        cost: &[u16],
+        stored: Option<&[u16]>,
+        vertical: &mut [u16],
+        out: &mut [u16],
+        stop_at: Option<Instant>,
+        mut each: impl FnMut(usize, &[u16]),
+    ) -> bool {
+        let n = self.width * LANES;
+        let h = self.base.len() / self.width;
+        let mut end = rows.end;
+        while end > rows.start {
+            if (rows.end - end).is_multiple_of(16) && stop_at.is_some_and(|t| Instant::now() >= t) {
+                return false;
+            }
+            let pair = if end - rows.start >= 2 { 2 } else { 1 };
+            let top = end - pair;
+            let below = (end < h).then(|| self.bases(end..end + 1));
+            let at = (top - rows.start) * n..(end - rows.start) * n;
+            let (bases, (v, p)) = (self.bases(top..end), (&self.valid, self.penalties));
+            match stored {
+                Some(stored) => {
+                    let total = &mut out[..pair * n];
+                    backward_rows::<true>(
+                        &cost[at.clone()],
+                        &stored[at],
+                        bases,
+                        below,
+                        v,
+                        p,
+                        vertical,
+                        total,
+                    );
+                    // (the lower row first)
+                    for (i, y) in (top..end).rev().enumerate() {
+                        each(y, &total[i * n..(i + 1) * n]);
+                    }
+                }
+                None => {
+                    let sums = &mut out[at.clone()];
+                    backward_rows::<false>(&cost[at], &[], bases, below, v, p, vertical, sums);
+                }
+            }
+            end = top;
+        }
+        true
+    }
+}
+
 /// [`forward_row`] for 1 or 2 consecutive rows (`bases.len() / above's width` of them).
-fn forward_rows(
+#[allow(clippy::too_many_arguments)]
+fn forward_rows<const COMBINE: bool>(
     costs: &[u16],
     bases: &[i32],
     above: Option<&[i32]>,
+    valid: &[u16; LANES],
+    penalties: (u16, u16),
+    vertical: &mut [u16],
+    stored: &[u16],
+    out: &mut [u16],
+) {
+    let w = vertical.len() / LANES;
+    let rows = bases.len() / w;
+    #[cfg(target_arch = "x86_64")]
+    if rows == 2 && std::arch::is_x86_feature_detected!("avx2") {
+        avx2::forward_pair::<COMBINE>(costs, bases, above, valid, penalties, vertical, stored, out);
+        return;
+    }
+    let n = w * LANES;
+    for r in 0..rows {
+        let above = if r == 0 { above } else { Some(&bases[(r - 1) * w..r * w]) };
+        let (c, b) = (&costs[r * n..(r + 1) * n], &bases[r * w..(r + 1) * w]);
+        let stored = if COMBINE { &stored[r * n..(r + 1) * n] } else { &[] };
+        forward_row::<COMBINE>(c, b, above, valid, penalties, vertical, stored, &mut out[r * n..(r + 1) * n]);
+    }
+}
+
+/// [`backward_row`] for 1 or 2 consecutive rows, bottom up. `COMBINE`: `out` gets the
+/// four-path sums, the lower row first; else the two lines' sums, the rows in order.
+#[allow(clippy::too_many_arguments)]
+fn backward_rows<const COMBINE: bool>(
+    costs: &[u16],
+    stored: &[u16],
+    bases: &[i32],
+    below: Option<&[i32]>,
     valid: &[u16; LANES],
     penalties: (u16, u16),
     vertical: &mut [u16],
@@ -192,43 +399,24 @@ fn forward_rows(
     let rows = bases.len() / w;
     #[cfg(target_arch = "x86_64")]
     if rows == 2 && std::arch::is_x86_feature_detected!("avx2") {
-        avx2::forward_pair(costs, bases, above, valid, penalties, vertical, out);
-        return;
-    }
-    let n = w * LANES;
-    for r in 0..rows {
-        let above = if r == 0 { above } else { Some(&bases[(r - 1) * w..r * w]) };
-        let (c, b) = (&costs[r * n..(r + 1) * n], &bases[r * w..(r + 1) * w]);
-        forward_row(c, b, above, valid, penalties, vertical, &mut out[r * n..(r + 1) * n]);
-    }
-}
-
-/// [`backward_row`] for 1 or 2 consecutive rows, bottom up: `total` gets the lower row's sums
-/// first.
-#[allow(clippy::too_many_arguments)]
-fn backward_rows(
-    costs: &[u16],
-    forward: &[u16],
-    bases: &[i32],
-    below: Option<&[i32]>,
-    valid: &[u16; LANES],
-    penalties: (u16, u16),
-    vertical: &mut [u16],
-    total: &mut [u16],
-) {
-    let w = vertical.len() / LANES;
-    let rows = bases.len() / w;
-    #[cfg(target_arch = "x86_64")]
-    if rows == 2 && std::arch::is_x86_feature_detected!("avx2") {
-        avx2::backward_pair(costs, forward, bases, below, valid, penalties, vertical, total);
+        avx2::backward_pair::<COMBINE>(costs, stored, bases, below, valid, penalties, vertical, out);
         return;
     }
     let n = w * LANES;
     for (i, r) in (0..rows).rev().enumerate() {
         let below = if r + 1 == rows { below } else { Some(&bases[(r + 1) * w..(r + 2) * w]) };
-        let (c, f, b) =
-            (&costs[r * n..(r + 1) * n], &forward[r * n..(r + 1) * n], &bases[r * w..(r + 1) * w]);
-        backward_row(c, f, b, below, valid, penalties, vertical, &mut total[i * n..(i + 1) * n]);
+        let (c, b) = (&costs[r * n..(r + 1) * n], &bases[r * w..(r + 1) * w]);
+        let (stored, o) = if COMBINE { (&stored[r * n..(r + 1) * n], i) } else { (&[][..], r) };
+        backward_row::<COMBINE>(
+            c,
+            stored,
+            b,
+            below,
+            valid,
+            penalties,
+            vertical,
+            &mut out[o * n..(o + 1) * n],
+        );
     }
 }
 
@@ -350,14 +538,17 @@ pixel_loop! {
 /// Pass 1 for one row: `vertical` holds the top-down line's sums of the row above (`above`:
 /// its bases; None for the first row) and is updated in place; `out = left-to-right +
 /// top-down`.
+/// `COMBINE`: `out` is instead the four-path sums for the choice with `stored` (the row's
+/// other two lines), as [`backward_row`] makes them.
 #[allow(clippy::too_many_arguments)]
-fn forward_row(
+fn forward_row<const COMBINE: bool>(
     costs: &[u16],
     bases: &[i32],
     above: Option<&[i32]>,
     valid: &[u16; LANES],
     (small, large): (u16, u16),
     vertical: &mut [u16],
+    stored: &[u16],
     out: &mut [u16],
 ) {
     let mut line = [0u16; LANES];
@@ -376,28 +567,51 @@ fn forward_row(
             Some(above) => step(v, above[x] - b, cost, valid, small, large, &mut next),
         }
         *v = next;
-        for ((o, &a), &b) in out[lanes].iter_mut().zip(&line).zip(&next) {
-            *o = a + b;
+        if COMBINE {
+            four_paths(&stored[lanes.clone()], &line, &next, cost, valid, &mut out[lanes]);
+        } else {
+            for ((o, &a), &b) in out[lanes].iter_mut().zip(&line).zip(&next) {
+                *o = a + b;
+            }
         }
     }
 }
 }
 
+/// The choice's input at one pixel: the four lines' sums (`stored`: two, `line` and `column`
+/// the other two), candidates clamped to what its signed compare orders, other lanes the
+/// worst, the last lane the rounding offsets' window sum (from `cost`).
+#[inline(always)]
+fn four_paths(
+    stored: &[u16],
+    line: &[u16; LANES],
+    column: &[u16; LANES],
+    cost: &[u16],
+    valid: &[u16; LANES],
+    out: &mut [u16],
+) {
+    // Candidates' four sums fit (penalties_fit); other lanes become the worst sum.
+    for c in 0..LANES {
+        let sum = stored[c].wrapping_add(line[c]).wrapping_add(column[c]);
+        out[c] = (sum & valid[c]) | (WORST & !valid[c]);
+    }
+    out[LANES - 1] = cost[LANES - 1];
+}
+
 pixel_loop! {
-/// Pass 2 for one row: the right-to-left and bottom-up lines (`vertical`: the row below's,
-/// `below` its bases; None for the last row), and the four-path sums into `total` for the
-/// choice: candidates clamped to what its signed compare orders, other lanes the worst, the
-/// last lane the rounding offsets' window sum.
+/// The right-to-left and bottom-up lines of one row (`vertical`: the row below's, `below` its
+/// bases; None for the last row). `COMBINE`: `out` gets the four-path sums for the choice with
+/// `stored` (the row's other two lines, [`four_paths`]); else the two lines' sum.
 #[allow(clippy::too_many_arguments)]
-fn backward_row(
+fn backward_row<const COMBINE: bool>(
     costs: &[u16],
-    forward: &[u16],
+    stored: &[u16],
     bases: &[i32],
     below: Option<&[i32]>,
     valid: &[u16; LANES],
     (small, large): (u16, u16),
     vertical: &mut [u16],
-    total: &mut [u16],
+    out: &mut [u16],
 ) {
     let w = bases.len();
     let mut line = [0u16; LANES];
@@ -417,14 +631,13 @@ fn backward_row(
             Some(below) => step(v, below[x] - b, cost, valid, small, large, &mut next),
         }
         *v = next;
-        let out = &mut total[lanes.clone()];
-        let ahead = &forward[lanes];
-        // Candidates' four sums fit (penalties_fit); other lanes become the worst sum.
-        for c in 0..LANES {
-            let sum = ahead[c].wrapping_add(line[c]).wrapping_add(next[c]);
-            out[c] = (sum & valid[c]) | (WORST & !valid[c]);
+        if COMBINE {
+            four_paths(&stored[lanes.clone()], &line, &next, cost, valid, &mut out[lanes]);
+        } else {
+            for ((o, &a), &b) in out[lanes].iter_mut().zip(&line).zip(&next) {
+                *o = a + b;
+            }
         }
-        out[LANES - 1] = cost[LANES - 1];
     }
 }
 }
@@ -452,23 +665,27 @@ mod avx2 {
     /// row after the other: the two left-to-right chains are interleaved.
     /// # Panics
     /// If the CPU lacks AVX2 (callers check) or the slices' lengths disagree.
-    pub(super) fn forward_pair(
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn forward_pair<const COMBINE: bool>(
         costs: &[u16],
         bases: &[i32],
         above: Option<&[i32]>,
         valid: &[u16; LANES],
         penalties: (u16, u16),
         vertical: &mut [u16],
+        stored: &[u16],
         out: &mut [u16],
     ) {
         assert!(std::arch::is_x86_feature_detected!("avx2"));
         let w = vertical.len() / LANES;
-        assert!(bases.len() == 2 * w && costs.len() >= 2 * w * LANES && out.len() >= 2 * w * LANES);
+        let n = 2 * w * LANES;
+        assert!(bases.len() == 2 * w && costs.len() >= n && out.len() >= n);
+        assert!(!COMBINE || stored.len() >= n);
         assert!(above.is_none_or(|a| a.len() >= w));
         // SAFETY: AVX2 is present (checked above); the lengths are checked.
         #[allow(unsafe_code)]
         unsafe {
-            forward_pair_avx2(costs, bases, above, valid, penalties, vertical, out)
+            forward_pair_avx2::<COMBINE>(costs, bases, above, valid, penalties, vertical, stored, out)
         }
     }
 
@@ -476,36 +693,50 @@ mod avx2 {
     /// # Panics
     /// If the CPU lacks AVX2 (callers check) or the slices' lengths disagree.
     #[allow(clippy::too_many_arguments)]
-    pub(super) fn backward_pair(
+    pub(super) fn backward_pair<const COMBINE: bool>(
         costs: &[u16],
-        forward: &[u16],
+        stored: &[u16],
         bases: &[i32],
         below: Option<&[i32]>,
         valid: &[u16; LANES],
         penalties: (u16, u16),
         vertical: &mut [u16],
-        total: &mut [u16],
+        out: &mut [u16],
     ) {
         assert!(std::arch::is_x86_feature_detected!("avx2"));
         let w = vertical.len() / LANES;
         let n = 2 * w * LANES;
-        assert!(bases.len() == 2 * w && costs.len() >= n && forward.len() >= n && total.len() >= n);
+        assert!(bases.len() == 2 * w && costs.len() >= n && out.len() >= n);
+        assert!(!COMBINE || stored.len() >= n);
         assert!(below.is_none_or(|b| b.len() >= w));
         // SAFETY: AVX2 is present (checked above); the lengths are checked.
         #[allow(unsafe_code)]
         unsafe {
-            backward_pair_avx2(costs, forward, bases, below, valid, penalties, vertical, total)
+            backward_pair_avx2::<COMBINE>(costs, stored, bases, below, valid, penalties, vertical, out)
         }
     }
 
+    /// The choice's input from the four lines ([`super::four_paths`]).
+    #[inline]
     #[target_feature(enable = "avx2")]
-    fn forward_pair_avx2(
+    fn four_paths(stored: __m256i, line: __m256i, column: __m256i, cost: __m256i, k: &Consts) -> __m256i {
+        let worst = _mm256_set1_epi16(WORST as i16);
+        let offsets = _mm256_setr_epi16(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1);
+        let s = _mm256_add_epi16(_mm256_add_epi16(stored, line), column);
+        let s = _mm256_or_si256(_mm256_and_si256(s, k.valid), _mm256_andnot_si256(k.valid, worst));
+        _mm256_blendv_epi8(s, cost, offsets)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2")]
+    fn forward_pair_avx2<const COMBINE: bool>(
         costs: &[u16],
         bases: &[i32],
         above: Option<&[i32]>,
         valid: &[u16; LANES],
         penalties: (u16, u16),
         vertical: &mut [u16],
+        stored: &[u16],
         out: &mut [u16],
     ) {
         let k = consts(valid, penalties);
@@ -529,36 +760,36 @@ mod avx2 {
             };
             let tb = step(ta, ba[x] - bb[x], cb, &k);
             store(&mut vertical[lanes.clone()], tb);
-            store(&mut oa[lanes.clone()], _mm256_add_epi16(la, ta));
-            store(&mut ob[lanes], _mm256_add_epi16(lb, tb));
+            if COMBINE {
+                let (sa, sb) = (load(&stored[lanes.clone()]), load(&stored[n + x * LANES..]));
+                store(&mut oa[lanes.clone()], four_paths(sa, la, ta, ca, &k));
+                store(&mut ob[lanes], four_paths(sb, lb, tb, cb, &k));
+            } else {
+                store(&mut oa[lanes.clone()], _mm256_add_epi16(la, ta));
+                store(&mut ob[lanes], _mm256_add_epi16(lb, tb));
+            }
         }
     }
 
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2")]
-    fn backward_pair_avx2(
+    fn backward_pair_avx2<const COMBINE: bool>(
         costs: &[u16],
-        forward: &[u16],
+        stored: &[u16],
         bases: &[i32],
         below: Option<&[i32]>,
         valid: &[u16; LANES],
         penalties: (u16, u16),
         vertical: &mut [u16],
-        total: &mut [u16],
+        out: &mut [u16],
     ) {
         let k = consts(valid, penalties);
-        let worst = _mm256_set1_epi16(WORST as i16);
-        let offsets = _mm256_setr_epi16(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1);
         let w = vertical.len() / LANES;
         let n = w * LANES;
         let (ba, bb) = bases.split_at(w);
-        // `total`: the lower row (b) first.
-        let (tb_out, ta_out) = total.split_at_mut(n);
-        let sum = |f: __m256i, line: __m256i, column: __m256i, cost: __m256i| {
-            let s = _mm256_add_epi16(_mm256_add_epi16(f, line), column);
-            let s = _mm256_or_si256(_mm256_and_si256(s, k.valid), _mm256_andnot_si256(k.valid, worst));
-            _mm256_blendv_epi8(s, cost, offsets)
-        };
+        // Combined: the lower row (b) first; stored: the rows in order.
+        let (first, second) = out.split_at_mut(n);
+        let (ta_out, tb_out) = if COMBINE { (second, first) } else { (first, second) };
         let (mut ra, mut rb) = (k.inf, k.inf);
         for x in (0..w).rev() {
             let lanes = x * LANES..(x + 1) * LANES;
@@ -575,9 +806,14 @@ mod avx2 {
             };
             let ua = step(ub, bb[x] - ba[x], ca, &k);
             store(&mut vertical[lanes.clone()], ua);
-            let (fa, fb) = (load(&forward[lanes.clone()]), load(&forward[n + x * LANES..]));
-            store(&mut tb_out[lanes.clone()], sum(fb, rb, ub, cb));
-            store(&mut ta_out[lanes], sum(fa, ra, ua, ca));
+            if COMBINE {
+                let (fa, fb) = (load(&stored[lanes.clone()]), load(&stored[n + x * LANES..]));
+                store(&mut tb_out[lanes.clone()], four_paths(fb, rb, ub, cb, &k));
+                store(&mut ta_out[lanes], four_paths(fa, ra, ua, ca, &k));
+            } else {
+                store(&mut tb_out[lanes.clone()], _mm256_add_epi16(rb, ub));
+                store(&mut ta_out[lanes], _mm256_add_epi16(ra, ua));
+            }
         }
     }
 
@@ -772,6 +1008,69 @@ mod tests {
                     }
                 }
                 end -= n;
+            }
+        }
+        // The other order the parts use: right-to-left + bottom-up stored first, then the
+        // other two lines combined with them top down (the upper row first).
+        let n = w * LANES;
+        let penalties = (paths.small, paths.large);
+        for pairs in [false, true] {
+            let mut stored = vec![0u16; w * h * LANES];
+            let mut end = h;
+            while end > 0 {
+                let rows = if pairs && end >= 2 { 2 } else { 1 };
+                let below = (end < h).then(|| &paths.base[end * w..(end + 1) * w]);
+                let (y, at) = (end - rows, (end - rows) * n..end * n);
+                let bases = &paths.base[y * w..end * w];
+                let out = &mut stored[at.clone()];
+                backward_rows::<false>(
+                    &paths.cost[at],
+                    &[],
+                    bases,
+                    below,
+                    &valid,
+                    penalties,
+                    &mut paths.vertical,
+                    out,
+                );
+                end = y;
+            }
+            let mut y = 0;
+            while y < h {
+                let rows = if pairs && y + 1 < h { 2 } else { 1 };
+                let above = y.checked_sub(1).map(|u| &paths.base[u * w..(u + 1) * w]);
+                let at = y * n..(y + rows) * n;
+                let (bases, total) = (&paths.base[y * w..(y + rows) * w], &mut paths.total[..rows * n]);
+                let vertical = &mut paths.vertical;
+                forward_rows::<true>(
+                    &paths.cost[at.clone()],
+                    bases,
+                    above,
+                    &valid,
+                    penalties,
+                    vertical,
+                    &stored[at],
+                    total,
+                );
+                for r in 0..rows {
+                    for x in 0..w {
+                        for c in 0..LANES {
+                            let got = paths.total[(r * w + x) * LANES + c];
+                            let expected = match c {
+                                c if c < k => want[((y + r) * w + x) * k + c] as u16,
+                                c if c == LANES - 1 => paths.cost[((y + r) * w + x) * LANES + c],
+                                _ => WORST,
+                            };
+                            assert_eq!(
+                                got,
+                                expected,
+                                "stored first, pairs {pairs}: ({x}, {}) lane {c}",
+                                y + r
+                            );
+                        }
+                    }
+                }
+                y += rows;
             }
         }
     }
