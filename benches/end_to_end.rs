@@ -199,6 +199,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     };
     let drops = stat("dropped");
     let encoder_stopped = stat("encoder_stopped");
+    let first_step_stopped = stat("first_step_stopped");
     let (match_skipped, match_rested, match_fallback, match_rejected) = (
         stat("local_match_skipped"),
         stat("local_match_rested"),
@@ -239,7 +240,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     );
     let encoded = stages[3].iter().filter(|&&us| us > 0).count();
     println!(
-        "the encoder ran on {encoded} of {received} frames (stopped past its time on {encoder_stopped})"
+        "the encoder ran on {encoded} of {received} frames (stopped past its time on {encoder_stopped}; a first step tried and stopped on {first_step_stopped})"
     );
     println!(
         "local match: skipped on {match_skipped}, census fallback on {match_fallback}, rejected by the LiDAR check on {match_rejected}, rested after rejections on {match_rested} (graftd's counters)"
@@ -265,7 +266,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
             "iterations_median": iter_median,
             "stage_medians_ms": stage_medians.iter().map(|(n, v)| (n.clone(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
             "cpu_ms_per_frame": cpu_per_frame_ms, "peak_rss_mib": peak_rss_mib, "dropped": drops,
-            "encoder_stopped": encoder_stopped,
+            "encoder_stopped": encoder_stopped, "first_step_stopped": first_step_stopped,
             "local_match": {"skipped": match_skipped, "census_fallback": match_fallback, "rejected": match_rejected, "rested": match_rested},
         });
         std::fs::write(path, serde_json::to_string_pretty(&json)?)?;

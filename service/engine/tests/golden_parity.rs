@@ -196,3 +196,40 @@ fn buffers_run_only_with_the_network_that_bound_them() {
     first.encode(&mut bound).unwrap();
     first.step(&mut bound).unwrap();
 }
+
+/// A step stopped by its watchdog (a stop time already past: the update graph does not run)
+/// changes nothing: the next steps give the bits of a network that was never stopped.
+#[test]
+fn a_stopped_step_changes_nothing() {
+    use graft_engine::engine::stopper::RunEnd;
+    use std::time::Instant;
+    let g = Golden::load_from("golden-census");
+    let shape = &g.shapes["frame.left"];
+    let run = |stop_first: bool| {
+        let spec = ModelSpec::load(&g.dir).unwrap();
+        let mut net = Network::load(spec, SessionOptions { intra_threads: 1 }).unwrap();
+        let mut b = net.prepare(shape[2], shape[3]).unwrap();
+        b.image_input("left").unwrap().copy_from_slice(&g.tensor("frame.left"));
+        b.image_input("right").unwrap().copy_from_slice(&g.tensor("frame.right"));
+        net.encode(&mut b).unwrap();
+        b.disparity_mut().copy_from_slice(&g.tensor("init.disp"));
+        if stop_first {
+            let (disp, hidden) = (b.disparity().to_vec(), b.hidden(0).to_vec());
+            let (update, end) = net.step_until(&mut b, Some(Instant::now())).unwrap();
+            assert_eq!((update, end), (0.0, RunEnd::Stopped));
+            assert_eq!(
+                (b.disparity(), b.hidden(0)),
+                (&disp[..], &hidden[..]),
+                "the stopped step changed the state"
+            );
+        }
+        for _ in 0..3 {
+            let (_, end) =
+                net.step_until(&mut b, Some(Instant::now() + std::time::Duration::from_secs(60))).unwrap();
+            assert_eq!(end, RunEnd::Completed);
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        (bits(b.disparity()), bits(b.hidden(0)))
+    };
+    assert_eq!(run(true), run(false));
+}

@@ -8,8 +8,18 @@ use std::time::{Duration, Instant};
 /// One bounded unit of refinement work.
 pub trait RefinementStep {
     type Error;
-    /// Runs one refinement; returns the mean absolute update it made (for convergence).
-    fn step(&mut self) -> Result<f32, Self::Error>;
+    /// Runs one refinement, stopped once `stop_at` has passed if given; returns the mean
+    /// absolute update it made (for convergence).
+    fn step(&mut self, stop_at: Option<Instant>) -> Result<StepEnd, Self::Error>;
+}
+
+/// How one [`RefinementStep::step`] ended.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepEnd {
+    /// It ran; the mean absolute update it made.
+    Done(f32),
+    /// It was stopped at its stop time and changed nothing.
+    Stopped,
 }
 
 /// When to stop iterating. Loaded from the daemon's config.
@@ -230,6 +240,8 @@ fn planned_duration(secs: f64) -> Duration {
 pub struct RunReport {
     pub iterations: u32,
     pub stop: StopReason,
+    /// A first step tried at its likely cost was stopped (see [`StopPolicy::run`]).
+    pub first_step_stopped: bool,
     /// Wall time of all steps together.
     pub steps_time: Duration,
     /// Mean |ΔD| of the last step (0 when none ran).
@@ -344,17 +356,28 @@ impl StopPolicy {
     }
 
     /// Runs steps until the policy says stop. `step_cost` learns from every step; `finish`
-    /// is the running estimate of the work after the loop (upsampling, publishing).
+    /// is the running estimate of the work after the loop (upsampling, publishing);
+    /// `fallback`, of the work that replaces a loop without a step (the deferred pre-fill).
+    ///
+    /// Each step runs where it fits with the full margin. The first one decides between the
+    /// network's answer and the pre-fill (on the real KITTI frames Bad1 ~42 % after one step
+    /// without the local match, ~60 % for the pre-fill), so where only its likely cost fits it
+    /// is tried anyway, stopped by a watchdog at the latest time from which both the finish
+    /// and the fallback still fit with the full margin: an overrun costs the step, never the
+    /// deadline. (Before: a frame whose encoder ran a little long published the pre-fill; at
+    /// a tight budget 4-22 % of the frames, end-to-end bench.)
     pub fn run<S: RefinementStep>(
         &self,
         task: &mut S,
         deadline: Instant,
         step_cost: &mut CostEstimate,
         finish: &CostEstimate,
+        fallback: &CostEstimate,
     ) -> Result<RunReport, S::Error> {
         let mut report = RunReport {
             iterations: 0,
             stop: StopReason::MaxIterations,
+            first_step_stopped: false,
             steps_time: Duration::ZERO,
             last_update: 0.0,
         };
@@ -364,12 +387,32 @@ impl StopPolicy {
                 return Ok(report);
             }
             let start = Instant::now();
-            if !self.step_fits(start, deadline, step_cost, finish) {
+            let stop_at = if self.step_fits(start, deadline, step_cost, finish) {
+                None
+            } else {
+                let tried = (report.iterations == 0)
+                    .then(|| {
+                        self.latest_start(deadline, &[finish]).min(self.latest_start(deadline, &[fallback]))
+                    })
+                    .flatten()
+                    .filter(|&stop| start.checked_add(step_cost.upper(1.0)).is_some_and(|end| end <= stop));
+                match tried {
+                    Some(stop) => Some(stop),
+                    None => {
+                        report.stop = StopReason::Deadline;
+                        return Ok(report);
+                    }
+                }
+            };
+            let update = task.step(stop_at)?;
+            let took = start.elapsed();
+            let StepEnd::Done(update) = update else {
+                report.first_step_stopped = true;
+                report.steps_time += took;
                 report.stop = StopReason::Deadline;
                 return Ok(report);
-            }
-            report.last_update = task.step()?;
-            let took = start.elapsed();
+            };
+            report.last_update = update;
             step_cost.observe(took);
             report.steps_time += took;
             report.iterations += 1;
@@ -454,11 +497,16 @@ mod tests {
 
     impl RefinementStep for Sleeper {
         type Error = ();
-        fn step(&mut self) -> Result<f32, ()> {
-            std::thread::sleep(self.cost);
+        fn step(&mut self, stop_at: Option<Instant>) -> Result<StepEnd, ()> {
             self.calls += 1;
+            let end = Instant::now() + self.cost;
+            if let Some(stop) = stop_at.filter(|&stop| stop < end) {
+                std::thread::sleep(stop.saturating_duration_since(Instant::now()));
+                return Ok(StepEnd::Stopped);
+            }
+            std::thread::sleep(self.cost);
             self.update *= 0.5;
-            Ok(self.update)
+            Ok(StepEnd::Done(self.update))
         }
     }
 
@@ -554,9 +602,37 @@ mod tests {
         let mut cost = CostEstimate::with_prior(Duration::from_millis(10));
         let finish = CostEstimate::with_prior(Duration::from_millis(1));
         let deadline = Instant::now() + Duration::from_millis(5);
-        let report = policy.run(&mut task, deadline, &mut cost, &finish).unwrap();
+        let report = policy.run(&mut task, deadline, &mut cost, &finish, &finish).unwrap();
         assert_eq!((report.iterations, report.stop), (0, StopReason::Deadline));
         assert_eq!(task.calls, 0);
+    }
+
+    #[test]
+    fn a_first_step_that_only_likely_fits_is_tried_and_stopped_if_it_runs_long() {
+        let policy = StopPolicy { max_iters: Some(100), reserve_ms: 0.0, ..Default::default() };
+        // A 5 ms step with a recent 40 ms spike: at the full margin it does not fit 40 ms.
+        let spiked = CostEstimate { excess_s: 0.040, ..estimate(5.0, 0.2) };
+        let (finish, fallback) = (estimate(1.0, 0.0), estimate(2.0, 0.0));
+        let run = |cost_ms: u64| {
+            let deadline = Instant::now() + Duration::from_millis(40);
+            assert!(!policy.step_fits(Instant::now(), deadline, &spiked, &finish));
+            let mut task = sleeper(cost_ms);
+            let report = policy.run(&mut task, deadline, &mut spiked.clone(), &finish, &fallback).unwrap();
+            (report, task.calls, Instant::now() <= deadline)
+        };
+        // It runs long: stopped where the fallback (2 ms) still fits, well before the deadline.
+        let (report, calls, on_time) = run(100);
+        assert_eq!(
+            (report.iterations, report.stop, report.first_step_stopped, calls),
+            (0, StopReason::Deadline, true, 1)
+        );
+        assert!(on_time, "{report:?}");
+        // It takes its usual time: it counts; the second step is held to the full margin.
+        let (report, calls, _) = run(3);
+        assert_eq!(
+            (report.iterations, report.stop, report.first_step_stopped, calls),
+            (1, StopReason::Deadline, false, 1)
+        );
     }
 
     #[test]
@@ -566,7 +642,7 @@ mod tests {
         let mut cost = CostEstimate::with_prior(Duration::from_micros(10));
         let finish = CostEstimate::with_prior(Duration::from_micros(10));
         let deadline = Instant::now() + Duration::from_secs(60);
-        let report = policy.run(&mut task, deadline, &mut cost, &finish).unwrap();
+        let report = policy.run(&mut task, deadline, &mut cost, &finish, &finish).unwrap();
         assert_eq!((report.iterations, report.stop), (4, StopReason::MaxIterations));
         assert_eq!(cost.samples(), 4);
     }
@@ -577,8 +653,9 @@ mod tests {
         let mut task = sleeper(0);
         let mut cost = CostEstimate::with_prior(Duration::from_micros(10));
         let finish = CostEstimate::with_prior(Duration::ZERO);
-        let report =
-            policy.run(&mut task, Instant::now() + Duration::from_secs(60), &mut cost, &finish).unwrap();
+        let report = policy
+            .run(&mut task, Instant::now() + Duration::from_secs(60), &mut cost, &finish, &finish)
+            .unwrap();
         // Updates 0.5, 0.25, 0.125, 0.0625: the fourth is below 0.1.
         assert_eq!((report.iterations, report.stop), (4, StopReason::Converged));
     }
@@ -597,7 +674,7 @@ mod tests {
         let finish = CostEstimate::with_prior(Duration::ZERO);
         let start = Instant::now();
         let deadline = start + Duration::from_millis(60);
-        let report = policy.run(&mut task, deadline, &mut cost, &finish).unwrap();
+        let report = policy.run(&mut task, deadline, &mut cost, &finish, &finish).unwrap();
         assert_eq!(report.stop, StopReason::Deadline);
         assert!(report.iterations >= 1, "{report:?}");
         // Without the policy, 1000 steps would take 2 s; the slack only absorbs a noisy machine.

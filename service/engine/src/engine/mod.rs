@@ -39,7 +39,7 @@ use crate::prefill::{
 };
 use crate::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
 use crate::runtime::SessionOptions;
-use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StopPolicy, StopReason};
+use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StepEnd, StopPolicy, StopReason};
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
 use helper::{HelperSpawnError, PixelHelper};
 use image::Padding;
@@ -287,6 +287,9 @@ pub struct Refinement {
     pub stop: Option<StopReason>,
     pub encoder: Duration,
     pub iterations_time: Duration,
+    /// A first step tried where only its likely cost fitted ran long and was stopped: the
+    /// pre-fill was published (`StopPolicy::run`).
+    pub first_step_stopped: bool,
     pub upsample: Duration,
     /// The full-resolution census match after upsampling (zero when it is off or no step ran).
     pub local_match: Duration,
@@ -548,8 +551,11 @@ struct Step<'a>(&'a mut Network, &'a mut Bound);
 
 impl RefinementStep for Step<'_> {
     type Error = NetworkError;
-    fn step(&mut self) -> Result<f32, NetworkError> {
-        self.0.step(self.1)
+    fn step(&mut self, stop_at: Option<Instant>) -> Result<StepEnd, NetworkError> {
+        Ok(match self.0.step_until(self.1, stop_at)? {
+            (update, RunEnd::Completed) => StepEnd::Done(update),
+            (_, RunEnd::Stopped) => StepEnd::Stopped,
+        })
     }
 }
 
@@ -1106,7 +1112,9 @@ impl Engine {
             deadline,
             &mut self.step_cost,
             &finish,
+            fallback,
         )?;
+        report.first_step_stopped = run.first_step_stopped;
         report.iterations = run.iterations;
         report.stop = Some(run.stop);
         report.iterations_time = run.steps_time;

@@ -227,6 +227,19 @@ impl Network {
     /// One refinement: lookup at the current disparity, update graph, `D += s ΔD` (`s`: the
     /// model's damping of this step, 1 without). Returns the mean |s ΔD| in feature pixels.
     pub fn step(&mut self, b: &mut Bound) -> Result<f32, NetworkError> {
+        // (without a stop time the run always completes)
+        self.step_until(b, None).map(|(update, _)| update)
+    }
+
+    /// [`Self::step`], its update graph stopped by the watchdog once `stop_at` has passed
+    /// (checked between the graph's nodes; a time already past stops it before it starts).
+    /// [`RunEnd::Stopped`]: the step changed nothing (the disparity and the hidden state it
+    /// reads are the ones before it; its outputs went to the other buffers) and returns 0.
+    pub fn step_until(
+        &mut self,
+        b: &mut Bound,
+        stop_at: Option<Instant>,
+    ) -> Result<(f32, RunEnd), NetworkError> {
         self.check(b)?;
         let radius = self.spec.network.corr_radius;
         {
@@ -248,7 +261,18 @@ impl Network {
                 fine = rest;
             }
         }
-        run_bound(&mut self.update, &b.update_binding[b.current], None, "update")?;
+        match stop_at {
+            None => run_bound(&mut self.update, &b.update_binding[b.current], None, "update")?,
+            Some(at) => {
+                self.stopper.arm(at);
+                let options = Some(self.stopper.options());
+                let run = run_bound(&mut self.update, &b.update_binding[b.current], options, "update");
+                if self.stopper.disarm(run.is_ok()) == RunEnd::Stopped {
+                    return Ok((0.0, RunEnd::Stopped));
+                }
+                run?;
+            }
+        }
         let scale = self.spec.anytime.damping.map_or(1.0, |d| d.scale(b.steps));
         b.steps = b.steps.saturating_add(1);
         if scale < 1.0 {
@@ -273,7 +297,7 @@ impl Network {
             *d += dd;
             total += dd.abs() as f64;
         }
-        Ok((total / delta.len().max(1) as f64) as f32)
+        Ok(((total / delta.len().max(1) as f64) as f32, RunEnd::Completed))
     }
 
     /// Convex upsampling of the current disparity to the padded frame, in frame pixels,

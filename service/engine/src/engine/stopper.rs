@@ -7,7 +7,9 @@
 //! terminate flag, set from any thread and checked between the graph's nodes, so the
 //! overrun is bounded by one node (a few ms here). [`RunStopper::arm`] hands the watchdog
 //! a time; past it the watchdog sets the flag, and the run fails with ORT's "terminate
-//! flag" error, which [`RunStopper::disarm`] turns into [`RunEnd::Stopped`].
+//! flag" error, which [`RunStopper::disarm`] turns into [`RunEnd::Stopped`]. The same
+//! watchdog stops a first update step tried where only its likely cost fits
+//! ([`super::anytime::StopPolicy::run`]).
 //!
 //! The mutex is held only to hand over the time or to set the flag, never across the run;
 //! arming and disarming allocate nothing (a condvar wake-up).

@@ -383,6 +383,7 @@ impl Core {
             local_match_fallback = s.local_match_fallback,
             local_match_rejected = s.local_match_rejected,
             encoder_stopped = s.encoder_stopped,
+            first_step_stopped = s.first_step_stopped,
             network_fits = s.network_fits,
             dropped = s.dropped,
             rejected = s.rejected,
@@ -518,6 +519,9 @@ impl Core {
         }
         if refined.skipped == Some(graft_engine::engine::anytime::SkipReason::EncoderStopped) {
             self.stats.encoder_stopped += 1;
+        }
+        if refined.first_step_stopped {
+            self.stats.first_step_stopped += 1;
         }
         let non_finite = loan.zero_non_finite();
         if non_finite > 0 {

@@ -65,6 +65,9 @@ pub struct Stats {
     /// Frames whose encoder ran past the time that keeps the fallback on time and was
     /// stopped (published as the pre-fill, on time).
     pub encoder_stopped: u64,
+    /// Frames whose first step, tried where only its likely cost fitted, ran long and was
+    /// stopped (published as the pre-fill, on time).
+    pub first_step_stopped: u64,
     /// Whether the network fits the budget on this machine, as measured at start (false:
     /// results are the pre-fill alone, see `Engine::network_fit`).
     pub network_fits: bool,
@@ -102,6 +105,7 @@ impl Default for Stats {
             local_match_fallback: 0,
             local_match_rejected: 0,
             encoder_stopped: 0,
+            first_step_stopped: 0,
             drops: Default::default(),
             rejected: Default::default(),
             gaps: Default::default(),
@@ -135,6 +139,7 @@ pub struct Summary {
     pub local_match_fallback: u64,
     pub local_match_rejected: u64,
     pub encoder_stopped: u64,
+    pub first_step_stopped: u64,
     pub dropped: u64,
     pub rejected: u64,
     /// Frame ids skipped, all streams.
@@ -232,6 +237,7 @@ impl Stats {
             local_match_fallback: self.local_match_fallback,
             local_match_rejected: self.local_match_rejected,
             encoder_stopped: self.encoder_stopped,
+            first_step_stopped: self.first_step_stopped,
             dropped: self.drops.iter().flatten().sum(),
             rejected: self.rejected.iter().flatten().sum(),
             gaps: self.gaps.iter().sum(),
