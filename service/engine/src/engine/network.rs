@@ -139,6 +139,25 @@ pub(crate) fn run_bound(
     Err(NetworkError::Ort { graph, source: ort::Error::new(reason) })
 }
 
+/// [`run_bound`], stopped by `stopper` once `stop_at` has passed (none: never stopped).
+fn run_watched(
+    session: &mut Session,
+    binding: &IoBinding,
+    stopper: &RunStopper,
+    stop_at: Option<Instant>,
+    graph: &'static str,
+) -> Result<RunEnd, NetworkError> {
+    let Some(at) = stop_at else {
+        return run_bound(session, binding, None, graph).map(|()| RunEnd::Completed);
+    };
+    stopper.arm(at);
+    let run = run_bound(session, binding, Some(stopper.options()), graph);
+    match stopper.disarm(run.is_ok()) {
+        RunEnd::Stopped => Ok(RunEnd::Stopped),
+        RunEnd::Completed => run.map(|()| RunEnd::Completed),
+    }
+}
+
 impl Network {
     /// Loads the model in `spec.dir`.
     pub fn load(spec: ModelSpec, options: SessionOptions) -> Result<Self, NetworkError> {
@@ -206,19 +225,11 @@ impl Network {
                 term.compute_codes(left.extract_tensor().1, right.extract_tensor().1, self.helper.as_deref());
             }
         }
-        let run = match stop_at {
-            None => run_bound(&mut self.encoder, &b.encoder_binding, None, "encoder"),
-            Some(at) => {
-                self.stopper.arm(at);
-                let options = Some(self.stopper.options());
-                let run = run_bound(&mut self.encoder, &b.encoder_binding, options, "encoder");
-                if self.stopper.disarm(run.is_ok()) == RunEnd::Stopped {
-                    return Ok(RunEnd::Stopped);
-                }
-                run
-            }
-        };
-        run?;
+        if run_watched(&mut self.encoder, &b.encoder_binding, &self.stopper, stop_at, "encoder")?
+            == RunEnd::Stopped
+        {
+            return Ok(RunEnd::Stopped);
+        }
         b.current = 0;
         b.steps = 0;
         Ok(RunEnd::Completed)
@@ -261,17 +272,9 @@ impl Network {
                 fine = rest;
             }
         }
-        match stop_at {
-            None => run_bound(&mut self.update, &b.update_binding[b.current], None, "update")?,
-            Some(at) => {
-                self.stopper.arm(at);
-                let options = Some(self.stopper.options());
-                let run = run_bound(&mut self.update, &b.update_binding[b.current], options, "update");
-                if self.stopper.disarm(run.is_ok()) == RunEnd::Stopped {
-                    return Ok((0.0, RunEnd::Stopped));
-                }
-                run?;
-            }
+        let binding = &b.update_binding[b.current];
+        if run_watched(&mut self.update, binding, &self.stopper, stop_at, "update")? == RunEnd::Stopped {
+            return Ok((0.0, RunEnd::Stopped));
         }
         let scale = self.spec.anytime.damping.map_or(1.0, |d| d.scale(b.steps));
         b.steps = b.steps.saturating_add(1);
