@@ -657,6 +657,10 @@ mod avx2 {
         inf: __m256i,
         small: __m256i,
         large: __m256i,
+        /// The worst four-path sum, for lanes that are no candidate.
+        worst: __m256i,
+        /// All ones in the last lane (the rounding offsets' window sum).
+        offsets: __m256i,
         valid_lanes: [u16; LANES],
         penalties: (u16, u16),
     }
@@ -720,11 +724,9 @@ mod avx2 {
     #[inline]
     #[target_feature(enable = "avx2")]
     fn four_paths(stored: __m256i, line: __m256i, column: __m256i, cost: __m256i, k: &Consts) -> __m256i {
-        let worst = _mm256_set1_epi16(WORST as i16);
-        let offsets = _mm256_setr_epi16(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1);
         let s = _mm256_add_epi16(_mm256_add_epi16(stored, line), column);
-        let s = _mm256_or_si256(_mm256_and_si256(s, k.valid), _mm256_andnot_si256(k.valid, worst));
-        _mm256_blendv_epi8(s, cost, offsets)
+        let s = _mm256_or_si256(_mm256_and_si256(s, k.valid), _mm256_andnot_si256(k.valid, k.worst));
+        _mm256_blendv_epi8(s, cost, k.offsets)
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -843,6 +845,8 @@ mod avx2 {
             inf: _mm256_set1_epi16(INF as i16),
             small: _mm256_set1_epi16(small as i16),
             large: _mm256_set1_epi16(large as i16),
+            worst: _mm256_set1_epi16(WORST as i16),
+            offsets: _mm256_setr_epi16(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1),
             valid_lanes: *valid,
             penalties: (small, large),
         }
