@@ -4,15 +4,18 @@
 //! ```text
 //! cargo bench --bench end_to_end -- [--frames N] [--budget-ms B] [--load] [--check] [--json FILE]
 //!                                   [--model DIR] [--points N] [--rate-hz R] [--guidance G]
+//!                                   [--slow-cpu SHARE]
 //! ```
 //! Prints p50/p90/p99/p99.9/max latency, deadline-miss rate, iterations, per-stage medians,
 //! graftd's CPU time per frame, peak RSS and drops. `--load` runs a competing busy process on
-//! the machine; `--check` exits non-zero if p99.9 exceeds the budget or misses exceed 0.1%.
+//! the machine; `--slow-cpu 0.4` emulates a slower machine (`graft::slow_cpu`: each core keeps
+//! 40 % of its time for graftd, the rig and this process; needs root); `--check` exits non-zero if p99.9 exceeds the budget or misses exceed 0.1%.
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
 use graft::harness::{spawn_rig, Graftd};
 use graft::rig::render_frames;
+use graft::slow_cpu::SlowCpu;
 use graft_client::schemas::time::monotonic_ns;
 use graft_client::testing::ShmDomain;
 use graft_client::{DisparitySubscriber, GraftNode};
@@ -51,6 +54,10 @@ struct Args {
     /// options above override its fields.
     #[arg(long)]
     graftd_config: Option<PathBuf>,
+    /// Emulate a slower machine: leave this share of each core's time to the bench, the rig
+    /// and graftd (`graft::slow_cpu`; 0.4 ~ a 2.5-3x slower 2-core VM; needs root).
+    #[arg(long)]
+    slow_cpu: Option<f64>,
 }
 
 /// graftd's user + system CPU seconds and peak RSS (KiB) from /proc.
@@ -105,6 +112,7 @@ fn main() -> Result<()> {
     } else {
         None
     };
+    let slow = args.slow_cpu.map(SlowCpu::start).transpose().context("--slow-cpu")?;
     let graftd = Graftd::start(&graftd_args, false)?;
     let node = GraftNode::builder().shm_prefix(domain.prefix()).name("bench-subscriber").create()?;
     let subscriber = DisparitySubscriber::builder().create(&node)?;
@@ -170,6 +178,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
         let _ = b.kill();
         let _ = b.wait();
     }
+    let slow_share = slow.map(|s| s.share_left()); // stops the emulation
     let leftovers = domain.finish();
     if received == 0 {
         bail!("no result received; graftd {status}:\n{}", log.join("\n"));
@@ -219,11 +228,12 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
             .unwrap_or(&0)
     };
     println!(
-        "end_to_end: {received}/{} frames, budget {} ms, load {}, {} cores",
+        "end_to_end: {received}/{} frames, budget {} ms, load {}, {} cores{}",
         args.frames,
         args.budget_ms,
         args.load,
-        std::thread::available_parallelism().map_or(0, |n| n.get())
+        std::thread::available_parallelism().map_or(0, |n| n.get()),
+        slow_share.map_or(String::new(), |s| format!(", {:.0} % of each left (--slow-cpu)", 100.0 * s))
     );
     println!("| latency (complete → received) | p50 | p90 | p99 | p99.9 | max |");
     println!("|---|---|---|---|---|---|");
@@ -258,7 +268,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     }
     if let Some(path) = &args.json {
         let json = serde_json::json!({
-            "frames_sent": args.frames, "frames_received": received, "budget_ms": args.budget_ms, "load": args.load,
+            "frames_sent": args.frames, "frames_received": received, "budget_ms": args.budget_ms, "load": args.load, "slow_cpu_share_left": args.slow_cpu,
             "latency_ms": {"p50": q(0.5), "p90": q(0.9), "p99": q(0.99), "p999": q(0.999), "max": latency_us.max() as f64 / 1e3},
             "deadline_misses": missed, "miss_rate_percent": miss_rate,
             "misses_by_iterations": missed_at.iter().map(|(k, v)| (k.to_string(), *v)).collect::<std::collections::BTreeMap<_, _>>(),

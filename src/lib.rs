@@ -11,3 +11,4 @@ pub use graft_transport as transport;
 
 pub mod harness;
 pub mod rig;
+pub mod slow_cpu;
