@@ -18,7 +18,7 @@ use graft_client::testing::ShmDomain;
 use graft_client::{transport, CameraPublisher, GraftNode};
 use graft_engine::engine::census::CensusTerm;
 use graft_engine::engine::helper::PixelHelper;
-use graft_engine::engine::image::{camera_to_planar_rgb, Padding};
+use graft_engine::engine::image::{camera_to_planar_rgb, camera_to_planar_rgb_pooled, Padding};
 use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatchMethod, LocalMatcher};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
 use graft_engine::engine::model::{CensusSpec, ModelSpec};
@@ -91,32 +91,36 @@ fn ip_basic_300_points(bencher: divan::Bencher, method: &str) {
 }
 
 /// Camera bytes to the network's input, both images (RGB8 → padded planar f32), as
-/// `Engine::load_frame` does it.
-#[divan::bench]
-fn camera_to_network_input(bencher: divan::Bencher) {
+/// `Engine::load_frame` does it: `pooled`, the shipped models' (`input.downscale_by =
+/// "engine"`: 2 × 2 means at 624x192), `full` the padded frame of graph-pooling models.
+#[divan::bench(args = ["pooled", "full"])]
+fn camera_to_network_input(bencher: divan::Bencher, planes: &str) {
     let f = frame();
     let (w, h) = size();
     let padding = Padding::new(w, h, 32);
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
     let (left, right) = (layout(CameraId::Left), layout(CameraId::Right));
-    let plane = 3 * padding.padded_width() * padding.padded_height();
+    let pooled = planes == "pooled";
+    let convert = if pooled { camera_to_planar_rgb_pooled } else { camera_to_planar_rgb };
+    let plane = 3 * padding.padded_width() * padding.padded_height() / if pooled { 4 } else { 1 };
     let (mut left_input, mut right_input) = (vec![0.0f32; plane], vec![0.0f32; plane]);
     bencher.bench_local(|| {
-        camera_to_planar_rgb(&left, black_box(f.left.as_raw()), &padding, &mut left_input);
-        camera_to_planar_rgb(&right, black_box(f.right.as_raw()), &padding, &mut right_input);
+        convert(&left, black_box(f.left.as_raw()), &padding, &mut left_input);
+        convert(&right, black_box(f.right.as_raw()), &padding, &mut right_input);
     });
 }
 
-/// The frame's two images as the encoder's padded RGB inputs (KITTI size, multiple 32).
+/// The frame's two images as the shipped encoder's inputs (KITTI size, multiple 32, pooled
+/// 2 × 2 by the engine).
 fn network_inputs() -> (Vec<f32>, Vec<f32>, Padding) {
     let f = frame();
     let (w, h) = size();
     let padding = Padding::new(w, h, 32);
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w as u32, h as u32);
-    let plane = 3 * padding.padded_width() * padding.padded_height();
+    let plane = 3 * padding.padded_width() * padding.padded_height() / 4;
     let (mut left, mut right) = (vec![0.0f32; plane], vec![0.0f32; plane]);
-    camera_to_planar_rgb(&layout(CameraId::Left), f.left.as_raw(), &padding, &mut left);
-    camera_to_planar_rgb(&layout(CameraId::Right), f.right.as_raw(), &padding, &mut right);
+    camera_to_planar_rgb_pooled(&layout(CameraId::Left), f.left.as_raw(), &padding, &mut left);
+    camera_to_planar_rgb_pooled(&layout(CameraId::Right), f.right.as_raw(), &padding, &mut right);
     (left, right, padding)
 }
 
@@ -124,7 +128,7 @@ fn network_inputs() -> (Vec<f32>, Vec<f32>, Padding) {
 fn census_term() -> (CensusTerm, Padding) {
     let (left, right, padding) = network_inputs();
     let spec = CensusSpec { stride: 2, radius: 2, window: 5, cells: 8 };
-    let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width());
+    let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width(), 2);
     term.compute_codes(&left, &right, None);
     (term, padding)
 }
@@ -135,7 +139,7 @@ fn census_codes(bencher: divan::Bencher, threads: usize) {
     let helper = pixel_helper(threads);
     let (left, right, padding) = network_inputs();
     let spec = CensusSpec { stride: 2, radius: 2, window: 5, cells: 8 };
-    let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width());
+    let mut term = CensusTerm::new(spec, padding.padded_height(), padding.padded_width(), 2);
     bencher.bench_local(|| term.compute_codes(black_box(&left), black_box(&right), helper.as_deref()));
 }
 

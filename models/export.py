@@ -29,7 +29,7 @@ from graft_models.anytime import Damping
 from graft_models.config import PRESETS, GraftConfig, preset
 from graft_models.fine import is_probe_checkpoint, load_probe
 from graft_models.model import load_checkpoint
-from graft_models.onnx_export import dump_json, export_graphs, parity_check
+from graft_models.onnx_export import DOWNSCALE_BY, dump_json, export_graphs, parity_check
 from graft_models.random_init import random_model
 
 PARITY_ITERS = 8
@@ -64,6 +64,7 @@ def export(
     tolerance: float = PARITY_TOLERANCE_PX,
     max_iters: int | None = None,
     damping: Damping | None = None,
+    downscale_by: str = "engine",
 ) -> dict:
     """Export and verify; returns the written model.json content. Raises on a parity failure."""
     if max_iters is not None and max_iters < 1:
@@ -86,7 +87,7 @@ def export(
     cfg = model.cfg
     default = getattr(getattr(model, "pcfg", None), "name", None)
     name = name or default or next((k for k, f in PRESETS.items() if f() == cfg), "custom")
-    manifest = export_graphs(model, out, name=name, source=source)
+    manifest = export_graphs(model, out, name=name, source=source, downscale_by=downscale_by)
     pm = cfg.pad_multiple
     height, width = parity_size or (2 * pm, 8 * pm)
     if height % pm or width % pm:
@@ -127,11 +128,15 @@ def main() -> int:
     parser.add_argument("--damping", type=Damping.parse,
                         help="AFTER:RATE: the loop damps step AFTER + k by RATE^(k+1) (model.json "
                              "anytime.damping, CONTRACT.md §4; needs --max-iters)")
+    parser.add_argument("--downscale-by", choices=DOWNSCALE_BY, default="engine",
+                        help="who pools the images by network.input_downscale (CONTRACT.md §1): the "
+                             "engine (default: cheaper) or the encoder graph (older models)")
     args = parser.parse_args()
     try:
         manifest = export(
             args.out, resolve_config(args.config), args.checkpoint, args.random_seed,
             args.name, args.parity_size, args.iters, args.tolerance, args.max_iters, args.damping,
+            args.downscale_by,
         )
     except (RuntimeError, ValueError) as err:
         print(f"error: {err}", file=sys.stderr)

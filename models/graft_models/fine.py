@@ -239,10 +239,10 @@ class ProbeStereo(GraftStereo):
         l3 = c.layer3(l2)
         return {"stem": stem, "layer1": l1, "layer2": l2, "layer3": l3}
 
-    def encode(self, left, right, left_xyz=None, right_xyz=None) -> ProbeEncoded:
+    def encode(self, left, right, left_xyz=None, right_xyz=None, images_pooled=False) -> ProbeEncoded:
         cfg = self.cfg
-        img1 = self.prepare_image(left, left_xyz)
-        img2 = self.prepare_image(right, right_xyz)
+        img1 = self.prepare_image(left, left_xyz, images_pooled)
+        img2 = self.prepare_image(right, right_xyz, images_pooled)
         batch = img1.shape[0]
         feats = self._trunk(torch.cat([img1, img2], dim=0))
         x = feats["layer3"][:batch]

@@ -71,11 +71,13 @@ class GraftStereo(nn.Module):
                 m.eval()
 
     # ---------------------------------------------------------------------------------
-    def prepare_image(self, img: torch.Tensor, xyz: torch.Tensor | None) -> torch.Tensor:
+    def prepare_image(self, img: torch.Tensor, xyz: torch.Tensor | None, images_pooled: bool = False) -> torch.Tensor:
         """0..255 RGB (+ extra channels) -> network input: the configured downscale, then
         RAFT-Stereo's 2*(x/255)-1 (both linear, so the order only changes rounding; pooling
-        first normalises 4x fewer pixels)."""
-        x = 2 * (downscale_image(img, self.cfg.input_downscale) / 255.0) - 1.0
+        first normalises 4x fewer pixels). `images_pooled`: the image already is the pooled
+        one (CONTRACT.md §1, `input.downscale_by = "engine"`); the XYZ channels never are."""
+        pooled = img if images_pooled else downscale_image(img, self.cfg.input_downscale)
+        x = 2 * (pooled / 255.0) - 1.0
         if self.cfg.extra_channels:
             if xyz is None:
                 raise ValueError("this model takes extra input channels (left_xyz/right_xyz)")
@@ -88,10 +90,11 @@ class GraftStereo(nn.Module):
         right: torch.Tensor,
         left_xyz: torch.Tensor | None = None,
         right_xyz: torch.Tensor | None = None,
+        images_pooled: bool = False,
     ) -> Encoded:
         cfg = self.cfg
-        img1 = self.prepare_image(left, left_xyz)
-        img2 = self.prepare_image(right, right_xyz)
+        img1 = self.prepare_image(left, left_xyz, images_pooled)
+        img2 = self.prepare_image(right, right_xyz, images_pooled)
         batch = img1.shape[0]
         if cfg.shared_backbone:
             levels, trunk = self.cnet(

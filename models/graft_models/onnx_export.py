@@ -33,6 +33,12 @@ from .model import GraftStereo
 OPSET = 18  # dynamo emits Split(num_outputs), which needs opset >= 18 (field notes)
 FORMAT = "graft-model"
 FORMAT_VERSION = 1
+# Who average-pools the images by `network.input_downscale` (CONTRACT.md §1-2): the encoder
+# graph itself ("graph", format_version 1's default), or the engine while it converts the
+# camera bytes ("engine": the graph's image inputs are [1, 3, H/s, W/s]; the pool costs ONNX
+# Runtime ~11 % of the encoder, the engine nothing, and 4x fewer floats are written).
+DOWNSCALE_BY = ("graph", "engine")
+
 GRAPH_FILES = {
     "encoder": "encoder.onnx",
     "update": "update.onnx",
@@ -79,9 +85,13 @@ def fine_terms(model: nn.Module) -> list[dict]:
     return terms
 
 
-def graph_specs(cfg: GraftConfig, fine: list[dict] | tuple = ()) -> dict[str, dict[str, list[TensorSpec]]]:
+def graph_specs(cfg: GraftConfig, fine: list[dict] | tuple = (),
+                downscale_by: str = "graph") -> dict[str, dict[str, list[TensorSpec]]]:
     """Inputs and outputs of the three graphs, in graph order. `fine` (see fine_terms) adds
-    its channels to the update graph's looked-up taps, after the pyramid's."""
+    its channels to the update graph's looked-up taps, after the pyramid's; `downscale_by`
+    (DOWNSCALE_BY) says whether the image inputs are the frame or its pooled pair."""
+    if downscale_by not in DOWNSCALE_BY:
+        raise ValueError(f"downscale_by must be one of {DOWNSCALE_BY}, got {downscale_by!r}")
     fs = cfg.feature_stride
     hf, wf = _hw(fs)
     hidden, context, hidden_out = [], [], []
@@ -95,7 +105,8 @@ def graph_specs(cfg: GraftConfig, fine: list[dict] | tuple = ()) -> dict[str, di
         TensorSpec(f"corr{i}", (hf, wf, f"W/{fs * 2**i}"), "corr_level", i)
         for i in range(cfg.corr_levels)
     ]
-    images = [TensorSpec(n, (1, 3, "H", "W"), "image") for n in ("left", "right")]
+    pooled = _hw(cfg.input_downscale) if downscale_by == "engine" else ("H", "W")
+    images = [TensorSpec(n, (1, 3, *pooled), "image") for n in ("left", "right")]
     if cfg.extra_channels:
         images += [
             TensorSpec(n, (1, cfg.extra_channels, "H", "W"), "extra_channels")
@@ -123,9 +134,10 @@ def graph_specs(cfg: GraftConfig, fine: list[dict] | tuple = ()) -> dict[str, di
     }
 
 
-def model_manifest(cfg: GraftConfig, name: str, source: str, fine: list[dict] | tuple = ()) -> dict:
+def model_manifest(cfg: GraftConfig, name: str, source: str, fine: list[dict] | tuple = (),
+                   downscale_by: str = "graph") -> dict:
     """The versioned model.json written next to the graphs (schema in CONTRACT.md)."""
-    specs = graph_specs(cfg, fine)
+    specs = graph_specs(cfg, fine, downscale_by)
     graphs = {}
     for graph, io_specs in specs.items():
         graphs[graph] = {
@@ -177,6 +189,8 @@ def model_manifest(cfg: GraftConfig, name: str, source: str, fine: list[dict] | 
     }
     if fine:
         manifest["network"]["fine"] = list(fine)
+    if downscale_by != "graph":  # format_version 1's default stays implicit (older readers)
+        manifest["input"]["downscale_by"] = downscale_by
     return json.loads(json.dumps(manifest))  # plain JSON types (tuples -> lists)
 
 
@@ -207,13 +221,14 @@ def dump_json(value) -> str:
 # Graph wrappers
 # ---------------------------------------------------------------------------------------
 class EncoderGraph(nn.Module):
-    def __init__(self, model: GraftStereo):
+    def __init__(self, model: GraftStereo, images_pooled: bool = False):
         super().__init__()
         self.model = model
+        self.images_pooled = images_pooled
 
     def forward(self, *images):
         extra = images[2:] if len(images) > 2 else (None, None)
-        enc = self.model.encode(images[0], images[1], *extra)
+        enc = self.model.encode(images[0], images[1], *extra, images_pooled=self.images_pooled)
         context = [t for level in enc.context for t in level]
         return (*[c[0] for c in enc.pyramid], *enc.hidden, *context)
 
@@ -271,11 +286,11 @@ def _dynamic_shapes(specs: list[TensorSpec], cfg: GraftConfig) -> tuple:
 
 
 def example_inputs(cfg: GraftConfig, height: int, width: int, seed: int = 0,
-                   fine: list[dict] | tuple = ()) -> dict[str, torch.Tensor]:
+                   fine: list[dict] | tuple = (), downscale_by: str = "graph") -> dict[str, torch.Tensor]:
     """Random tensors shaped for every graph input at a padded frame size."""
     g = torch.Generator().manual_seed(seed)
     values = {}
-    for graph in graph_specs(cfg, fine).values():
+    for graph in graph_specs(cfg, fine, downscale_by).values():
         for t in graph["inputs"]:
             shape = [_resolve(s, height, width) for s in t.shape]
             if t.role == "image":
@@ -349,19 +364,23 @@ def export_graphs(
     name: str,
     source: str,
     sample_hw: tuple[int, int] | None = None,
+    downscale_by: str = "graph",
 ) -> dict:
-    """Export encoder/update/upsample/mask ONNX graphs and model.json into out_dir."""
+    """Export encoder/update/upsample/mask ONNX graphs and model.json into out_dir;
+    `downscale_by = "engine"`: the encoder takes the pooled pair (DOWNSCALE_BY)."""
     cfg = model.cfg
+    if cfg.input_downscale == 1:
+        downscale_by = "graph"  # nothing to pool: the contract's default, unwritten
     model = model.eval()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     pm = cfg.pad_multiple
     height, width = sample_hw or (2 * pm, 4 * pm)
     fine = fine_terms(model)
-    values = example_inputs(cfg, height, width, fine=fine)
-    specs = graph_specs(cfg, fine)
+    values = example_inputs(cfg, height, width, fine=fine, downscale_by=downscale_by)
+    specs = graph_specs(cfg, fine, downscale_by)
     wrappers = {
-        "encoder": EncoderGraph(model),
+        "encoder": EncoderGraph(model, images_pooled=downscale_by == "engine"),
         "update": UpdateGraph(model),
         "upsample": UpsampleGraph(model),
         "mask": MaskGraph(model),
@@ -384,7 +403,7 @@ def export_graphs(
                 verbose=False,
             )
         _finish_graph(out / GRAPH_FILES[graph], specs[graph])
-    manifest = model_manifest(cfg, name, source, fine)
+    manifest = model_manifest(cfg, name, source, fine, downscale_by)
     (out / "model.json").write_text(dump_json(manifest))
     return manifest
 
@@ -428,6 +447,12 @@ class GraphRunner:
         return [t["name"] for t in self.manifest["graphs"][graph][key]]
 
     def encode(self, images: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The encoder on the padded frame's images (pooled here first where the model says
+        the engine pools them, as graftd does)."""
+        if self.manifest["input"].get("downscale_by", "graph") == "engine":
+            s = self.manifest["network"]["input_downscale"]
+            images = {k: (F.avg_pool2d(torch.from_numpy(v), s, stride=s).numpy() if k in ("left", "right") else v)
+                      for k, v in images.items()}
         outs = self.sessions["encoder"].run(None, images)
         return dict(zip(self._names("encoder", "outputs"), outs))
 

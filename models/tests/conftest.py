@@ -27,19 +27,22 @@ def _two_threads():
 
 @pytest.fixture(scope="session")
 def exported(tmp_path_factory):
-    """exported(name) -> (directory, model.json): export.py's export + parity check, run
-    once per session (exports take seconds; test_export and test_golden share them)."""
+    """exported(name, downscale_by="engine") -> (directory, model.json): export.py's export +
+    parity check, run once per session and pooling (exports take seconds; test_export and
+    test_golden share them; the committed golden vectors are of graph-pooling encoders)."""
     import export as export_script
 
     cache = {}
 
-    def get(name):
-        if name not in cache:
-            out = tmp_path_factory.mktemp(name)
+    def get(name, downscale_by="engine"):
+        key = (name, downscale_by)
+        if key not in cache:
+            out = tmp_path_factory.mktemp(f"{name}-{downscale_by}")
             manifest = export_script.export(
-                out, config=EXPORT_CONFIGS[name], random_seed=0, name=name, parity_size=(64, 256), iters=8
+                out, config=EXPORT_CONFIGS[name], random_seed=0, name=name, parity_size=(64, 256), iters=8,
+                downscale_by=downscale_by,
             )
-            cache[name] = (out, manifest)
-        return cache[name]
+            cache[key] = (out, manifest)
+        return cache[key]
 
     return get

@@ -85,6 +85,29 @@ def test_shapes_follow_model_json_at_another_size(name, exported):
     assert disp.shape[2:] == enc["hidden0"].shape[2:]
 
 
+def test_an_encoder_fed_the_engines_pool_computes_what_the_graphs_own_pool_did(tmp_path):
+    """export --downscale-by engine (the default): the encoder's image inputs are the 2 x 2
+    pooled pair, model.json says so, and on a frame of camera bytes (integers: their means are
+    exact) it gives the graph-pooling encoder's outputs; the other graphs are byte-identical."""
+    from graft_models.onnx_export import GRAPH_FILES, export_graphs
+    from graft_models.random_init import random_model
+
+    model = random_model(CONFIGS["census2"], 0)
+    old = export_graphs(model, tmp_path / "graph", name="g", source="s")
+    new = export_graphs(model, tmp_path / "engine", name="g", source="s", downscale_by="engine")
+    assert "downscale_by" not in old["input"] and new["input"]["downscale_by"] == "engine"
+    shapes = {t["name"]: t["shape"] for t in new["graphs"]["encoder"]["inputs"]}
+    assert shapes == {"left": [1, 3, "H/2", "W/2"], "right": [1, 3, "H/2", "W/2"]}
+    for graph in ("update", "upsample", "mask"):
+        assert (tmp_path / "graph" / GRAPH_FILES[graph]).read_bytes() == \
+            (tmp_path / "engine" / GRAPH_FILES[graph]).read_bytes(), graph
+    rng = np.random.default_rng(1)
+    frame = {k: rng.integers(0, 256, (1, 3, 64, 256)).astype(np.float32) for k in ("left", "right")}
+    ref, got = GraphRunner(tmp_path / "graph").encode(frame), GraphRunner(tmp_path / "engine").encode(frame)
+    for name, r in ref.items():
+        np.testing.assert_allclose(got[name], r, rtol=0, atol=1e-5 * max(float(np.abs(r).max()), 1.0), err_msg=name)
+
+
 def test_max_iters_is_written_as_the_models_anytime_cap(tmp_path):
     """export --max-iters N: model.json's `anytime.max_iters` (graftd's default cap); without
     it no section (graftd then caps at 8), and a cap below 1 is refused before writing."""

@@ -27,7 +27,7 @@ def variant(request):
 @pytest.fixture(scope="module")
 def regenerated(tmp_path_factory, exported, variant):
     # Same model as make_golden's (the variant, seed 0): reuse the session's export.
-    graphs, _ = exported(variant)
+    graphs, _ = exported(variant, "graph")
     out = tmp_path_factory.mktemp(f"golden-{variant}")
     make_golden.generate(out, graphs_from=graphs, variant=variant)
     return out, MODELS / make_golden.VARIANTS[variant][1]

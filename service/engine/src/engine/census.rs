@@ -30,12 +30,22 @@ pub struct CensusTerm {
     grey: [Vec<f32>; 2],
     left: Vec<u32>,
     right: Vec<u32>,
+    /// The factor the image planes it codes are already pooled by (the engine's pool,
+    /// `input.downscale_by = "engine"`; 1: the padded frame itself).
+    planes_pooled_by: usize,
 }
 
 impl CensusTerm {
     /// Buffers for a padded frame of `height × width` (multiples of the term's stride × cells,
-    /// which the model's pad multiple guarantees).
-    pub fn new(spec: CensusSpec, height: usize, width: usize) -> Self {
+    /// which the model's pad multiple guarantees) whose image planes come pooled by
+    /// `planes_pooled_by` (a divisor of the stride). The codes are the same either way: the
+    /// grey sums of a pooled plane are the frame's divided by a power of two, exactly.
+    pub fn new(spec: CensusSpec, height: usize, width: usize, planes_pooled_by: usize) -> Self {
+        assert!(
+            planes_pooled_by > 0 && spec.stride.is_multiple_of(planes_pooled_by),
+            "planes pooled by {planes_pooled_by} for a census stride of {}",
+            spec.stride
+        );
         let (w, h) = (width / spec.stride, height / spec.stride);
         let r = spec.window / 2;
         Self {
@@ -45,6 +55,7 @@ impl CensusTerm {
             grey: [vec![0.0; (w + 2 * r) * (h + 2 * r)], vec![0.0; (w + 2 * r) * (h + 2 * r)]],
             left: vec![0; w * h],
             right: vec![0; w * h],
+            planes_pooled_by,
         }
     }
 
@@ -53,10 +64,11 @@ impl CensusTerm {
         self.spec.channels()
     }
 
-    /// Both images' codes from the encoder's image inputs (`[3, H, W]` planes each, 0..255),
-    /// the right image's on `helper`'s thread when there is one.
+    /// Both images' codes from the encoder's image inputs (`[3, H, W]` planes each, 0..255,
+    /// or pooled by `planes_pooled_by`), the right image's on `helper`'s thread when there is one.
     pub fn compute_codes(&mut self, left_rgb: &[f32], right_rgb: &[f32], helper: Option<&PixelHelper>) {
-        let (stride, width) = (self.spec.stride, self.width * self.spec.stride);
+        let stride = self.spec.stride / self.planes_pooled_by;
+        let width = self.width * stride;
         let (window, w, h) = (self.spec.window, self.width, self.height);
         let code = |rgb: &[f32], grey: &mut Vec<f32>, codes: &mut Vec<u32>| {
             pooled_grey(rgb, width, stride, window / 2, w, h, grey);
@@ -463,16 +475,50 @@ mod tests {
     fn codes_follow_the_pixelwise_definition() {
         let (width, height) = (48, 32);
         for stride in [1, 2, 4] {
-            let mut term = CensusTerm::new(spec(stride, 2, 16 / stride), height, width);
+            let mut term = CensusTerm::new(spec(stride, 2, 16 / stride), height, width, 1);
             let (l, r) = (image(width, height, 1), image(width, height, 2));
             term.compute_codes(&l, &r, None);
             assert_eq!(term.codes().0, reference_codes(&l, width, height, stride), "stride {stride}");
             assert_eq!(term.codes().1, reference_codes(&r, width, height, stride), "stride {stride}");
             // The same codes when the helper thread makes one image's.
             let helper = PixelHelper::spawn().expect("helper thread");
-            let mut shared = CensusTerm::new(spec(stride, 2, 16 / stride), height, width);
+            let mut shared = CensusTerm::new(spec(stride, 2, 16 / stride), height, width, 1);
             shared.compute_codes(&l, &r, Some(&helper));
             assert_eq!(shared.codes(), term.codes(), "stride {stride}");
+        }
+    }
+
+    #[test]
+    fn codes_of_planes_the_engine_pooled_are_the_frames_codes() {
+        // Integer planes (camera bytes) and their 2 x 2 means, as the engine hands a model
+        // with `input.downscale_by = "engine"` (image::camera_to_planar_rgb_pooled).
+        let (width, height) = (64, 32);
+        let frame = |seed: usize| -> Vec<f32> {
+            (0..3 * width * height).map(|i| ((i * 37 + seed * 11) % 251) as f32).collect()
+        };
+        let pool = |full: &[f32]| -> Vec<f32> {
+            let (w, h) = (width / 2, height / 2);
+            let mut out = vec![0.0; 3 * w * h];
+            for c in 0..3 {
+                for y in 0..h {
+                    for x in 0..w {
+                        let at = |dy: usize, dx: usize| {
+                            full[c * width * height + (2 * y + dy) * width + 2 * x + dx]
+                        };
+                        out[c * w * h + y * w + x] = (at(0, 0) + at(0, 1) + at(1, 0) + at(1, 1)) * 0.25;
+                    }
+                }
+            }
+            out
+        };
+        for stride in [2, 4] {
+            let (l, r) = (frame(1), frame(2));
+            let mut full = CensusTerm::new(spec(stride, 2, 16 / stride), height, width, 1);
+            full.compute_codes(&l, &r, None);
+            let mut pooled = CensusTerm::new(spec(stride, 2, 16 / stride), height, width, 2);
+            pooled.compute_codes(&pool(&l), &pool(&r), None);
+            assert_eq!(pooled.codes(), full.codes(), "stride {stride}");
+            assert!(full.codes().0.iter().any(|&c| c != 0), "stride {stride}: codes with bits set");
         }
     }
 
@@ -491,7 +537,7 @@ mod tests {
                 }
             }
         }
-        let mut term = CensusTerm::new(spec(stride, 2, cells), height, width);
+        let mut term = CensusTerm::new(spec(stride, 2, cells), height, width, 1);
         term.compute_codes(&left, &right, None);
         let (hc, wc) = (height / 16, width / 16);
         let disparity = vec![3.0 / cells as f32; hc * wc];
@@ -513,7 +559,7 @@ mod tests {
         // rounding corner cases), across both ends, huge and non-finite.
         for (stride, radius, cells) in [(2, 2, 8), (4, 3, 4)] {
             let (width, height) = (256, 64);
-            let mut term = CensusTerm::new(spec(stride, radius, cells), height, width);
+            let mut term = CensusTerm::new(spec(stride, radius, cells), height, width, 1);
             term.compute_codes(&image(width, height, 7), &image(width, height, 8), None);
             let (hc, wc) = (height / 16, width / 16);
             let special =
@@ -542,7 +588,7 @@ mod tests {
     #[test]
     fn taps_interpolate_and_vanish_outside_the_row() {
         let (width, height) = (32, 16);
-        let mut term = CensusTerm::new(spec(2, 2, 8), height, width);
+        let mut term = CensusTerm::new(spec(2, 2, 8), height, width, 1);
         term.compute_codes(&image(width, height, 3), &image(width, height, 4), None);
         let (hc, wc) = (1, 2);
         // Disparities putting taps inside, across the left end, beyond the right end (negative).

@@ -129,6 +129,78 @@ pub fn camera_to_planar_rgb(layout: &FrameLayout, pixels: &[u8], padding: &Paddi
     }
 }
 
+/// [`camera_to_planar_rgb`] followed by a 2 × 2 average pool, in one pass: the padded
+/// `[3, H'/2, W'/2]` planes of models whose engine pools the images (`input.downscale_by =
+/// "engine"`, CONTRACT.md §1). Each value is the mean of four bytes, exact in f32 (a multiple
+/// of 1/4 below 256), so it is bit for bit what the encoder graph's own pool made of the
+/// full-resolution planes, with a quarter of the floats written.
+pub fn camera_to_planar_rgb_pooled(layout: &FrameLayout, pixels: &[u8], padding: &Padding, out: &mut [f32]) {
+    let (w, h) = (layout.width as usize, layout.height as usize);
+    assert_eq!((w, h), (padding.width, padding.height), "padding was made for another size");
+    let (pw, ph) = (padding.padded_width(), padding.padded_height());
+    assert!(pw % 2 == 0 && ph % 2 == 0, "a 2 x 2 pool needs an even padded size, got {pw}x{ph}");
+    let (qw, qh) = (pw / 2, ph / 2);
+    assert_eq!(out.len(), 3 * qw * qh);
+    let stride = layout.row_stride as usize;
+    let (order, bpp): ([usize; 3], usize) = match layout.encoding {
+        PixelEncoding::Rgb8 => ([0, 1, 2], 3),
+        PixelEncoding::Bgr8 => ([2, 1, 0], 3),
+        PixelEncoding::Mono8 => ([0, 0, 0], 1),
+    };
+    let plane = qw * qh;
+    let (red, rest) = out.split_at_mut(plane);
+    let (green, blue) = rest.split_at_mut(plane);
+    // The interior: output columns whose two source columns are both inside the frame
+    // (consecutive there); the columns of the left and right pads read clamped ones.
+    let first = padding.left.div_ceil(2);
+    let last = ((padding.left + w) / 2).max(first); // exclusive
+    for oy in 0..qh {
+        let rows =
+            [2 * oy, 2 * oy + 1].map(|y| &pixels[Padding::source(y, padding.top, h) * stride..][..w * bpp]);
+        let at = oy * qw;
+        let (r, g, b) = (&mut red[at..at + qw], &mut green[at..at + qw], &mut blue[at..at + qw]);
+        let mean = |x0: usize, x1: usize, c: usize| {
+            let sum = rows[0][x0 * bpp + c] as u32
+                + rows[0][x1 * bpp + c] as u32
+                + rows[1][x0 * bpp + c] as u32
+                + rows[1][x1 * bpp + c] as u32;
+            sum as f32 * 0.25
+        };
+        let edge = |ox: usize| {
+            (Padding::source(2 * ox, padding.left, w), Padding::source(2 * ox + 1, padding.left, w))
+        };
+        for ox in (0..first).chain(last..qw) {
+            let (x0, x1) = edge(ox);
+            (r[ox], g[ox], b[ox]) = (mean(x0, x1, order[0]), mean(x0, x1, order[1]), mean(x0, x1, order[2]));
+        }
+        let x0 = 2 * first - padding.left; // the interior's first source column
+        let n = last - first;
+        let (top, bottom) = (&rows[0][x0 * bpp..(x0 + 2 * n) * bpp], &rows[1][x0 * bpp..(x0 + 2 * n) * bpp]);
+        let interior = (&mut r[first..last], &mut g[first..last], &mut b[first..last]);
+        match layout.encoding {
+            PixelEncoding::Rgb8 | PixelEncoding::Bgr8 => {
+                let (ri, gi, bi) = interior;
+                let (ri, bi) = if layout.encoding == PixelEncoding::Bgr8 { (bi, ri) } else { (ri, bi) };
+                let planes = ri.iter_mut().zip(gi.iter_mut()).zip(bi.iter_mut());
+                for (((r, g), b), (t, u)) in planes.zip(top.chunks_exact(6).zip(bottom.chunks_exact(6))) {
+                    let sum = |c: usize| {
+                        (t[c] as u32 + t[c + 3] as u32 + u[c] as u32 + u[c + 3] as u32) as f32 * 0.25
+                    };
+                    (*r, *g, *b) = (sum(0), sum(1), sum(2));
+                }
+            }
+            PixelEncoding::Mono8 => {
+                let (ri, gi, bi) = interior;
+                let planes = ri.iter_mut().zip(gi.iter_mut()).zip(bi.iter_mut());
+                for (((r, g), b), (t, u)) in planes.zip(top.chunks_exact(2).zip(bottom.chunks_exact(2))) {
+                    let v = (t[0] as u32 + t[1] as u32 + u[0] as u32 + u[1] as u32) as f32 * 0.25;
+                    (*r, *g, *b) = (v, v, v);
+                }
+            }
+        }
+    }
+}
+
 /// The contract's initial-disparity rule (`known_block_mean`): each feature pixel gets the mean
 /// of the known (> 0) frame pixels of its `block × block` cell, divided by `block` (frame px →
 /// feature px); a cell with no known pixel gets 0 (RAFT-Stereo's zero initialisation).
@@ -243,6 +315,49 @@ mod tests {
                 let mut out = vec![-1.0; 3 * p.padded_width() * p.padded_height()];
                 camera_to_planar_rgb(&layout, &pixels, &p, &mut out);
                 assert_eq!(out, planar_reference(&layout, &pixels, &p), "{encoding:?} {w}x{h} /{multiple}");
+            }
+        }
+    }
+
+    /// 2 × 2 means of the full-resolution planes, the encoder graph's own pool.
+    fn pooled_reference(full: &[f32], pw: usize, ph: usize) -> Vec<f32> {
+        let (qw, qh) = (pw / 2, ph / 2);
+        let mut out = vec![0.0; 3 * qw * qh];
+        for c in 0..3 {
+            for y in 0..qh {
+                for x in 0..qw {
+                    let at = |dy: usize, dx: usize| full[c * pw * ph + (2 * y + dy) * pw + 2 * x + dx];
+                    out[c * qw * qh + y * qw + x] = (at(0, 0) + at(0, 1) + at(1, 0) + at(1, 1)) / 4.0;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn the_pooled_conversion_is_the_pool_of_the_full_one_bit_for_bit() {
+        // Odd and even left/top pads (KITTI's 1242x375 pads 3 | 3 and 4 | 5), frames narrower
+        // than their pads, and one pixel.
+        for encoding in [PixelEncoding::Rgb8, PixelEncoding::Bgr8, PixelEncoding::Mono8] {
+            for (w, h, multiple) in
+                [(1242, 375, 32), (37, 11, 8), (38, 12, 8), (32, 16, 16), (5, 3, 32), (1, 1, 4)]
+            {
+                let bpp = if encoding == PixelEncoding::Mono8 { 1 } else { 3 };
+                let stride = w * bpp + 5;
+                let layout =
+                    FrameLayout { camera: CameraId::Left, encoding, width: w, height: h, row_stride: stride };
+                let pixels: Vec<u8> = (0..stride * h).map(|i| (i * 37 % 251) as u8).collect();
+                let p = Padding::new(w as usize, h as usize, multiple);
+                let (pw, ph) = (p.padded_width(), p.padded_height());
+                let mut full = vec![-1.0; 3 * pw * ph];
+                camera_to_planar_rgb(&layout, &pixels, &p, &mut full);
+                let mut pooled = vec![-1.0; 3 * pw * ph / 4];
+                camera_to_planar_rgb_pooled(&layout, &pixels, &p, &mut pooled);
+                let reference = pooled_reference(&full, pw, ph);
+                assert!(
+                    pooled.iter().zip(&reference).all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{encoding:?} {w}x{h} /{multiple}"
+                );
             }
         }
     }

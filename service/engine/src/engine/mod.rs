@@ -785,6 +785,7 @@ impl Engine {
         let start = Instant::now();
         self.ensure_size(width, height)?;
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
+        let pooled = self.network.spec().images_pooled_by() > 1;
         for (name, (layout, pixels)) in [("left", left), ("right", right)] {
             let input = frame.net.image_input(name).ok_or_else(|| {
                 NetworkError::Spec(model::ModelSpecError::Inconsistent(format!(
@@ -792,7 +793,17 @@ impl Engine {
                 )))
             })?;
             // (On one thread: split over the pixel helper, it measured no faster.)
-            image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
+            if pooled {
+                image::camera_to_planar_rgb_pooled(layout, pixels, &frame.padding, input);
+            } else {
+                image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
+            }
+        }
+        if let (Some(neural), true) = (self.neural.as_mut(), pooled) {
+            // The neural pre-fill takes the full-resolution left image the encoder no longer does.
+            if let Ok((image, _)) = neural.inputs_mut() {
+                image::camera_to_planar_rgb(left.0, left.1, &frame.padding, image);
+            }
         }
         if let Some(matcher) = frame.local_match.as_mut() {
             matcher.load_images(left, right);
@@ -814,6 +825,7 @@ impl Engine {
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         frame.deferred = None;
         frame.guides = (guidance != Guidance::None).then_some((source, focal_baseline));
+        let pooled = self.network.spec().images_pooled_by() > 1;
         let feature_grid =
             guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
         match guidance {
@@ -826,7 +838,7 @@ impl Engine {
                     .as_mut()
                     .ok_or_else(|| EngineError::NoNeuralPrefill { dir: self.config.prefill_model.clone() })?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, frame, source, focal_baseline, max_depth)?;
+                run_neural(neural, pooled, frame, source, focal_baseline, max_depth)?;
                 depth_to_disparity(&frame.neural_depth, focal_baseline, &mut frame.prefill_disparity);
             }
             Guidance::Naive => {
@@ -850,7 +862,7 @@ impl Engine {
             {
                 let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, frame, source, focal_baseline, max_depth)?;
+                run_neural(neural, pooled, frame, source, focal_baseline, max_depth)?;
             }
             load.fusion = self.write_xyz(guidance, source)?;
         }
@@ -1448,17 +1460,21 @@ fn local_methods(method: LocalMatchMethod) -> (Option<LocalMatchMethod>, Option<
 /// farther than the LiDAR range.
 fn run_neural(
     neural: &mut NeuralPrefill,
+    images_pooled: bool,
     frame: &mut FrameBuffers,
     source: SparseSource,
     focal_baseline: f32,
     max_depth: f32,
 ) -> Result<(), EngineError> {
     let depth = source.depth(&frame.scan, &frame.sparse_depth);
-    let left = frame.net.image_input("left").ok_or_else(|| {
-        NetworkError::Spec(model::ModelSpecError::Inconsistent("encoder has no `left` input".into()))
-    })?;
     let (image, sparse) = neural.inputs_mut()?;
-    image.copy_from_slice(left);
+    if !images_pooled {
+        // (Pooled encoder inputs: load_images converted the left image into `image` itself.)
+        let left = frame.net.image_input("left").ok_or_else(|| {
+            NetworkError::Spec(model::ModelSpecError::Inconsistent("encoder has no `left` input".into()))
+        })?;
+        image.copy_from_slice(left);
+    }
     frame.padding.pad_plane_with_zeros(depth, sparse);
     let (dense, confidence) = neural.run()?;
     frame.padding.unpad_plane(dense, &mut frame.neural_depth);

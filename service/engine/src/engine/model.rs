@@ -95,6 +95,21 @@ pub struct InputSpec {
     /// Extra per-pixel channels per image (early fusion XYZ), 0 for RGB only.
     #[serde(default)]
     pub extra_channels: usize,
+    /// Who average-pools the images by `network.input_downscale` (CONTRACT.md §1-2).
+    #[serde(default)]
+    pub downscale_by: DownscaleBy,
+}
+
+/// Who pools the camera images down to the network's input (`input.downscale_by`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DownscaleBy {
+    /// The encoder graph: its image inputs are the padded frame (format_version 1's default).
+    #[default]
+    Graph,
+    /// The engine, while it converts the camera bytes (2 × 2 only): the image inputs are
+    /// `[1, 3, H/s, W/s]`; ONNX Runtime's pool cost ~6-11 % of the encoder.
+    Engine,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -271,6 +286,15 @@ impl ModelSpec {
         Ok(spec)
     }
 
+    /// The factor the engine pools the camera images by before the encoder (1: the graph
+    /// pools them, or nothing does).
+    pub fn images_pooled_by(&self) -> usize {
+        match self.input.downscale_by {
+            DownscaleBy::Graph => 1,
+            DownscaleBy::Engine => self.network.input_downscale,
+        }
+    }
+
     fn check(&self) -> Result<(), ModelSpecError> {
         let n = &self.network;
         let fail = |m: String| Err(ModelSpecError::Inconsistent(m));
@@ -302,6 +326,22 @@ impl ModelSpec {
         }
         if self.input.pad_multiple == 0 || !self.input.pad_multiple.is_multiple_of(n.feature_stride) {
             return fail("pad_multiple must be a multiple of feature_stride".into());
+        }
+        let s = match self.input.downscale_by {
+            DownscaleBy::Graph => 1,
+            DownscaleBy::Engine if matches!(n.input_downscale, 1 | 2) => n.input_downscale,
+            DownscaleBy::Engine => {
+                return fail(format!("the engine pools by 1 or 2, not input_downscale {}", n.input_downscale))
+            }
+        };
+        let pm = self.input.pad_multiple;
+        for image in self.graphs.encoder.inputs_with_role("image") {
+            if image.shape_for(pm, 2 * pm)? != [1, 3, pm / s, 2 * pm / s] {
+                return fail(format!(
+                    "encoder input `{}` must be [1, 3, H/{s}, W/{s}] (input.downscale_by {:?})",
+                    image.name, self.input.downscale_by
+                ));
+            }
         }
         let corr = self.graphs.encoder.outputs_with_role("corr_level").count();
         if corr != n.corr_levels {
@@ -388,6 +428,43 @@ mod tests {
         match load_edited("kind", |j| j["network"]["fine"][0]["kind"] = "learned".into()) {
             Err(ModelSpecError::Parse { reason, .. }) => assert!(reason.contains("learned"), "{reason}"),
             other => panic!("an unknown kind must not parse: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn who_pools_the_images_is_read_and_matched_with_the_encoders_inputs() {
+        let graph = load_edited("graph-pools", |_| {}).expect("the golden census model loads");
+        assert_eq!((graph.input.downscale_by, graph.images_pooled_by()), (DownscaleBy::Graph, 1));
+        let pooled_inputs = |j: &mut serde_json::Value| {
+            j["input"]["downscale_by"] = "engine".into();
+            for i in 0..2 {
+                j["graphs"]["encoder"]["inputs"][i]["shape"] = serde_json::json!([1, 3, "H/2", "W/2"]);
+            }
+        };
+        let engine = load_edited("engine-pools", pooled_inputs).expect("an engine-pooled model loads");
+        assert_eq!((engine.input.downscale_by, engine.images_pooled_by()), (DownscaleBy::Engine, 2));
+        // Either without the other: the engine would hand the encoder the wrong size.
+        for (name, edit) in [
+            (
+                "engine-full-inputs",
+                (|j| j["input"]["downscale_by"] = "engine".into()) as fn(&mut serde_json::Value),
+            ),
+            ("graph-pooled-inputs", |j| {
+                for i in 0..2 {
+                    j["graphs"]["encoder"]["inputs"][i]["shape"] = serde_json::json!([1, 3, "H/2", "W/2"]);
+                }
+            }),
+        ] {
+            match load_edited(name, edit) {
+                Err(ModelSpecError::Inconsistent(why)) => {
+                    assert!(why.contains("downscale_by"), "{name}: {why}")
+                }
+                other => panic!("{name}: expected an inconsistency, got {other:?}"),
+            }
+        }
+        match load_edited("pool-kind", |j| j["input"]["downscale_by"] = "driver".into()) {
+            Err(ModelSpecError::Parse { reason, .. }) => assert!(reason.contains("driver"), "{reason}"),
+            other => panic!("an unknown pooling must not parse: {other:?}"),
         }
     }
 }

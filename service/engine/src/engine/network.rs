@@ -389,6 +389,8 @@ impl Bound {
         width: usize,
     ) -> Result<Self, NetworkError> {
         let allocator = Allocator::default();
+        // The census codes read the encoder's image inputs, pooled by the engine or not.
+        let pooled_by = spec.images_pooled_by();
         let tensor = |t: &TensorSpec, graph: &'static str| -> Result<Tensor<f32>, NetworkError> {
             let shape: Vec<i64> = t.shape_for(height, width)?.into_iter().map(|d| d as i64).collect();
             let mut tensor = Tensor::<f32>::new(&allocator, shape).map_err(ort_err(graph))?;
@@ -535,7 +537,12 @@ impl Bound {
             current: 0,
             steps: 0,
             taps,
-            census: spec.network.fine.iter().map(|t| CensusTerm::new(t.census(), height, width)).collect(),
+            census: spec
+                .network
+                .fine
+                .iter()
+                .map(|t| CensusTerm::new(t.census(), height, width, pooled_by))
+                .collect(),
             disp,
             delta,
             disp_full,
