@@ -4,7 +4,7 @@
 //! ```text
 //! cargo bench --bench end_to_end -- [--frames N] [--budget-ms B] [--load] [--check] [--json FILE]
 //!                                   [--model DIR] [--points N] [--rate-hz R] [--guidance G]
-//!                                   [--slow-cpu SHARE]
+//!                                   [--slow-cpu SHARE] [--graftd-log FILE]
 //! ```
 //! Prints p50/p90/p99/p99.9/max latency, deadline-miss rate, iterations, per-stage medians,
 //! graftd's CPU time per frame, peak RSS and drops. `--load` runs a competing busy process on
@@ -58,6 +58,9 @@ struct Args {
     /// and graftd (`graft::slow_cpu`; 0.4 ~ a 2.5-3x slower 2-core VM; needs root).
     #[arg(long)]
     slow_cpu: Option<f64>,
+    /// Write graftd's whole log here (set RUST_LOG=debug for its per-frame lines).
+    #[arg(long)]
+    graftd_log: Option<PathBuf>,
 }
 
 /// graftd's user + system CPU seconds and peak RSS (KiB) from /proc.
@@ -174,6 +177,10 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     drop(subscriber);
     drop(node);
     let (status, log) = graftd.stop()?;
+    if let Some(path) = &args.graftd_log {
+        std::fs::write(path, log.join("\n") + "\n")
+            .with_context(|| format!("--graftd-log {}", path.display()))?;
+    }
     if let Some(b) = busy.as_mut() {
         let _ = b.kill();
         let _ = b.wait();

@@ -6,7 +6,11 @@
 #      30 repeats) with the IP-Basic and the neural pre-fill;
 #   3. the end-to-end bench, 1,000 frames at 10 Hz, idle and with a competing busy process,
 #      each also with one pixel thread (`engine.pixel_threads = 1`, side by side with the
-#      default 2), and the full model (early + late fusion) idle.
+#      default 2), and the full model (early + late fusion) idle;
+#   4. where it can start (root, for SCHED_FIFO), the end-to-end bench idle and with the busy
+#      process on an emulated slower machine (`--slow-cpu 0.5`: half of each core's time left;
+#      about issue 15's 2-vCPU Xeon VM, whose encoder took ~30 ms), and the KITTI budget run
+#      at 100 ms there.
 # Writes out/report/*.txt and *.json.
 #   scripts/bench-report.sh [FRAMES (1000)]
 set -euo pipefail
@@ -17,6 +21,7 @@ out=out/report
 mkdir -p "$out"
 scripts/fetch-ort.sh
 cargo build --release --locked -q -p graftd --bin graftd
+cargo build --release --locked -q --bin graft-slow-cpu
 cargo bench --locked --no-run -q 2>/dev/null
 
 { uname -m; grep -m1 "model name" /proc/cpuinfo; nproc; date -u; uptime; } >"$out/machine.txt"
@@ -47,4 +52,15 @@ e2e load-1-pixel-thread --load --graftd-config "$one_thread"
 if [[ -f models/full/model.json ]]; then
   cargo bench --locked -q --bench end_to_end -- --frames "$frames" --model models/full --guidance neural \
     --json "$out/e2e-full-idle.json" | tee "$out/e2e-full-idle.txt"
+fi
+
+slow=0.5
+if target/release/graft-slow-cpu --share-left $slow -- true 2>/dev/null; then
+  e2e slow-idle --slow-cpu $slow
+  e2e slow-load --slow-cpu $slow --load
+  target/release/graft-slow-cpu --share-left $slow -- target/release/graftd eval --dataset $kitti \
+    --guidance ipbasic,none --points 300 --beams --iters 0 --budget-ms 100 --threads 2 \
+    --json "$out/kitti-slow.json" 2>/dev/null | tee "$out/kitti-slow.txt"
+else
+  echo "bench-report: no emulated slower machine (graft-slow-cpu needs root or CAP_SYS_NICE)" | tee "$out/slow-skipped.txt"
 fi

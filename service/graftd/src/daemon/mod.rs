@@ -569,6 +569,11 @@ impl Core {
                     iterations = refined.iterations,
                     latency_ms = latency.as_secs_f64() * 1e3,
                     missed,
+                    encoder_ms = refined.encoder.as_secs_f64() * 1e3,
+                    steps_ms = refined.iterations_time.as_secs_f64() * 1e3,
+                    upsample_ms = refined.upsample.as_secs_f64() * 1e3,
+                    local_match_ms = refined.local_match.as_secs_f64() * 1e3,
+                    local_match_complete = refined.local_match_stats.map(|s| s.complete),
                     "published"
                 );
             }
