@@ -78,8 +78,12 @@ impl SlowCpu {
                 })
                 .map_err(|source| SlowCpuError::Spawn { cpu, source })?;
             slow.threads.push(thread);
-            // Drop stops the threads started so far if this one could not be set up.
-            ready_rx.recv().unwrap_or(Ok(()))?;
+            // Drop stops the threads started so far if this one could not be set up (or died
+            // before it said so).
+            ready_rx.recv().map_err(|_| SlowCpuError::Spawn {
+                cpu,
+                source: std::io::Error::other("the duty-cycle thread ended before it was set up"),
+            })??;
         }
         Ok(slow)
     }
