@@ -81,3 +81,36 @@ fn a_missing_neural_prefill_is_a_clear_config_error() {
         Ok(_) => panic!("an engine without its neural pre-fill"),
     }
 }
+
+/// A model whose engine pools the encoder's images (`input.downscale_by = "engine"`, the
+/// shipped default) hands the neural pre-fill the same full-resolution left image as one
+/// whose encoder pools them itself (the golden model): the same pre-fill, bit for bit.
+#[test]
+fn the_neural_prefill_sees_the_full_frame_whoever_pools_the_encoders_images() {
+    let frame = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(4)).unwrap().render(0);
+    let (w, h) = (frame.width(), frame.height());
+    let points = sample_visible_points(&frame.scan.points, &frame.calib, w as usize, h as usize, 300, 6);
+    let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
+    let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
+    let prefill = |model: &str| {
+        let config = EngineConfig {
+            model_dir: repo(model),
+            prefill_model: repo("models/golden-prefill"),
+            guidance: graft_schemas::Guidance::Neural,
+            intra_threads: 1,
+            warm_up_size: [w, h],
+            ..Default::default()
+        };
+        let mut engine = Engine::new(config).unwrap();
+        engine.set_calibration(Some(&frame.calib)).unwrap();
+        let guidance = engine.guidance();
+        engine
+            .load_frame((&ll, frame.left.as_raw()), (&rl, frame.right.as_raw()), Some(&points), guidance)
+            .unwrap();
+        (engine.spec().images_pooled_by(), engine.prefill_disparity().expect("pre-fill").to_vec())
+    };
+    let (graph_pools, by_graph) = prefill("models/golden");
+    let (engine_pools, by_engine) = prefill("models/default");
+    assert_eq!((graph_pools, engine_pools), (1, 2), "the two models pool differently");
+    assert!(by_graph.iter().zip(&by_engine).all(|(a, b)| a.to_bits() == b.to_bits()));
+}
