@@ -22,8 +22,7 @@ from pathlib import Path
 
 
 from graft_models import preset
-from graft_models.fine import is_probe_checkpoint, load_probe
-from graft_models.model import load_checkpoint
+from graft_models.fine import load_any
 from graft_models.onnx_export import GRAPH_FILES, dump_json, export_graphs
 from graft_models.random_init import random_model
 
@@ -39,8 +38,7 @@ def main() -> int:
     if args.random_seed is not None:
         model = random_model(preset(args.config).replace(extra_channels=args.extra_channels), args.random_seed)
     else:
-        ckpt = str(args.model_dir / "checkpoint.pth")
-        model = load_probe(ckpt) if is_probe_checkpoint(ckpt) else load_checkpoint(ckpt)
+        model = load_any(str(args.model_dir / "checkpoint.pth"))
     with tempfile.TemporaryDirectory() as scratch:
         fresh = export_graphs(model, scratch, name=manifest["name"], source=manifest["source"],
                               downscale_by=manifest["input"].get("downscale_by", "graph"))

@@ -23,8 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from graft_models.fine import is_probe_checkpoint, load_probe
-from graft_models.model import load_checkpoint
+from graft_models.fine import load_any
 from graft_models.onnx_export import GRAPH_FILES, GraphRunner, dump_json, export_graphs
 
 # Both encoders see bit-identical pooled values (means of 4 integers are exact in float32);
@@ -41,8 +40,7 @@ def main() -> int:
     if manifest["input"].get("downscale_by", "graph") == "engine":
         print(f"{d}: the engine pools its images already")
         return 0
-    ckpt = str(d / "checkpoint.pth")
-    model = load_probe(ckpt) if is_probe_checkpoint(ckpt) else load_checkpoint(ckpt)
+    model = load_any(str(d / "checkpoint.pth"))
     with tempfile.TemporaryDirectory() as scratch:
         old, new = Path(scratch) / "graph", Path(scratch) / "engine"
         export_graphs(model, old, name=manifest["name"], source=manifest["source"])

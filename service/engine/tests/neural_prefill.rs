@@ -12,20 +12,25 @@ fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(path)
 }
 
-#[test]
-fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
-    let frame = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(3)).unwrap().render(0);
-    let (w, h) = (frame.width(), frame.height());
-    let points = sample_visible_points(&frame.scan.points, &frame.calib, w as usize, h as usize, 300, 5);
+/// An engine of `model` with the golden neural pre-fill, for `w × h` frames.
+fn neural_engine(model: &str, w: u32, h: u32) -> Engine {
     let config = EngineConfig {
-        model_dir: repo("models/golden"),
+        model_dir: repo(model),
         prefill_model: repo("models/golden-prefill"),
         guidance: graft_schemas::Guidance::Neural,
         intra_threads: 1,
         warm_up_size: [w, h],
         ..Default::default()
     };
-    let mut engine = Engine::new(config).unwrap();
+    Engine::new(config).unwrap()
+}
+
+#[test]
+fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
+    let frame = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(3)).unwrap().render(0);
+    let (w, h) = (frame.width(), frame.height());
+    let points = sample_visible_points(&frame.scan.points, &frame.calib, w as usize, h as usize, 300, 5);
+    let mut engine = neural_engine("models/golden", w, h);
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     engine.set_calibration(Some(&frame.calib)).unwrap();
@@ -93,15 +98,7 @@ fn the_neural_prefill_sees_the_full_frame_whoever_pools_the_encoders_images() {
     let layout = |camera| FrameLayout::packed(camera, PixelEncoding::Rgb8, w, h);
     let (ll, rl) = (layout(CameraId::Left), layout(CameraId::Right));
     let prefill = |model: &str| {
-        let config = EngineConfig {
-            model_dir: repo(model),
-            prefill_model: repo("models/golden-prefill"),
-            guidance: graft_schemas::Guidance::Neural,
-            intra_threads: 1,
-            warm_up_size: [w, h],
-            ..Default::default()
-        };
-        let mut engine = Engine::new(config).unwrap();
+        let mut engine = neural_engine(model, w, h);
         engine.set_calibration(Some(&frame.calib)).unwrap();
         let guidance = engine.guidance();
         engine

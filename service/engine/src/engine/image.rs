@@ -302,15 +302,21 @@ mod tests {
         out
     }
 
+    /// A `w × h` camera frame of `encoding` whose rows carry `row_pad` unused bytes.
+    fn camera_frame(encoding: PixelEncoding, w: u32, h: u32, row_pad: u32) -> (FrameLayout, Vec<u8>) {
+        let bpp = if encoding == PixelEncoding::Mono8 { 1 } else { 3 };
+        let stride = w * bpp + row_pad;
+        let layout =
+            FrameLayout { camera: CameraId::Left, encoding, width: w, height: h, row_stride: stride };
+        let pixels = (0..(stride * h) as usize).map(|i| (i * 37 % 251) as u8).collect();
+        (layout, pixels)
+    }
+
     #[test]
     fn every_encoding_and_padding_matches_the_pixelwise_definition() {
         for encoding in [PixelEncoding::Rgb8, PixelEncoding::Bgr8, PixelEncoding::Mono8] {
             for (w, h, multiple) in [(37, 11, 8), (32, 16, 16), (5, 3, 32), (1, 1, 4)] {
-                let bpp = if encoding == PixelEncoding::Mono8 { 1 } else { 3 };
-                let stride = w * bpp + 3;
-                let layout =
-                    FrameLayout { camera: CameraId::Left, encoding, width: w, height: h, row_stride: stride };
-                let pixels: Vec<u8> = (0..stride * h).map(|i| (i * 37 % 251) as u8).collect();
+                let (layout, pixels) = camera_frame(encoding, w, h, 3);
                 let p = Padding::new(w as usize, h as usize, multiple);
                 let mut out = vec![-1.0; 3 * p.padded_width() * p.padded_height()];
                 camera_to_planar_rgb(&layout, &pixels, &p, &mut out);
@@ -342,11 +348,7 @@ mod tests {
             for (w, h, multiple) in
                 [(1242, 375, 32), (37, 11, 8), (38, 12, 8), (32, 16, 16), (5, 3, 32), (1, 1, 4)]
             {
-                let bpp = if encoding == PixelEncoding::Mono8 { 1 } else { 3 };
-                let stride = w * bpp + 5;
-                let layout =
-                    FrameLayout { camera: CameraId::Left, encoding, width: w, height: h, row_stride: stride };
-                let pixels: Vec<u8> = (0..stride * h).map(|i| (i * 37 % 251) as u8).collect();
+                let (layout, pixels) = camera_frame(encoding, w, h, 5);
                 let p = Padding::new(w as usize, h as usize, multiple);
                 let (pw, ph) = (p.padded_width(), p.padded_height());
                 let mut full = vec![-1.0; 3 * pw * ph];

@@ -799,11 +799,10 @@ impl Engine {
                 image::camera_to_planar_rgb(layout, pixels, &frame.padding, input);
             }
         }
-        if let (Some(neural), true) = (self.neural.as_mut(), pooled) {
-            // The neural pre-fill takes the full-resolution left image the encoder no longer does.
-            if let Ok((image, _)) = neural.inputs_mut() {
-                image::camera_to_planar_rgb(left.0, left.1, &frame.padding, image);
-            }
+        if let Some(neural) = self.neural.as_mut() {
+            // The neural pre-fill takes the full-resolution left image, whoever pools the
+            // encoder's (prepared for this size by ensure_size).
+            image::camera_to_planar_rgb(left.0, left.1, &frame.padding, neural.inputs_mut()?.0);
         }
         if let Some(matcher) = frame.local_match.as_mut() {
             matcher.load_images(left, right);
@@ -825,7 +824,6 @@ impl Engine {
         let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         frame.deferred = None;
         frame.guides = (guidance != Guidance::None).then_some((source, focal_baseline));
-        let pooled = self.network.spec().images_pooled_by() > 1;
         let feature_grid =
             guidance == Guidance::IpBasic && self.config.network_init == NetworkInit::FeatureGrid;
         match guidance {
@@ -838,7 +836,7 @@ impl Engine {
                     .as_mut()
                     .ok_or_else(|| EngineError::NoNeuralPrefill { dir: self.config.prefill_model.clone() })?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, pooled, frame, source, focal_baseline, max_depth)?;
+                run_neural(neural, frame, source, focal_baseline, max_depth)?;
                 depth_to_disparity(&frame.neural_depth, focal_baseline, &mut frame.prefill_disparity);
             }
             Guidance::Naive => {
@@ -862,7 +860,7 @@ impl Engine {
             {
                 let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
                 let max_depth = self.config.max_depth_m as f32;
-                run_neural(neural, pooled, frame, source, focal_baseline, max_depth)?;
+                run_neural(neural, frame, source, focal_baseline, max_depth)?;
             }
             load.fusion = self.write_xyz(guidance, source)?;
         }
@@ -1452,29 +1450,21 @@ fn local_methods(method: LocalMatchMethod) -> (Option<LocalMatchMethod>, Option<
     }
 }
 
-/// Runs the neural pre-fill on the loaded frame: the left image (already in the encoder's
-/// input) and the sparse depth in, `neural_depth` and `confidence` out at frame resolution.
-/// The measured points are better than any prediction of them: they are kept, fully confident
+/// Runs the neural pre-fill on the loaded frame: the left image (converted into its input by
+/// `Engine::load_images`) and the sparse depth in, `neural_depth` and `confidence` out at
+/// frame resolution. The measured points are better than any prediction of them: they are kept, fully confident
 /// (the graph leaves that to the caller, see prefill.json). Predictions stay within what the
 /// stereo network can start from: no nearer than a disparity of NEURAL_MAX_DISPARITY px, no
 /// farther than the LiDAR range.
 fn run_neural(
     neural: &mut NeuralPrefill,
-    images_pooled: bool,
     frame: &mut FrameBuffers,
     source: SparseSource,
     focal_baseline: f32,
     max_depth: f32,
 ) -> Result<(), EngineError> {
     let depth = source.depth(&frame.scan, &frame.sparse_depth);
-    let (image, sparse) = neural.inputs_mut()?;
-    if !images_pooled {
-        // (Pooled encoder inputs: load_images converted the left image into `image` itself.)
-        let left = frame.net.image_input("left").ok_or_else(|| {
-            NetworkError::Spec(model::ModelSpecError::Inconsistent("encoder has no `left` input".into()))
-        })?;
-        image.copy_from_slice(left);
-    }
+    let (_, sparse) = neural.inputs_mut()?;
     frame.padding.pad_plane_with_zeros(depth, sparse);
     let (dense, confidence) = neural.run()?;
     frame.padding.unpad_plane(dense, &mut frame.neural_depth);
