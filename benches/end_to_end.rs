@@ -8,17 +8,17 @@
 //! ```
 //! Prints p50/p90/p99/p99.9/max latency, deadline-miss rate, iterations, per-stage medians,
 //! graftd's CPU time per frame, peak RSS and drops. `--load` runs a competing busy process on
-//! the machine; `--slow-cpu 0.4` emulates a slower machine (`graft::slow_cpu`: each core keeps
+//! the machine; `--slow-cpu 0.4` emulates a slower machine (`graft_rig::slow_cpu`: each core keeps
 //! 40 % of its time for graftd, the rig and this process; needs root); `--check` exits non-zero if p99.9 exceeds the budget or misses exceed 0.1%.
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
-use graft::harness::{spawn_rig, Graftd};
-use graft::rig::render_frames;
-use graft::slow_cpu::SlowCpu;
 use graft_client::schemas::time::monotonic_ns;
 use graft_client::testing::ShmDomain;
 use graft_client::{DisparitySubscriber, GraftNode};
+use graft_rig::harness::{spawn_rig, Graftd};
+use graft_rig::rig::render_frames;
+use graft_rig::slow_cpu::SlowCpu;
 use graft_sim::SceneConfig;
 use hdrhistogram::Histogram;
 use std::path::PathBuf;
@@ -55,7 +55,7 @@ struct Args {
     #[arg(long)]
     graftd_config: Option<PathBuf>,
     /// Emulate a slower machine: leave this share of each core's time to the bench, the rig
-    /// and graftd (`graft::slow_cpu`; 0.4 ~ a 2.5-3x slower 2-core VM; needs root).
+    /// and graftd (`graft_rig::slow_cpu`; 0.4 ~ a 2.5-3x slower 2-core VM; needs root).
     #[arg(long)]
     slow_cpu: Option<f64>,
     /// Write graftd's whole log here (set RUST_LOG=debug for its per-frame lines).

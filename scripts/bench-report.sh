@@ -21,7 +21,7 @@ out=out/report
 mkdir -p "$out"
 scripts/fetch-ort.sh
 cargo build --release --locked -q -p graftd --bin graftd
-cargo build --release --locked -q --bin graft-slow-cpu
+cargo build --release --locked -q -p graft-rig --bin graft-slow-cpu
 cargo bench --locked --no-run -q 2>/dev/null
 
 { uname -m; grep -m1 "model name" /proc/cpuinfo; nproc; date -u; uptime; } >"$out/machine.txt"

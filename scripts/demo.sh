@@ -9,7 +9,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 scripts/fetch-ort.sh
 cargo build --release --locked -p graftd --bin graftd
-cargo build --release --locked --bin graft-demo
+cargo build --release --locked -p graft-rig --bin graft-demo
 
 model=models/default
 if [[ ! -f $model/model.json ]]; then

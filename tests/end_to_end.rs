@@ -208,8 +208,8 @@ fn malformed_input_is_rejected_and_counted_without_stopping_graftd() {
     // NaN points and an empty scan are not errors: the frame is served, the NaNs dropped
     // and the result flagged as degraded.
     let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(5);
-    let mut frames = graft::rig::render_frames(&config, 1, 300).unwrap();
-    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    let mut frames = graft_rig::rig::render_frames(&config, 1, 300).unwrap();
+    let rig = graft_rig::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
     rig.publish_calibration(&frames[0].frame).unwrap();
     frames[0].scan.iter_mut().step_by(3).for_each(|p| p.x = f32::NAN);
     rig.publish(&frames[0], 50, 0).unwrap();
@@ -250,8 +250,8 @@ fn stamps_from_the_future_and_partnerless_frames_cannot_wedge_the_sync() {
     let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
     let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
     let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(9);
-    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
-    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    let frames = graft_rig::rig::render_frames(&config, 1, 300).unwrap();
+    let rig = graft_rig::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
     rig.publish_calibration(&frames[0].frame).unwrap();
     // A raw left publisher beside the rig's, as a buggy driver would be. Kept to the end: a
     // gone publisher's samples are gone.
@@ -315,7 +315,7 @@ fn an_implausible_calibration_over_the_wire_is_refused_and_the_old_one_kept() {
     let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
     let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
     let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(4);
-    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
+    let frames = graft_rig::rig::render_frames(&config, 1, 300).unwrap();
     // A raw calibration publisher (no graft-client check), which owns the calibration: it
     // sends the rig's first, then the implausible one.
     let names = node.names().clone();
@@ -334,7 +334,7 @@ fn an_implausible_calibration_over_the_wire_is_refused_and_the_old_one_kept() {
     };
     send(&frames[0].frame.calib);
     graftd.wait_for("calibration received", Duration::from_secs(10));
-    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    let rig = graft_rig::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
     rig.publish(&frames[0], 1, 0).unwrap();
     let first = collect(&subscriber, 1, Duration::from_secs(60));
     assert_eq!(first.len(), 1, "{}", graftd.log());
@@ -458,7 +458,7 @@ fn the_calibration_belongs_to_its_first_publisher_or_to_the_config() {
 
     let domain = ShmDomain::new("e2e_calib_owner");
     let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(6);
-    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
+    let frames = graft_rig::rig::render_frames(&config, 1, 300).unwrap();
     let rig_calib = frames[0].frame.calib.clone();
     let mut other = rig_calib.clone();
     other.p_right[(0, 3)] = other.p_left[(0, 3)] - 0.6 * other.focal_px(); // baseline 0.6 m
@@ -467,7 +467,7 @@ fn the_calibration_belongs_to_its_first_publisher_or_to_the_config() {
     let mut graftd = start_graftd(&domain, "");
     let node = GraftNode::builder().shm_prefix(domain.prefix()).create().unwrap();
     let subscriber = DisparitySubscriber::builder().create(&node).unwrap();
-    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    let rig = graft_rig::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
     rig.publish_calibration(&frames[0].frame).unwrap();
     rig.publish(&frames[0], 1, 0).unwrap();
     let r = collect(&subscriber, 1, Duration::from_secs(60));
@@ -486,7 +486,7 @@ fn the_calibration_belongs_to_its_first_publisher_or_to_the_config() {
     intruder.publish(&other).unwrap();
     graftd.wait_for("calibration changed", Duration::from_secs(10));
     assert!(graftd.log().contains("old_baseline_m=0.53"), "{}", graftd.log());
-    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    let rig = graft_rig::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
     rig.publish(&frames[0], 3, 0).unwrap();
     let r = collect(&subscriber, 1, Duration::from_secs(60));
     assert_eq!((r[0].frame_id, baseline(&r[0])), (3, 0.6));
@@ -499,7 +499,7 @@ fn the_calibration_belongs_to_its_first_publisher_or_to_the_config() {
     std::fs::write(&file, kitti_calib_text(&other)).unwrap();
     let mut graftd =
         start_graftd(&domain, &format!("\n[calibration]\nkitti_file = \"{}\"\n", file.display()));
-    let rig = graft::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    let rig = graft_rig::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
     rig.publish_calibration(&frames[0].frame).unwrap();
     graftd.wait_for("graftd.toml pins the calibration", Duration::from_secs(10));
     rig.publish(&frames[0], 4, 0).unwrap();
@@ -528,7 +528,7 @@ fn missing_lidar_is_flagged_and_a_frame_on_the_wrong_stream_is_rejected() {
     let left = CameraPublisher::builder(CameraId::Left).create(&node).unwrap();
     let right = CameraPublisher::builder(CameraId::Right).create(&node).unwrap();
     let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(8);
-    let frames = graft::rig::render_frames(&config, 1, 300).unwrap();
+    let frames = graft_rig::rig::render_frames(&config, 1, 300).unwrap();
     let (left_pixels, right_pixels) = (frames[0].frame.left.as_raw(), frames[0].frame.right.as_raw());
     let header = |camera, frame_id| {
         let mut h =

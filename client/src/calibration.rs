@@ -2,8 +2,8 @@
 
 use crate::error::{ConnectError, PublishError};
 use crate::node::GraftNode;
+use graft_schemas::transport::{self, EVENT_SAMPLE};
 use graft_schemas::{time::monotonic_ns, CalibrationWire, StereoCalibration};
-use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
@@ -23,11 +23,11 @@ impl CalibrationPublisher {
         let publisher = pubsub
             .publisher_builder()
             .create()
-            .map_err(|e| port_error("publisher", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("publisher", graft_schemas::transport::cause(e)))?;
         let notifier = events
             .notifier_builder()
             .create()
-            .map_err(|e| port_error("notifier", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("notifier", graft_schemas::transport::cause(e)))?;
         Ok(Self { service, publisher, notifier })
     }
 
@@ -38,7 +38,7 @@ impl CalibrationPublisher {
         wire.stamp_ns = monotonic_ns();
         self.publisher.send_copy(wire).map_err(|e| PublishError::Send {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
         Ok(())

@@ -2,8 +2,8 @@
 
 use crate::error::{ConnectError, PublishError};
 use crate::node::GraftNode;
+use graft_schemas::transport::{self, EVENT_SAMPLE};
 use graft_schemas::{time::monotonic_ns, CameraFrameHeader, CameraId, PixelEncoding};
-use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut::SampleMut;
 
@@ -62,7 +62,7 @@ impl CameraPublisher {
         }
         let mut sample = self.publisher.loan_slice(layout.payload_len()).map_err(|e| PublishError::Loan {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
         *sample.user_header_mut() = header;
         Ok(CameraFrameLoan { sample, publisher: self })
@@ -78,7 +78,7 @@ impl CameraPublisher {
         }
         let mut sample = self.publisher.loan_slice_uninit(pixels.len()).map_err(|e| PublishError::Loan {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
         *sample.user_header_mut() = header;
         let sample = sample.write_from_slice(pixels);
@@ -91,7 +91,7 @@ impl CameraPublisher {
     ) -> Result<(), PublishError> {
         sample.send().map_err(|e| PublishError::Send {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
         // A lost wake-up only delays graftd to its next timeout; the frame itself is sent.
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
@@ -118,11 +118,11 @@ impl CameraPublisherBuilder {
             .initial_max_slice_len(max_bytes)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| port_error("publisher", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("publisher", graft_schemas::transport::cause(e)))?;
         let notifier = events
             .notifier_builder()
             .create()
-            .map_err(|e| port_error("notifier", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("notifier", graft_schemas::transport::cause(e)))?;
         Ok(CameraPublisher {
             camera: self.camera,
             service,

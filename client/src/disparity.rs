@@ -2,8 +2,8 @@
 
 use crate::error::{ConnectError, ReceiveError, SaveError};
 use crate::node::GraftNode;
+use graft_schemas::transport;
 use graft_schemas::DisparityHeader;
-use graft_transport as transport;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use std::path::Path;
@@ -38,7 +38,7 @@ impl DisparitySubscriber {
     pub fn try_receive(&self) -> Result<Option<DisparityResult>, ReceiveError> {
         let sample = self.subscriber.receive().map_err(|e| ReceiveError::Receive {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
         match sample {
             None => Ok(None),
@@ -64,7 +64,7 @@ impl DisparitySubscriber {
             // Drain every pending notification; the samples themselves are read above.
             self.listener.timed_wait(|_| {}, left).map_err(|e| ReceiveError::Wait {
                 service: self.service.clone(),
-                source: graft_transport::cause(e),
+                source: graft_schemas::transport::cause(e),
             })?;
         }
     }
@@ -92,7 +92,7 @@ impl DisparitySubscriber {
     fn has_queued(&self) -> Result<bool, ReceiveError> {
         self.subscriber.has_samples().map_err(|e| ReceiveError::Receive {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })
     }
 }
@@ -106,11 +106,11 @@ impl DisparitySubscriberBuilder {
         let subscriber = pubsub
             .subscriber_builder()
             .create()
-            .map_err(|e| port_error("subscriber", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("subscriber", graft_schemas::transport::cause(e)))?;
         let listener = events
             .listener_builder()
             .create()
-            .map_err(|e| port_error("listener", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("listener", graft_schemas::transport::cause(e)))?;
         Ok(DisparitySubscriber { service, subscriber, listener })
     }
 }

@@ -1,6 +1,6 @@
 //! One error enum per operation: connecting a port, publishing, receiving, saving.
 
-pub use graft_transport::ConnectError;
+pub use graft_schemas::transport::ConnectError;
 
 /// A sample could not be loaned, validated or sent.
 #[derive(Debug, Clone, thiserror::Error)]
@@ -19,13 +19,13 @@ pub enum PublishError {
     Loan {
         service: String,
         #[source]
-        source: graft_transport::Cause,
+        source: graft_schemas::transport::Cause,
     },
     #[error("cannot send on `{service}`")]
     Send {
         service: String,
         #[source]
-        source: graft_transport::Cause,
+        source: graft_schemas::transport::Cause,
     },
 }
 
@@ -36,13 +36,13 @@ pub enum ReceiveError {
     Receive {
         service: String,
         #[source]
-        source: graft_transport::Cause,
+        source: graft_schemas::transport::Cause,
     },
     #[error("cannot wait for `{service}`")]
     Wait {
         service: String,
         #[source]
-        source: graft_transport::Cause,
+        source: graft_schemas::transport::Cause,
     },
     #[error("malformed result: {0}")]
     Malformed(String),

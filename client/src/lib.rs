@@ -39,4 +39,4 @@ pub use lidar::{LidarPublisher, LidarPublisherBuilder};
 pub use node::{DeadNodeCleanup, GraftNode, GraftNodeBuilder};
 
 pub use graft_schemas as schemas;
-pub use graft_transport as transport;
+pub use graft_schemas::transport;

@@ -2,8 +2,8 @@
 
 use crate::error::{ConnectError, PublishError};
 use crate::node::GraftNode;
+use graft_schemas::transport::{self, EVENT_SAMPLE};
 use graft_schemas::{LidarPoint, LidarScanHeader};
-use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::prelude::*;
 
 /// Publishes LiDAR scans (points in the LiDAR frame) to `graftd`.
@@ -53,14 +53,14 @@ impl LidarPublisher {
     fn loan_uninit(&self, count: usize) -> Result<UninitScan, PublishError> {
         self.publisher.loan_slice_uninit(count).map_err(|e| PublishError::Loan {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })
     }
 
     fn send(&self, sample: Scan) -> Result<(), PublishError> {
         sample.send().map_err(|e| PublishError::Send {
             service: self.service.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
         Ok(())
@@ -92,11 +92,11 @@ impl LidarPublisherBuilder {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| port_error("publisher", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("publisher", graft_schemas::transport::cause(e)))?;
         let notifier = events
             .notifier_builder()
             .create()
-            .map_err(|e| port_error("notifier", graft_transport::cause(e)))?;
+            .map_err(|e| port_error("notifier", graft_schemas::transport::cause(e)))?;
         Ok(LidarPublisher { service, publisher, notifier, limits: node.limits })
     }
 }

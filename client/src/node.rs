@@ -107,12 +107,13 @@ impl GraftNodeBuilder {
         if let Some(name) = &self.name {
             let node_name = NodeName::new(name).map_err(|e| ConnectError::InvalidName {
                 name: name.clone(),
-                source: graft_transport::cause(e),
+                source: graft_schemas::transport::cause(e),
             })?;
             builder = builder.name(&node_name);
         }
-        let node =
-            builder.create::<ipc::Service>().map_err(|e| ConnectError::Node(graft_transport::cause(e)))?;
+        let node = builder
+            .create::<ipc::Service>()
+            .map_err(|e| ConnectError::Node(graft_schemas::transport::cause(e)))?;
         Ok(GraftNode { node, names: ServiceNames::new(self.prefix), limits: self.limits })
     }
 }
@@ -123,7 +124,7 @@ pub(crate) fn iceoryx2_config(shm_prefix: Option<&str>) -> Result<Config, Connec
     if let Some(prefix) = shm_prefix {
         config.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ConnectError::InvalidName {
             name: prefix.to_string(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
     }
     Ok(config)

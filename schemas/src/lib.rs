@@ -1,7 +1,7 @@
 //! Wire types shared by `graftd` and its clients.
 //!
 //! Everything that crosses shared memory is `#[repr(C)]` and, with the `shm` feature (what
-//! `graft-transport` turns on), iceoryx2's `ZeroCopySend`, with an iceoryx2 type name that carries [`SCHEMA_VERSION`]: a client and a daemon built against
+//! graftd and `graft-client` turn on), iceoryx2's `ZeroCopySend`, with an iceoryx2 type name that carries [`SCHEMA_VERSION`]: a client and a daemon built against
 //! different schema versions fail to connect with iceoryx2's `IncompatibleTypes` instead of
 //! misreading each other's memory. Enumerations travel as raw integers and are decoded with
 //! a checked conversion, so a corrupt header is an error, never undefined behaviour.
@@ -12,6 +12,7 @@
 //! - [`calib`]: stereo rig calibration (nalgebra form, zero-copy form, serde form, KITTI parsers).
 //! - [`services`]: service names under a prefix.
 //! - [`limits`]: hard size limits both sides validate before touching a payload.
+//! - `transport` (feature `shm`): the iceoryx2 service settings and how ports are opened.
 
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
@@ -22,6 +23,8 @@ pub mod lidar;
 pub mod limits;
 pub mod services;
 pub mod time;
+#[cfg(feature = "shm")]
+pub mod transport;
 
 pub use calib::{CalibrationWire, KittiCalibError, StereoCalibration};
 pub use camera::{CameraFrameHeader, CameraId, FrameError, FrameLayout, PixelEncoding};

@@ -13,13 +13,17 @@ use std::time::{Duration, Instant};
 pub const WIDTH: u32 = 320;
 pub const HEIGHT: u32 = 96;
 
-/// The graftd binary cargo built beside this test (a workspace member's binary).
-pub fn graftd_exe() -> PathBuf {
+/// A workspace member's binary, built beside this test by `cargo test --workspace`.
+pub fn workspace_bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap();
-    let dir = exe.parent().unwrap().parent().unwrap();
-    let graftd = dir.join("graftd");
-    assert!(graftd.exists(), "{} missing: run the tests with `cargo test --workspace`", graftd.display());
-    graftd
+    let path = exe.parent().unwrap().parent().unwrap().join(name);
+    assert!(path.exists(), "{} missing: run the tests with `cargo test --workspace`", path.display());
+    path
+}
+
+/// The graftd binary cargo built beside this test.
+pub fn graftd_exe() -> PathBuf {
+    workspace_bin("graftd")
 }
 
 /// The random-weight model of the golden vectors: real graphs, cheap, untrained.
@@ -174,7 +178,7 @@ pub fn start_rig(domain: &ShmDomain, frames: u64, rate_hz: f64, start_id: u64) -
 
 /// [`start_rig`] with more `graft-rig` arguments.
 pub fn start_rig_with(domain: &ShmDomain, frames: u64, rate_hz: f64, start_id: u64, extra: &[&str]) -> Proc {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_graft-rig"));
+    let mut cmd = Command::new(workspace_bin("graft-rig"));
     cmd.args([
         "--shm-prefix",
         domain.prefix(),

@@ -7,12 +7,12 @@
 use super::stats::{Rejection, Stats};
 use super::sync::{DropReason, FrameSync, Part, Stream};
 use graft_schemas::time::monotonic_ns;
+use graft_schemas::transport::ConnectError;
+use graft_schemas::transport::{self, EVENT_NOTIFIER_DEAD};
 use graft_schemas::{
     CalibrationWire, CameraFrameHeader, CameraId, FrameLayout, LidarPoint, LidarScanHeader, Limits,
     ServiceNames, StereoCalibration,
 };
-use graft_transport::ConnectError;
-use graft_transport::{self as transport, EVENT_NOTIFIER_DEAD};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -124,7 +124,7 @@ fn port_error(
     port: &'static str,
     e: impl std::error::Error + Send + Sync + 'static,
 ) -> ConnectError {
-    ConnectError::Port { service: service.to_string(), port, source: graft_transport::cause(e) }
+    ConnectError::Port { service: service.to_string(), port, source: graft_schemas::transport::cause(e) }
 }
 
 macro_rules! open_port {

@@ -17,11 +17,11 @@ use config::GraftdConfig;
 use graft_engine::engine::local_match::LidarVerdict;
 use graft_engine::engine::{Engine, EngineError};
 use graft_schemas::time::monotonic_ns;
+use graft_schemas::transport::ConnectError;
+use graft_schemas::transport::ErrorChain;
 use graft_schemas::{
     DisparityHeader, Guidance, ResultStatus, ServiceNames, StageTimings, StereoCalibration, ValidWindow,
 };
-use graft_transport::ConnectError;
-use graft_transport::ErrorChain;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use ingest::{Ingest, Input, ReceivedCalibration};
@@ -42,7 +42,7 @@ pub enum DaemonError {
     #[error("shared memory: {0}")]
     SharedMemory(#[from] shm::ShmTooSmall),
     #[error("wait set")]
-    WaitSet(#[source] graft_transport::Cause),
+    WaitSet(#[source] graft_schemas::transport::Cause),
 }
 
 /// How the daemon ended.
@@ -120,19 +120,19 @@ impl Daemon {
         if let Some(prefix) = &config.service.shm_prefix {
             ice.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| ConnectError::InvalidName {
                 name: prefix.clone(),
-                source: graft_transport::cause(e),
+                source: graft_schemas::transport::cause(e),
             })?;
         }
         let node_name = NodeName::new(&config.service.node_name).map_err(|e| ConnectError::InvalidName {
             name: config.service.node_name.clone(),
-            source: graft_transport::cause(e),
+            source: graft_schemas::transport::cause(e),
         })?;
         let node = NodeBuilder::new()
             .config(&ice)
             .name(&node_name)
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
-            .map_err(|e| ConnectError::Node(graft_transport::cause(e)))?;
+            .map_err(|e| ConnectError::Node(graft_schemas::transport::cause(e)))?;
         // A crashed graftd's ports would otherwise count against the one result publisher.
         let cleaned = node.try_cleanup_dead_nodes();
         if cleaned.cleanups > 0 {
@@ -201,14 +201,14 @@ impl Core {
         let waitset = WaitSetBuilder::new()
             .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
             .create::<ipc::Service>()
-            .map_err(|e| DaemonError::WaitSet(graft_transport::cause(e)))?;
+            .map_err(|e| DaemonError::WaitSet(graft_schemas::transport::cause(e)))?;
         let listeners = ingest.listeners();
         let mut guards = Vec::new();
         for listener in listeners {
             guards.push(
                 waitset
                     .attach_notification(listener)
-                    .map_err(|e| DaemonError::WaitSet(graft_transport::cause(e)))?,
+                    .map_err(|e| DaemonError::WaitSet(graft_schemas::transport::cause(e)))?,
             );
         }
         let stats_interval = Duration::from_secs_f64(self.config.stats.interval_s.max(0.0));
@@ -235,7 +235,7 @@ impl Core {
             }
             let result = waitset
                 .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout)
-                .map_err(|e| DaemonError::WaitSet(graft_transport::cause(e)))?;
+                .map_err(|e| DaemonError::WaitSet(graft_schemas::transport::cause(e)))?;
             match result {
                 // A wait ended by a signal: which one decides (SIGINT and SIGTERM stop graftd,
                 // any other signal interrupting the wait does not).

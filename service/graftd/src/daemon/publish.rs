@@ -5,9 +5,9 @@
 //! slow or absent subscriber never blocks graftd.
 
 use graft_schemas::time::monotonic_ns;
+use graft_schemas::transport::ConnectError;
+use graft_schemas::transport::{self, EVENT_SAMPLE};
 use graft_schemas::{DisparityHeader, Limits, ServiceNames};
-use graft_transport::ConnectError;
-use graft_transport::{self as transport, EVENT_SAMPLE};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::{LoanError, SendError};
@@ -79,10 +79,12 @@ impl ResultPublisher {
                 PublisherCreateError::ExceedsMaxSupportedPublishers => {
                     ConnectError::AlreadyRunning { service: service.clone() }
                 }
-                e => port("publisher", graft_transport::cause(e)),
+                e => port("publisher", graft_schemas::transport::cause(e)),
             })?;
-        let notifier =
-            events.notifier_builder().create().map_err(|e| port("notifier", graft_transport::cause(e)))?;
+        let notifier = events
+            .notifier_builder()
+            .create()
+            .map_err(|e| port("notifier", graft_schemas::transport::cause(e)))?;
         Ok(Self { publisher, notifier })
     }
 

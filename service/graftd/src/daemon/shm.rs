@@ -5,10 +5,10 @@
 //! (refusing to start when it does not fit) and with what the producers' camera and LiDAR
 //! segments add (a warning: they are theirs to allocate).
 
-use graft_schemas::LidarPoint;
-use graft_transport::{
+use graft_schemas::transport::{
     INPUT_BORROWED, INPUT_BUFFER, INPUT_MAX_SUBSCRIBERS, RESULT_BUFFER, RESULT_MAX_SUBSCRIBERS,
 };
+use graft_schemas::LidarPoint;
 use std::path::{Path, PathBuf};
 
 /// Where POSIX shared memory (iceoryx2's segments) lives on Linux.

@@ -1,4 +1,4 @@
-//! `graft-slow-cpu`: runs a command on an emulated slower machine (`graft::slow_cpu`): one
+//! `graft-slow-cpu`: runs a command on an emulated slower machine (`graft_rig::slow_cpu`): one
 //! real-time duty-cycle thread per core leaves `--share-left` of each core's time to the
 //! command. For benches and evals of issue 15's slow 2-core VMs on a faster one; needs root
 //! (or CAP_SYS_NICE).
@@ -9,7 +9,7 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use graft::slow_cpu::SlowCpu;
+use graft_rig::slow_cpu::SlowCpu;
 
 #[derive(Parser)]
 #[command(about = "Run a command with only a share of each core's time left to it")]

@@ -1,4 +1,4 @@
-//! `graft-transport`: the iceoryx2 services of one graft deployment, opened with the same
+//! The iceoryx2 services of one graft deployment, opened with the same
 //! settings on both sides (graftd and `graft-client`).
 //!
 //! iceoryx2 refuses to connect peers whose service settings disagree, so the settings live
@@ -24,12 +24,10 @@
 //! predecessor is not yet cleaned up. Every service overflows safely: a full subscriber
 //! buffer drops its oldest sample, so a slow consumer never blocks a producer (newest wins).
 
-#![cfg_attr(not(test), warn(clippy::unwrap_used))]
-
 mod error;
 pub use error::{cause, Cause, ConnectError, ErrorChain};
 
-use graft_schemas::{CalibrationWire, CameraFrameHeader, DisparityHeader, LidarPoint, LidarScanHeader};
+use crate::{CalibrationWire, CameraFrameHeader, DisparityHeader, LidarPoint, LidarScanHeader};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,

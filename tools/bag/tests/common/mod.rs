@@ -15,7 +15,7 @@ pub const HEIGHT: u32 = 96;
 pub const ITERS: u32 = 3;
 
 pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
 }
 
 /// A binary of another workspace member, built beside this test by `cargo test --workspace`.

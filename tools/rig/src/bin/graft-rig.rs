@@ -4,8 +4,8 @@
 
 use anyhow::Result;
 use clap::Parser;
-use graft::rig::{render_frames, SimRig};
 use graft_client::GraftNode;
+use graft_rig::rig::{render_frames, SimRig};
 use graft_sim::SceneConfig;
 use iceoryx2_bb_posix::signal::SignalHandler;
 use std::time::{Duration, Instant};

@@ -4,11 +4,11 @@
 
 use anyhow::{bail, Result};
 use clap::Parser;
-use graft::harness::{spawn_rig, Graftd};
-use graft::rig::{epe, render_frames};
 use graft_client::schemas::time::monotonic_ns;
 use graft_client::testing::ShmDomain;
 use graft_client::{DisparitySubscriber, GraftNode};
+use graft_rig::harness::{spawn_rig, Graftd};
+use graft_rig::rig::{epe, render_frames};
 use graft_sim::SceneConfig;
 use std::path::PathBuf;
 use std::sync::Arc;

@@ -1,4 +1,4 @@
-//! `graft-slow-cpu`, the emulated slower machine the benches use (`graft::slow_cpu`): it runs
+//! `graft-slow-cpu`, the emulated slower machine the benches use (`graft_rig::slow_cpu`): it runs
 //! the command on what its duty-cycle threads leave and passes the command's exit status on.
 
 use std::process::Command;
