@@ -1,4 +1,4 @@
-//! Issue 15, item 2: can the neural pre-fill and the encoder overlap on 2 cores?
+//! Can the neural pre-fill and the encoder overlap on 2 cores?
 //!
 //! With `--guidance neural` and a late-fusion model neither needs the other: graftd runs the
 //! pre-fill graph, then the encoder, each with 2 intra-op threads. The alternative is one

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Every latency figure of the README, in one run (about 12 minutes; run it on an otherwise
-# idle machine, and read the numbers as noisy):
+# Every latency figure graft reports, in one run (about 12 minutes; run it on an otherwise
+# idle machine, and read the numbers as noisy), written into docs/performance.md:
 #   1. micro benches of each hot-path stage (divan);
 #   2. per-stage cost of one KITTI frame (real sample 000001, 300 points, 8 iterations,
 #      30 repeats) with the IP-Basic and the neural pre-fill;
@@ -9,15 +9,16 @@
 #      default 2), and the full model (early + late fusion) idle;
 #   4. where it can start (root, for SCHED_FIFO), the end-to-end bench idle and with the busy
 #      process on an emulated slower machine (`--slow-cpu 0.5`: half of each core's time left;
-#      about issue 15's 2-vCPU Xeon VM, whose encoder took ~30 ms), and the KITTI budget run
-#      at 100 ms there.
-# Writes out/report/*.txt and *.json.
+#      about a 2-vCPU Xeon VM whose encoder took ~30 ms), and the KITTI budget run at 100 ms
+#      there.
+# Writes out/report/*.txt and *.json (raw), then docs/performance.md from them.
 #   scripts/bench-report.sh [FRAMES (1000)]
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 frames=${1:-1000}
 out=out/report
+rm -rf "$out"   # a report is one run: nothing of an earlier one mixes in
 mkdir -p "$out"
 scripts/fetch-ort.sh
 cargo build --release --locked -q -p graftd --bin graftd
@@ -64,3 +65,5 @@ if target/release/graft-slow-cpu --share-left $slow -- true 2>/dev/null; then
 else
   echo "bench-report: no emulated slower machine (graft-slow-cpu needs root or CAP_SYS_NICE)" | tee "$out/slow-skipped.txt"
 fi
+
+python3 scripts/write-performance.py "$out" docs/performance.md

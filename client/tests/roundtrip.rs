@@ -104,7 +104,7 @@ fn the_subscriber_times_out_quietly_and_reads_results_in_place() {
     assert!(left.is_empty(), "{left:?}");
 }
 
-/// Issue 17 item 7: with several results queued, `wait_latest` returns the newest (it used to
+/// With several results queued, `wait_latest` returns the newest (it used to
 /// fail with `ExceedsMaxBorrows`, receiving the next result while still holding one).
 #[test]
 fn wait_latest_skips_to_the_newest_of_several_queued_results() {

@@ -2,11 +2,10 @@
 //! a fixed share of every short period, so everything else (graftd, ONNX Runtime, the rig) runs
 //! on what is left, in sub-millisecond gaps, on every core alike.
 //!
-//! Why: issue 15's slow 2-vCPU VMs (2-4x slower than the developers' machine) are not always
+//! Why: slow 2-vCPU VMs (2-4x slower than the developers' machine) are not always
 //! at hand, and a tighter budget is only a proxy for them (it scales the deadline, not the
 //! daemon's own fixed costs, the rig or the scheduler). With `share_left = 0.4` each core gives
-//! 40 % of its time to the rest: a core ~2.5-3x slower for every thread (measured slowdowns in
-//! the README, Performance). It needs `CAP_SYS_NICE` (root) for `SCHED_FIFO`; the kernel's
+//! 40 % of its time to the rest: a core ~2.5-3x slower for every thread (docs/performance.md). It needs `CAP_SYS_NICE` (root) for `SCHED_FIFO`; the kernel's
 //! real-time throttling (95 % by default) keeps the machine responsive even if a thread spins.
 
 use std::sync::atomic::{AtomicBool, Ordering};

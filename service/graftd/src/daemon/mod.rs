@@ -86,7 +86,7 @@ enum CalibrationRejected {
     Engine(#[source] graft_engine::engine::EngineError),
 }
 
-/// Who may set the calibration (issue 17 item 4): any same-user process can publish on the
+/// Who may set the calibration: any same-user process can publish on the
 /// calibration service, so the first one to do so owns it while it stays connected, and a
 /// calibration in graftd.toml pins it for good.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

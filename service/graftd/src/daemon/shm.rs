@@ -1,5 +1,5 @@
 //! Shared memory that runs out is a SIGBUS in whichever process first touches the missing
-//! page, not an error (issue 17 item 8): a container's default 64 MiB `/dev/shm` is less than
+//! page, not an error: a container's default 64 MiB `/dev/shm` is less than
 //! the segments of a KITTI-size graft system (~95 MB). So graftd compares, at start, the free
 //! space of the mount iceoryx2 allocates from with what its own result segment will take
 //! (refusing to start when it does not fit) and with what the producers' camera and LiDAR

@@ -1,6 +1,6 @@
 //! `graft-slow-cpu`: runs a command on an emulated slower machine (`graft_rig::slow_cpu`): one
 //! real-time duty-cycle thread per core leaves `--share-left` of each core's time to the
-//! command. For benches and evals of issue 15's slow 2-core VMs on a faster one; needs root
+//! command. For benches and evals of slow 2-core VMs on a faster machine; needs root
 //! (or CAP_SYS_NICE).
 //!
 //! ```text
