@@ -27,7 +27,7 @@ from pathlib import Path
 
 from graft_models.anytime import Damping
 from graft_models.config import PRESETS, GraftConfig, preset
-from graft_models.fine import is_probe_checkpoint, load_probe
+from graft_models.fine import is_fine_checkpoint, load_fine
 from graft_models.model import load_checkpoint
 from graft_models.onnx_export import DOWNSCALE_BY, dump_json, export_graphs, parity_check
 from graft_models.random_init import random_model
@@ -71,10 +71,10 @@ def export(
         raise ValueError(f"max_iters must be at least 1, got {max_iters}")
     if damping is not None and max_iters is None:
         raise ValueError("a damping is part of the model's anytime curve: give max_iters with it")
-    if checkpoint is not None and is_probe_checkpoint(str(checkpoint)):
+    if checkpoint is not None and is_fine_checkpoint(str(checkpoint)):
         if config is not None:
             raise ValueError("a checkpoint with fine terms carries its own config: drop --config")
-        model = load_probe(str(checkpoint))
+        model = load_fine(str(checkpoint))
         source = f"checkpoint {checkpoint.name} sha256 {sha256(checkpoint)}"
     elif checkpoint is not None:
         model = load_checkpoint(str(checkpoint), cfg=config)
@@ -85,7 +85,7 @@ def export(
     else:
         raise ValueError("give --checkpoint, or --config with --random-seed")
     cfg = model.cfg
-    default = getattr(getattr(model, "pcfg", None), "name", None)
+    default = getattr(getattr(model, "fcfg", None), "name", None)
     name = name or default or next((k for k, f in PRESETS.items() if f() == cfg), "custom")
     manifest = export_graphs(model, out, name=name, source=source, downscale_by=downscale_by)
     pm = cfg.pad_multiple

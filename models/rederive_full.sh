@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16: re-derive models/full (early + late fusion, issue 9) from models/default: widen the
+# Re-derive models/full (early + late fusion) from models/default: widen the
 # default model's encoder input to RGB + XYZ (new channels zero: step 0 is the default model),
 # fine-tune with the frozen neural pre-fill (models/prefill), export, and rerun the ablation
 # tables of the model card. Resumable (same command); run it with the cores free.

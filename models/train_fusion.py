@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Fine-tune the full GRAFT-Stereo model (early + late fusion, issue 9) from the late-fusion
+"""Fine-tune the full GRAFT-Stereo model (early + late fusion) from the late-fusion
 model: encoder input RGB + XYZ (extra_channels=3), the new input channels zero-initialised
 so training starts exactly at the late-fusion model.
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Train PrefillNet (the neural depth pre-fill, issue 9) on graft-sim frames: left image +
+"""Train PrefillNet (the neural depth pre-fill) on graft-sim frames: left image +
 sparse depth -> dense depth + confidence, Laplace NLL (+ L1), AdamW + one-cycle.
 
     models/.venv/bin/python models/train_prefill.py --data out/train5/train \\

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
-"""Issue 16 probe: parameters, MACs and ONNX Runtime timings of the candidates (graft_models/fine.py).
+"""Architecture search: parameters, MACs and ONNX Runtime timings of the candidates (graft_models/fine.py).
 
-    taskset -c 1 models/.venv/bin/python models/probe/cost_probe.py --threads 1 \
+    taskset -c 1 models/.venv/bin/python models/default-recipe/cost_candidates.py --threads 1 \
         --out out/probe16/cost.json
 
 Random weights. Exports encoder.onnx and update.onnx of each candidate at the padded KITTI
@@ -31,8 +31,8 @@ import torch
 import torch.nn as nn
 
 
-from graft_models.fine import ProbeStereo, candidates
-from graft_models.fine_cost import HEIGHT, WIDTH, ProbeEncoderGraph, ProbeUpdateGraph, measure_static
+from graft_models.fine import FineStereo, candidates
+from graft_models.fine_cost import HEIGHT, WIDTH, FineEncoderGraph, FineUpdateGraph, measure_static
 from graft_models.onnx_export import OPSET, UpsampleGraph, _quiet, make_session
 
 def export(wrapper: nn.Module, args: tuple, names_in: list[str], path: Path) -> None:
@@ -69,15 +69,15 @@ def main() -> None:
     results, sessions = {}, {}
     for name in names:
         torch.manual_seed(0)
-        model = ProbeStereo(cands[name]).eval()
+        model = FineStereo(cands[name]).eval()
         st = measure_static(model)
         d = tmp / name
         d.mkdir(parents=True, exist_ok=True)
         left, right = st.pop("images")
         upd = st.pop("update_inputs")
         t0 = time.time()
-        export(ProbeEncoderGraph(model), (left, right), ["left", "right"], d / "encoder.onnx")
-        export(ProbeUpdateGraph(model), tuple(upd.values()), list(upd), d / "update.onnx")
+        export(FineEncoderGraph(model), (left, right), ["left", "right"], d / "encoder.onnx")
+        export(FineUpdateGraph(model), tuple(upd.values()), list(upd), d / "update.onnx")
         if name == names[0]:
             export(UpsampleGraph(model), (upd["hidden0"], upd["disp"]), ["hidden0", "disp"], d / "upsample.onnx")
         print(f"{name}: exported in {time.time() - t0:.0f} s", flush=True)

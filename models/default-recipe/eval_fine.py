@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""Issue 16 probe: held-out sim EPE / Bad1 / Bad2 / Bad3 of a probe checkpoint (PyTorch).
+"""Held-out sim EPE / Bad1 / Bad2 / Bad3 of a graft_models.fine checkpoint (PyTorch): the
+candidates' screening and the default model's evaluations along its runs.
 
-    OMP_NUM_THREADS=1 taskset -c 1 models/.venv/bin/python models/probe/eval_probe.py \
+    OMP_NUM_THREADS=1 taskset -c 1 models/.venv/bin/python models/default-recipe/eval_fine.py \
         --checkpoint out/probe16/runs/census4/weights.pth --data out/probe16/data/heldout \
         --out out/probe16/runs/census4/eval.json
 
@@ -24,7 +25,7 @@ import torch
 
 
 from graft_models.anytime import Damping
-from graft_models.fine import load_probe
+from graft_models.fine import load_fine
 from graft_models.data import MAX_DISP, SimDataset, initial_disparity
 from graft_models.geometry import InputPadder
 
@@ -54,7 +55,7 @@ def main() -> int:
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    model = load_probe(str(args.checkpoint))
+    model = load_fine(str(args.checkpoint))
     report = [int(t) for t in args.iters.split(",")]
     guidance = args.guidance.split(",")
     ds = SimDataset(args.data)
@@ -87,7 +88,7 @@ def main() -> int:
                 per[g][tt].append(metrics(padder.unpad(pr)[0, 0].numpy(), gt))
     table = {g: {str(tt): {k: float(np.mean([m[k] for m in ms])) for k in ms[0]}
                  for tt, ms in by_t.items() if ms} for g, by_t in per.items()}
-    res = {"checkpoint": str(args.checkpoint), "config": model.pcfg.name, "frames": len(ids),
+    res = {"checkpoint": str(args.checkpoint), "config": model.fcfg.name, "frames": len(ids),
            "data": str(args.data), "crop": args.crop,
            "damping": None if args.damping is None else args.damping.to_json(),
            "seconds": round(time.time() - t0, 1), "table": table}
@@ -95,7 +96,7 @@ def main() -> int:
     args.out.write_text(json.dumps(res, indent=1))
     for g, by_t in table.items():
         for tt, m in by_t.items():
-            print(f"{model.pcfg.name} {g} t={tt}: EPE {m['epe']:.3f} Bad1 {m['bad1']:.1f} "
+            print(f"{model.fcfg.name} {g} t={tt}: EPE {m['epe']:.3f} Bad1 {m['bad1']:.1f} "
                   f"Bad2 {m['bad2']:.1f} Bad3 {m['bad3']:.1f}", flush=True)
     return 0
 

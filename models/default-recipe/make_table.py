@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Issue 16 probe: the Markdown tables of ARCH_PROBE.md from the probe's raw outputs.
+"""Architecture search: the Markdown tables of ARCH_SEARCH.md from the candidates' raw outputs.
 
-    models/.venv/bin/python models/probe/make_table.py --cost out/probe16/cost_1t.json \
+    models/.venv/bin/python models/default-recipe/make_table.py --cost out/probe16/cost_1t.json \
         --runs out/probe16/runs > out/probe16/table.md
 
-Cost table: cost_probe.py's JSON. Accuracy table: each run's eval.json (eval_probe.py) and
-log.jsonl (train_probe.py: steps, training minutes, last 40-step mean training loss).
+Cost table: cost_candidates.py's JSON. Accuracy table: each run's eval.json (eval_fine.py) and
+log.jsonl (train_fine.py: steps, training minutes, last 40-step mean training loss).
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ ORDER = ["base", "census4", "census2", "fcorr8", "fcorr4", "census4-fcorr8"]
 
 def main() -> None:
     p = argparse.ArgumentParser()
-    p.add_argument("--cost", type=Path, nargs="+", required=True, help="cost_probe.py JSON files (medians pooled)")
+    p.add_argument("--cost", type=Path, nargs="+", required=True, help="cost_candidates.py JSON files (medians pooled)")
     p.add_argument("--runs", type=Path, required=True)
     args = p.parse_args()
     costs = [json.loads(c.read_text()) for c in args.cost]

@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Issue 16: ship a snapshot of the longer run as models/default and rerun every table of the
+# Ship a snapshot of the longer run as models/default and rerun every table of the
 # model card that depends on it (held-out sim, the two real KITTI frames with the local match
 # on and off, the local-match sweep). Run it with the training stopped (quiet cores).
-#   models/probe/ship_default.sh [WEIGHTS (out/probe16/runs/main-census2/weights.pth)]
+#   models/default-recipe/ship_default.sh [WEIGHTS (out/probe16/runs/main-census2/weights.pth)]
 #   GRAFT_MAX_ITERS (8): the most iterations its held-out curve supports (model.json's
 #   anytime.max_iters, graftd's cap; the 100 ms rows below run under it, as graftd does);
 #   GRAFT_DAMPING (none): AFTER:RATE, the loop's damping of the later steps (anytime.damping).
@@ -34,7 +34,7 @@ for lm in semi_global census off; do
     --reference sgbm_nearest=out/sgbm-kitti-object \
     --json "$out/kitti-$lm.json" --markdown "$out/kitti-$lm.md" > "$out/kitti-$lm.txt"
 done
-# Issue 16 asks for each frame: each one alone (its own folder of links; the same points,
+# The real-frame target holds per frame: each one alone (its own folder of links; the same points,
 # drawn per frame name).
 for id in $(ls "$kitti/image_2" | sed 's/\.png$//'); do
   one=out/kitti-frame-$id

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
-"""Issue 16 probe: train one candidate of graft_models/fine.py with train.py's recipe (resumable).
+"""Train one FineStereo candidate of graft_models/fine.py (the default model is census2) with
+train.py's recipe (resumable).
 
-    OMP_NUM_THREADS=1 taskset -c 1 models/.venv/bin/python models/probe/train_probe.py \
+    OMP_NUM_THREADS=1 taskset -c 1 models/.venv/bin/python models/default-recipe/train_fine.py \
         --config census4 --data out/probe16/data/train --out out/probe16/runs/census4 \
         --steps 300 --crop 192x448 --batch 4 --iters 8 --threads 1
 
@@ -17,6 +18,8 @@ Writes OUT/last.pth (resume state, atomic), OUT/weights.pth and OUT/log.jsonl.
 --resume continues from OUT/last.pth (same --steps). --init W starts from the weights W
 (fresh optimiser and schedule). SIGTERM / SIGINT (`kill PID`) finish the current step, save
 OUT/last.pth + OUT/weights.pth and exit 0, so a run can be stopped without losing work.
+last.pth goes into the repo only while its run is paused with steps left (one file, replaced)
+and leaves it when the run ends (MODEL_CARD.md, "Checkpoints in the repo").
 """
 
 from __future__ import annotations
@@ -32,7 +35,7 @@ import numpy as np
 import torch
 
 
-from graft_models.fine import ProbeStereo, candidates, save_probe
+from graft_models.fine import FineStereo, candidates, save_fine
 from graft_models import recipe
 from graft_models.data import SimDataset
 from graft_models import training
@@ -92,7 +95,7 @@ def main() -> int:
     schedule = parse_schedule(args.iters_schedule) if args.iters_schedule else [(0, args.iters)]
     zero_sched = parse_schedule(args.zero_p_schedule, float) if args.zero_p_schedule else [(0, args.zero_p)]
 
-    model = ProbeStereo(candidates()[args.config]).to(device)
+    model = FineStereo(candidates()[args.config]).to(device)
     optimizer, scheduler = build_optim(model, args.lr, args.wd, args.steps, args.pct_start)
     step, elapsed = 0, 0.0
     last = args.out / "last.pth"
@@ -112,11 +115,11 @@ def main() -> int:
     state = {"step": step, "elapsed": elapsed}
 
     def save_ckpt(model_, path, **extra):
-        save_probe(model_, path, **extra)
+        save_fine(model_, path, **extra)
 
     def checkpoint(at_step: int, at_elapsed: float, final: bool = False) -> None:
         training.save_state(save_ckpt, model, last, optimizer, scheduler, at_step, at_elapsed, rng, args)
-        save_probe(model, str(args.out / "weights.pth"), step=at_step, elapsed_s=at_elapsed)
+        save_fine(model, str(args.out / "weights.pth"), step=at_step, elapsed_s=at_elapsed)
         log.write(json.dumps({"checkpoint": at_step, "elapsed_s": round(at_elapsed, 1), "final": final}) + "\n")
         log.flush()
 

@@ -11,7 +11,7 @@ class Damping:
     it, to the disparity and to the hidden states alike (the convex upsampling's mask comes
     from the hidden state: damping the disparity alone left most of the drift), so that
     the answer settles past the iterations the model improves in (its changes keep a bias there
-    that adds up: the drift of issue 16)."""
+    that adds up: the guided answers drifted past t = 8 without it)."""
 
     after: int
     rate: float

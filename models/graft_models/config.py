@@ -65,7 +65,7 @@ class GraftConfig:
     motion: MotionDims = field(default_factory=MotionDims)
     flow_head_dim: int = 256
     mask_head_dim: int = 256
-    # Early fusion (issue 9): extra per-pixel channels (XYZ) concatenated to RGB.
+    # Early fusion: extra per-pixel channels (XYZ) concatenated to RGB.
     extra_channels: int = 0
     # Build every module the official code builds even if this config never runs it
     # (cnet layer4/5 + outputs16/32, gru16/gru32), so official checkpoints load strictly.

@@ -113,7 +113,7 @@ def prefill_disparity(sparse_disp: np.ndarray, focal_baseline: float,
 
 
 # ---------------------------------------------------------------------------------------
-# the evaluation's guidance (models/evaluate.py, probe/eval_probe.py)
+# the evaluation's guidance (models/evaluate.py, default-recipe/eval_fine.py)
 def sparse_for(ds: SimDataset, fid: str, source: str, gt: np.ndarray, seed: int) -> np.ndarray:
     """source: '300', '1000', 'beams8', ... -> sparse disparity map of this frame."""
     setting = f"beams_{source[5:]}" if source.startswith("beams") else f"uniform_{source}"

@@ -1,5 +1,8 @@
-"""graft-cpu plus cheap fine-resolution matching cues (issue 16's architecture probe; the
-census term is part of the export contract, CONTRACT.md "Fine matching terms").
+"""graft-cpu plus cheap fine-resolution matching cues: `FineStereo`, a GraftStereo whose update
+operator also sees fixed or learned matching scores on a grid finer than its features (the
+candidates of the architecture search, models/default-recipe/ARCH_SEARCH.md; the shipped
+default is `candidates()["census2"]`, graft-cpu plus a fixed census matching cost). The census
+term is part of the export contract, CONTRACT.md "Fine matching terms".
 
 The GRU, context and the learned correlation pyramid stay exactly graft-cpu's (features at
 1/16 of the frame, one GRU level, hidden 32). A candidate adds one or more *fine matching
@@ -68,7 +71,7 @@ class FineSpec:
 
 
 @dataclass(frozen=True)
-class ProbeConfig:
+class FineConfig:
     name: str
     base: GraftConfig
     fine: tuple[FineSpec, ...] = ()
@@ -93,30 +96,30 @@ class ProbeConfig:
                 "fine": [asdict(f) for f in self.fine], "note": self.note}
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "ProbeConfig":
+    def from_dict(cls, d: dict[str, Any]) -> "FineConfig":
         return cls(name=d["name"], base=GraftConfig.from_dict(d["base"]),
                    fine=tuple(FineSpec(**f) for f in d["fine"]), note=d.get("note", ""))
 
 
 # ---------------------------------------------------------------------------------------
 # candidates
-def candidates() -> dict[str, ProbeConfig]:
+def candidates() -> dict[str, FineConfig]:
     cpu = graft_cpu()
     c4 = FineSpec("census", stride=4, radius=3, window=5)
     c2 = FineSpec("census", stride=2, radius=2, window=5)
     l8 = FineSpec("learned", stride=8, radius=4, source="layer2", dim=32)
     l4 = FineSpec("learned", stride=4, radius=3, source="layer1", dim=16)
     return {
-        "base": ProbeConfig("base", cpu, (), "graft-cpu as shipped (reference)"),
-        "census4": ProbeConfig("census4", cpu, (c4,),
+        "base": FineConfig("base", cpu, (), "graft-cpu as shipped (reference)"),
+        "census4": FineConfig("census4", cpu, (c4,),
                                "+ fixed 5x5 census at 1/4 of the frame, r=3 (7 taps x 16 sub-pixels)"),
-        "census2": ProbeConfig("census2", cpu, (c2,),
+        "census2": FineConfig("census2", cpu, (c2,),
                                "+ fixed 5x5 census at 1/2 of the frame, r=2 (5 taps x 64 sub-pixels)"),
-        "fcorr8": ProbeConfig("fcorr8", cpu, (l8,),
+        "fcorr8": FineConfig("fcorr8", cpu, (l8,),
                               "+ learned 32-d correlation at 1/8 of the frame (head on layer2), r=4"),
-        "fcorr4": ProbeConfig("fcorr4", cpu, (l4,),
+        "fcorr4": FineConfig("fcorr4", cpu, (l4,),
                               "+ learned 16-d correlation at 1/4 of the frame (head on layer1), r=3"),
-        "census4-fcorr8": ProbeConfig("census4-fcorr8", cpu, (c4, l8),
+        "census4-fcorr8": FineConfig("census4-fcorr8", cpu, (c4, l8),
                                       "census4 and fcorr8 together"),
     }
 
@@ -198,36 +201,36 @@ def layer_channels(cfg: GraftConfig, source: str) -> int:
 
 
 @dataclass
-class ProbeEncoded(Encoded):
+class FineEncoded(Encoded):
     fine: list[tuple[torch.Tensor, torch.Tensor]] = field(default_factory=list)
 
 
 # ---------------------------------------------------------------------------------------
-class ProbeStereo(GraftStereo):
+class FineStereo(GraftStereo):
     """GraftStereo (shared backbone, 1 GRU level) + fine matching terms."""
 
-    def __init__(self, pcfg: ProbeConfig):
-        super().__init__(pcfg.base)
-        cfg = pcfg.base
-        assert cfg.shared_backbone, "probe candidates use the shared backbone"
-        self.pcfg = pcfg
-        if pcfg.fine_channels:
+    def __init__(self, fcfg: FineConfig):
+        super().__init__(fcfg.base)
+        cfg = fcfg.base
+        assert cfg.shared_backbone, "the fine-term candidates use the shared backbone"
+        self.fcfg = fcfg
+        if fcfg.fine_channels:
             m = cfg.motion
-            self.update_block.encoder.convc1 = nn.Conv2d(pcfg.corr_channels, m.corr1, 1, padding=0)
+            self.update_block.encoder.convc1 = nn.Conv2d(fcfg.corr_channels, m.corr1, 1, padding=0)
         heads = {}
-        for i, spec in enumerate(pcfg.fine):
+        for i, spec in enumerate(fcfg.fine):
             assert spec.kind in KINDS
-            pcfg.cells(spec)
+            fcfg.cells(spec)
             if spec.kind == "learned":
                 assert layer_stride(cfg, spec.source) == spec.stride, (spec, layer_stride(cfg, spec.source))
                 heads[str(i)] = FineHead(layer_channels(cfg, spec.source), spec.dim)
         self.fine_heads = nn.ModuleDict(heads)
 
-    def blank_with_config(self, cfg: GraftConfig) -> "ProbeStereo":
-        return ProbeStereo(replace(self.pcfg, base=cfg))
+    def blank_with_config(self, cfg: GraftConfig) -> "FineStereo":
+        return FineStereo(replace(self.fcfg, base=cfg))
 
     def save(self, path: str, **extra) -> None:
-        save_probe(self, path, **extra)
+        save_fine(self, path, **extra)
 
     def _trunk(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
         c = self.cnet
@@ -239,7 +242,7 @@ class ProbeStereo(GraftStereo):
         l3 = c.layer3(l2)
         return {"stem": stem, "layer1": l1, "layer2": l2, "layer3": l3}
 
-    def encode(self, left, right, left_xyz=None, right_xyz=None, images_pooled=False) -> ProbeEncoded:
+    def encode(self, left, right, left_xyz=None, right_xyz=None, images_pooled=False) -> FineEncoded:
         cfg = self.cfg
         img1 = self.prepare_image(left, left_xyz, images_pooled)
         img2 = self.prepare_image(right, right_xyz, images_pooled)
@@ -255,7 +258,7 @@ class ProbeStereo(GraftStereo):
         ]
         pyramid = corr_pyramid(correlation_volume(fmap1, fmap2), cfg.corr_levels)
         fine = []
-        for i, spec in enumerate(self.pcfg.fine):
+        for i, spec in enumerate(self.fcfg.fine):
             if spec.kind == "census":
                 with torch.no_grad():
                     fine.append((census_codes(left, spec.stride, spec.window),
@@ -263,18 +266,18 @@ class ProbeStereo(GraftStereo):
             else:
                 f = self.fine_heads[str(i)](feats[spec.source])
                 fine.append(tuple(f.split(batch, dim=0)))
-        return ProbeEncoded(pyramid=pyramid, hidden=hidden, context=context, fine=fine)
+        return FineEncoded(pyramid=pyramid, hidden=hidden, context=context, fine=fine)
 
-    def fine_taps(self, enc: ProbeEncoded, disp: torch.Tensor) -> list[torch.Tensor]:
+    def fine_taps(self, enc: FineEncoded, disp: torch.Tensor) -> list[torch.Tensor]:
         out = []
-        for spec, (fl, fr) in zip(self.pcfg.fine, enc.fine):
-            s = self.pcfg.cells(spec)
+        for spec, (fl, fr) in zip(self.fcfg.fine, enc.fine):
+            s = self.fcfg.cells(spec)
             scale = 1.0 / fl.shape[1] if spec.kind == "census" else 1.0 / math.sqrt(fl.shape[1])
             taps = fine_lookup(fl, fr, fine_disparity(disp, s), spec.radius, scale)
             out.append(F.pixel_unshuffle(taps, s) if s > 1 else taps)
         return out
 
-    def all_taps(self, enc: ProbeEncoded, disp: torch.Tensor) -> torch.Tensor:
+    def all_taps(self, enc: FineEncoded, disp: torch.Tensor) -> torch.Tensor:
         coarse = lookup(enc.pyramid, disp, self.cfg.corr_radius)
         return torch.cat([coarse, *self.fine_taps(enc, disp)], dim=1)
 
@@ -307,27 +310,39 @@ class ProbeStereo(GraftStereo):
         return predictions
 
 
-PROBE_FORMAT = "graft-probe-checkpoint"
+FINE_FORMAT = "graft-fine-checkpoint"
+# The committed checkpoints (models/default, models/full, checkpoints/) carry the old names: they load as they are.
+OLD_FORMATS = {"graft-probe-checkpoint": "probe_config"}
 
 
-def save_probe(model: ProbeStereo, path: str, **extra) -> None:
-    torch.save({"format": PROBE_FORMAT, "probe_config": json.dumps(model.pcfg.to_dict()),
+def save_fine(model: FineStereo, path: str, **extra) -> None:
+    torch.save({"format": FINE_FORMAT, "fine_config": json.dumps(model.fcfg.to_dict()),
                 "model": model.state_dict(), **extra}, path)
 
 
-def is_probe_checkpoint(path: str) -> bool:
+def _config_key(data: Any) -> str | None:
+    """The key of the FineConfig JSON in a checkpoint of this module's format, else None."""
+    if not isinstance(data, dict):
+        return None
+    fmt = data.get("format")
+    return "fine_config" if fmt == FINE_FORMAT else OLD_FORMATS.get(fmt)
+
+
+def is_fine_checkpoint(path: str) -> bool:
     """Whether `path` is a checkpoint of this module's format (a GraftStereo with fine terms)."""
-    data = torch.load(str(path), map_location="cpu", weights_only=True)
-    return isinstance(data, dict) and data.get("format") == PROBE_FORMAT
+    return _config_key(torch.load(str(path), map_location="cpu", weights_only=True)) is not None
 
 
 def load_any(path: str) -> GraftStereo:
-    """Either kind of this repo's checkpoint: a ProbeStereo (fine terms) or a GraftStereo."""
-    return load_probe(path) if is_probe_checkpoint(path) else load_checkpoint(path)
+    """Either kind of this repo's checkpoint: a FineStereo (fine terms) or a GraftStereo."""
+    return load_fine(path) if is_fine_checkpoint(path) else load_checkpoint(path)
 
 
-def load_probe(path: str) -> ProbeStereo:
+def load_fine(path: str) -> FineStereo:
     data = torch.load(path, map_location="cpu", weights_only=True)
-    model = ProbeStereo(ProbeConfig.from_dict(json.loads(data["probe_config"])))
+    key = _config_key(data)
+    if key is None:
+        raise ValueError(f"{path}: not a graft_models.fine checkpoint")
+    model = FineStereo(FineConfig.from_dict(json.loads(data[key])))
     model.load_state_dict(data["model"])
     return model.eval()

@@ -1,6 +1,6 @@
 """Cost of the fine-term candidates (graft_models.fine): MACs per stage, the Rust lookup's
-work per iteration, and the graph wrappers the probe's timings export (shared by
-probe/cost_probe.py and probe/check_parity.py)."""
+work per iteration, and the graph wrappers the candidates' timings export (shared by
+default-recipe/cost_candidates.py and default-recipe/check_parity.py)."""
 
 from __future__ import annotations
 
@@ -8,13 +8,13 @@ import torch
 import torch.nn as nn
 
 from .corr import correlation_volume
-from .fine import ProbeStereo
+from .fine import FineStereo
 
 HEIGHT, WIDTH = 384, 1248
 
 
-class ProbeEncoderGraph(nn.Module):
-    def __init__(self, model: ProbeStereo):
+class FineEncoderGraph(nn.Module):
+    def __init__(self, model: FineStereo):
         super().__init__()
         self.model = model
 
@@ -23,15 +23,15 @@ class ProbeEncoderGraph(nn.Module):
         enc = m.encode(left, right)
         context = [t for level in enc.context for t in level]
         fine = []
-        for spec, (fl, fr) in zip(m.pcfg.fine, enc.fine):
+        for spec, (fl, fr) in zip(m.fcfg.fine, enc.fine):
             if spec.kind != "learned":
                 continue
             fine += [correlation_volume(fl, fr)] if spec.stride == 8 else [fl, fr]
         return (*[c[0] for c in enc.pyramid], *enc.hidden, *context, *fine)
 
 
-class ProbeUpdateGraph(nn.Module):
-    def __init__(self, model: ProbeStereo):
+class FineUpdateGraph(nn.Module):
+    def __init__(self, model: FineStereo):
         super().__init__()
         self.model = model
 
@@ -40,7 +40,7 @@ class ProbeUpdateGraph(nn.Module):
         return (*hidden, delta)
 
 
-def count(model: ProbeStereo, fn) -> float:
+def count(model: FineStereo, fn) -> float:
     total = {"macs": 0.0}
 
     def hook(module, _i, out):
@@ -57,9 +57,9 @@ def count(model: ProbeStereo, fn) -> float:
     return total["macs"]
 
 
-def measure_static(model: ProbeStereo) -> dict:
+def measure_static(model: FineStereo) -> dict:
     """MACs per stage at 1248x384 and the inputs of the update graph."""
-    cfg, pcfg = model.cfg, model.pcfg
+    cfg, fcfg = model.cfg, model.fcfg
     left = torch.rand(1, 3, HEIGHT, WIDTH) * 255
     right = torch.roll(left, -32, dims=3)
     holder = {}
@@ -73,7 +73,7 @@ def measure_static(model: ProbeStereo) -> dict:
     enc_macs += hf * wf * wf * cfg.feature_dim
     lookup_ops = 0.0  # Rust-side per iteration (multiply-adds or popcounts), fine terms only
     fine_desc = []
-    for spec, (fl, fr) in zip(pcfg.fine, enc.fine):
+    for spec, (fl, fr) in zip(fcfg.fine, enc.fine):
         _, c, h, w = fl.shape
         if spec.kind == "learned" and spec.stride == 8:
             enc_macs += h * w * w * c
@@ -92,7 +92,7 @@ def measure_static(model: ProbeStereo) -> dict:
     return {"enc_macs": enc_macs, "step_macs": step_macs, "up_macs": up_macs,
             "lookup_ops_fine": lookup_ops, "coarse_lookup_taps": hf * wf * cfg.corr_channels * 2,
             "params": sum(p.numel() for p in model.parameters()), "feature_hw": [hf, wf],
-            "corr_channels": pcfg.corr_channels, "fine": fine_desc,
+            "corr_channels": fcfg.corr_channels, "fine": fine_desc,
             "update_inputs": {"hidden0": enc.hidden[0], "cz": enc.context[0][0], "cr": enc.context[0][1],
                               "cq": enc.context[0][2], "corr": corr, "disp": disp},
             "images": (left, right)}

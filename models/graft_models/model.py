@@ -4,7 +4,7 @@
     step()     per iteration   -> new hidden states, disparity increment
     upsample() when publishing -> full-resolution disparity
 
-forward() chains them exactly as the official loop does, so training (issue 5) and the
+forward() chains them exactly as the official loop does, so training and the
 exported graphs run the same code. Disparities are positive; RAFT-Stereo's flow is
 minus the disparity, and step() converts at its boundary.
 """

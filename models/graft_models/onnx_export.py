@@ -71,15 +71,15 @@ def _hw(stride: int) -> tuple[str, str]:
 def fine_terms(model: nn.Module) -> list[dict]:
     """The fixed fine matching terms of `model` that the engine computes itself, as model.json
     lists them (CONTRACT.md, "Fine matching terms"); [] for a plain GraftStereo."""
-    pcfg = getattr(model, "pcfg", None)
-    if pcfg is None:
+    fcfg = getattr(model, "fcfg", None)
+    if fcfg is None:
         return []
     terms = []
-    for spec in pcfg.fine:
+    for spec in fcfg.fine:
         if spec.kind != "census":
             raise ValueError(f"fine term {spec.kind!r} is not part of the contract (only census is: "
                              "a learned term would need the encoder to export its features)")
-        cells = pcfg.cells(spec)
+        cells = fcfg.cells(spec)
         terms.append({"kind": "census", "stride": spec.stride, "radius": spec.radius,
                       "window": spec.window, "cells": cells, "channels": spec.taps * cells * cells})
     return terms

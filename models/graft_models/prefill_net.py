@@ -1,4 +1,4 @@
-"""PrefillNet: the neural depth pre-fill of GRAFT-Stereo (issue 9), a small CPU-sized
+"""PrefillNet: the neural depth pre-fill of GRAFT-Stereo, a small CPU-sized
 stand-in for the paper's 3.26M-parameter NLSPN-inspired completion network (paper §4.2,
 Fig. "neural network architecture for depth pre-filling"; Park et al., "Non-Local Spatial
 Propagation Network for Depth Completion", ECCV 2020).

@@ -6,16 +6,16 @@ import torch
 import torch.nn as nn
 
 from .config import GraftConfig
-from .fine import ProbeConfig, ProbeStereo
+from .fine import FineConfig, FineStereo
 from .model import GraftStereo
 
 
-def random_model(cfg: GraftConfig | ProbeConfig, seed: int = 0) -> GraftStereo:
+def random_model(cfg: GraftConfig | FineConfig, seed: int = 0) -> GraftStereo:
     """A model with seeded weights and non-trivial BatchNorm statistics (fresh BatchNorm is
     the identity, which would hide a wrong fold or a missing norm in the exported graph).
-    A ProbeConfig gives the GraftStereo with its fine matching terms (graft_models.fine)."""
+    A FineConfig gives the GraftStereo with its fine matching terms (graft_models.fine)."""
     torch.manual_seed(seed)
-    model = ProbeStereo(cfg) if isinstance(cfg, ProbeConfig) else GraftStereo(cfg)
+    model = FineStereo(cfg) if isinstance(cfg, FineConfig) else GraftStereo(cfg)
     g = torch.Generator().manual_seed(seed + 1)
     with torch.no_grad():
         for m in model.modules():

@@ -1,5 +1,5 @@
 """The training recipe shared by models/train.py, train_fusion.py, train_prefill.py and
-probe/train_probe.py: guidance sampling, crops and photometric jitter (`Sampler`),
+default-recipe/train_fine.py: guidance sampling, crops and photometric jitter (`Sampler`),
 RAFT-Stereo's sequence loss, one optimisation step, the training-time validation."""
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ def sequence_loss(preds: list[torch.Tensor], gt: torch.Tensor, valid: torch.Tens
     """L1 on disparity over valid pixels, weighted over iterations. preds: list of [B,1,H,W].
 
     `settle` > 0 adds `settle * w_t * mean|p_t - p_(t-1)|` for each iteration of the second
-    half: a late update must pay for itself. Issue 16: with L1 alone the late iterations keep
+    half: a late update must pay for itself. Why: with L1 alone the late iterations keep
     moving pixels by a fraction of a pixel, which leaves EPE flat but raises Bad1 from t = 8 to
     t = 16 (held-out and training frames alike); a move that lowers the L1 by more than
     `settle` times its size is still worth making, so with `settle` < 1 only jitter is priced out.

@@ -49,7 +49,7 @@ def test_graphs_follow_the_contract(name, exported):
                     assert d.dim_value == s, t["name"]
                 else:
                     assert d.dim_value == 0 and d.dim_param == s, f"{t['name']}: axis {s} must be dynamic"
-    cfg = getattr(CONFIGS[name], "base", CONFIGS[name])  # a ProbeConfig wraps its GraftConfig
+    cfg = getattr(CONFIGS[name], "base", CONFIGS[name])  # a FineConfig wraps its GraftConfig
     if cfg.extra_channels:
         assert [t["name"] for t in manifest["graphs"]["encoder"]["inputs"]][2:] == ["left_xyz", "right_xyz"]
     fine = manifest["network"].get("fine", [])

@@ -1,4 +1,4 @@
-"""Early fusion (issue 9): XYZ channels as service/engine/src/fusion.rs builds them, the widened
+"""Early fusion: XYZ channels as service/engine/src/fusion.rs builds them, the widened
 model's start, and the fine-tune's sampler / validation (tiny sizes)."""
 
 from pathlib import Path
@@ -13,7 +13,7 @@ from graft_models import graft_cpu
 from graft_models.fusion import (
     back_project, neural_prefill, splat, top_k_for, top_k_pixels, widen_input, xyz_maps,
 )
-from graft_models.fine import ProbeStereo, candidates, load_any
+from graft_models.fine import FineStereo, candidates, load_any
 from graft_models.model import GraftStereo, load_checkpoint
 from graft_models.prefill_net import PrefillNet
 from graft_models.random_init import random_model
@@ -143,7 +143,7 @@ def test_widened_model_starts_at_the_late_fusion_model(source):
     assert type(fused) is type(late)
     assert fused.cfg == late.cfg.replace(extra_channels=3)
     if source == "census2":
-        assert fused.pcfg.fine == late.pcfg.fine
+        assert fused.fcfg.fine == late.fcfg.fine
     w = fused.cnet.conv1.weight
     assert torch.equal(w[:, :3], late.cnet.conv1.weight) and not w[:, 3:].any()
     g = torch.Generator().manual_seed(0)
@@ -210,7 +210,7 @@ def test_a_widened_model_saves_and_loads_as_its_own_kind(tmp_path, kind):
     path = tmp_path / "w.pth"
     fused.save(str(path), step=3)
     back = load_any(str(path))
-    assert type(back) is (ProbeStereo if kind == "census2" else GraftStereo)
+    assert type(back) is (FineStereo if kind == "census2" else GraftStereo)
     assert back.cfg.extra_channels == 3
     for (k, a), (k2, b) in zip(fused.state_dict().items(), back.state_dict().items()):
         assert k == k2 and torch.equal(a, b), k

@@ -1,4 +1,4 @@
-"""Issue 16: the no-LiDAR stereo reference graftd has to beat on real frames.
+"""The no-LiDAR stereo reference graftd has to beat on real frames.
 
 OpenCV SGBM (3-way, 192 disparities, 5x5 blocks, the usual P1 = 8·3·5², P2 = 32·3·5²,
 uniqueness 10, speckle filter 100 px / 2 px, left-right check 1 px), every hole (no
