@@ -16,8 +16,8 @@ use clap::Parser;
 use graft_client::schemas::time::monotonic_ns;
 use graft_client::testing::ShmDomain;
 use graft_client::{DisparitySubscriber, GraftNode};
-use graft_rig::harness::{spawn_rig, Graftd};
-use graft_rig::rig::render_frames;
+use graft_harness::GraftdCommand;
+use graft_rig::rig::{render_frames, spawn_rig};
 use graft_rig::slow_cpu::SlowCpu;
 use graft_sim::SceneConfig;
 use hdrhistogram::Histogram;
@@ -116,7 +116,7 @@ fn main() -> Result<()> {
         None
     };
     let slow = args.slow_cpu.map(SlowCpu::start).transpose().context("--slow-cpu")?;
-    let graftd = Graftd::start(&graftd_args, false)?;
+    let mut graftd = GraftdCommand::new().args(&graftd_args).start()?;
     let node = GraftNode::builder().shm_prefix(domain.prefix()).name("bench-subscriber").create()?;
     let subscriber = DisparitySubscriber::builder().create(&node)?;
     let usage_start = proc_usage(graftd.pid());
@@ -178,7 +178,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     drop(node);
     let (status, log) = graftd.stop()?;
     if let Some(path) = &args.graftd_log {
-        std::fs::write(path, log.join("\n") + "\n")
+        std::fs::write(path, format!("{log}\n"))
             .with_context(|| format!("--graftd-log {}", path.display()))?;
     }
     if let Some(b) = busy.as_mut() {
@@ -188,7 +188,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     let slow_share = slow.map(|s| s.share_left()); // stops the emulation
     let leftovers = domain.finish();
     if received == 0 {
-        bail!("no result received; graftd {status}:\n{}", log.join("\n"));
+        bail!("no result received; graftd {status}:\n{log}");
     }
     let q = |p: f64| latency_us.value_at_quantile(p) as f64 / 1e3;
     let median = |v: &mut Vec<u32>| {
@@ -205,7 +205,7 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     let peak_rss_mib = usage_end.map_or(f64::NAN, |(_, kib)| kib as f64 / 1024.0);
     // A counter of graftd's last stats line.
     let stat = |name: &str| {
-        log.iter()
+        log.lines()
             .rev()
             .find(|l| l.contains(" stats "))
             .and_then(|l| l.split(&format!("{name}=")).nth(1))

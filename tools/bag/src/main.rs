@@ -14,11 +14,9 @@ use graft_client::schemas::{
 use graft_client::{
     CalibrationPublisher, CameraPublisher, DisparityResult, DisparitySubscriber, GraftNode, LidarPublisher,
 };
+use graft_harness::{GraftdCommand, Proc};
 use std::collections::{BTreeMap, HashMap};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
@@ -299,72 +297,22 @@ fn bar(len: u64, what: &'static str) -> indicatif::ProgressBar {
 // ---------------------------------------------------------------------------------------------
 // replay
 
-/// A graftd started for the replay; stopped (SIGINT, then SIGKILL) when dropped.
-struct GraftdChild {
-    child: Child,
-    lines: Arc<Mutex<Vec<String>>>,
+/// `graftd run` of `exe` for the replay, on the connection's prefixes, ready; stopped (SIGINT,
+/// then SIGKILL after 10 s) when dropped.
+fn start_graftd(exe: &Path, config: Option<&Path>, conn: &Connection) -> Result<Proc> {
+    let mut cmd = GraftdCommand::new().exe(exe).args(["--prefix", conn.prefix()]);
+    if let Some(config) = config {
+        cmd = cmd.config(config);
+    }
+    if let Some(shm) = &conn.shm_prefix {
+        cmd = cmd.args(["--shm-prefix", shm]);
+    }
+    let graftd = cmd.ready_timeout(Duration::from_secs(120)).start()?;
+    Ok(graftd.stop_on_drop(GRAFTD_STOP_GRACE))
 }
 
-impl GraftdChild {
-    fn start(exe: &Path, config: Option<&Path>, conn: &Connection) -> Result<Self> {
-        let mut cmd = Command::new(exe);
-        cmd.arg("run").args(["--prefix", conn.prefix()]);
-        if let Some(config) = config {
-            cmd.arg("--config").arg(config);
-        }
-        if let Some(shm) = &conn.shm_prefix {
-            cmd.args(["--shm-prefix", shm]);
-        }
-        cmd.stdout(Stdio::null()).stderr(Stdio::piped()).env("NO_COLOR", "1");
-        let mut child = cmd.spawn().with_context(|| format!("cannot start {}", exe.display()))?;
-        let lines = Arc::new(Mutex::new(Vec::new()));
-        let stderr = child.stderr.take().expect("stderr is piped");
-        let sink = lines.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-                sink.lock().expect("no panics while holding the log").push(line);
-            }
-        });
-        let mut graftd = Self { child, lines };
-        let start = Instant::now();
-        loop {
-            if graftd.log().iter().any(|l| l.contains("graftd ready")) {
-                return Ok(graftd);
-            }
-            if let Some(status) = graftd.child.try_wait()? {
-                bail!("graftd exited ({status}) before it was ready:\n{}", graftd.log().join("\n"));
-            }
-            if start.elapsed() > Duration::from_secs(120) {
-                bail!("graftd not ready after 120 s:\n{}", graftd.log().join("\n"));
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn log(&self) -> Vec<String> {
-        self.lines.lock().expect("no panics while holding the log").clone()
-    }
-
-    #[allow(unsafe_code)] // kill(2) on our own child
-    fn stop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            // SAFETY: kill(2) with a pid we spawned and have not reaped.
-            unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
-            let start = Instant::now();
-            while matches!(self.child.try_wait(), Ok(None)) && start.elapsed() < Duration::from_secs(10) {
-                std::thread::sleep(Duration::from_millis(20));
-            }
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
-impl Drop for GraftdChild {
-    fn drop(&mut self) {
-        self.stop();
-    }
-}
+/// How long a started graftd has to exit after SIGINT before it is killed.
+const GRAFTD_STOP_GRACE: Duration = Duration::from_secs(10);
 
 /// Waits until a graftd publishes results on this deployment.
 fn wait_for_running_graftd(node: &GraftNode, conn: &Connection) -> Result<()> {
@@ -504,7 +452,7 @@ fn replay(args: ReplayArgs) -> Result<()> {
         None => args.connection.clone(),
     };
     let mut graftd = match &args.graftd {
-        Some(exe) => Some(GraftdChild::start(exe, args.config.as_deref(), &connection)?),
+        Some(exe) => Some(start_graftd(exe, args.config.as_deref(), &connection)?),
         None => None,
     };
     let node = connection.node("graft-bag-replay")?;
@@ -638,7 +586,7 @@ fn replay(args: ReplayArgs) -> Result<()> {
     progress.finish_and_clear();
     let elapsed = started.elapsed();
     if let Some(g) = &mut graftd {
-        g.stop();
+        g.stop_within(GRAFTD_STOP_GRACE)?;
     }
     let ResultWriter { bag, mut tally, .. } = out;
     let messages = bag.finish()?;

@@ -48,8 +48,8 @@ fn clouds(bag: &BTreeMap<String, Vec<Vec<u8>>>) -> Vec<(Vec<msg::PointField>, u3
 fn recorder(domain: &ShmDomain, out: &Path, extra: &[&str]) -> Proc {
     let mut cmd = Command::new(graft_bag());
     cmd.arg("record").arg("--out").arg(out).args(["--shm-prefix", domain.prefix()]).args(extra);
-    let mut p = Proc::spawn("graft-bag record", cmd);
-    p.wait_for("graft-bag record ready", Duration::from_secs(30));
+    let mut p = Proc::spawn("graft-bag record", cmd).unwrap();
+    p.wait_for("graft-bag record ready", Duration::from_secs(30)).unwrap();
     p
 }
 
@@ -57,11 +57,11 @@ fn recorder(domain: &ShmDomain, out: &Path, extra: &[&str]) -> Proc {
 fn record_then_replay_reproduces_the_inputs_byte_for_byte() {
     let dir = scratch("record");
     let domain = ShmDomain::new("bag_record");
-    let graftd = start_graftd(&domain, &dir);
+    let mut graftd = start_graftd(&domain, &dir);
 
     // 1. Record a live drive, inputs and results.
     let recorded = dir.join("recorded.mcap");
-    let rec = recorder(&domain, &recorded, &[]);
+    let mut rec = recorder(&domain, &recorded, &[]);
     let mut rig = Command::new(workspace_bin("graft-rig"));
     rig.args([
         "--shm-prefix",
@@ -72,15 +72,15 @@ fn record_then_replay_reproduces_the_inputs_byte_for_byte() {
         &HEIGHT.to_string(),
     ])
     .args(["--frames", &FRAMES.to_string(), "--rate-hz", "5", "--scenes", "2"]);
-    let (status, log) = Proc::spawn("graft-rig", rig).wait_exit(Duration::from_secs(120));
+    let (status, log) = Proc::spawn("graft-rig", rig).unwrap().wait_exit(Duration::from_secs(120)).unwrap();
     assert!(status.success(), "{log}");
     std::thread::sleep(Duration::from_millis(500));
-    let (status, log) = rec.stop();
+    let (status, log) = rec.stop_within(Duration::from_secs(30)).unwrap();
     assert!(status.success() && log.contains("graft-bag record summary"), "{log}");
 
     // 2. Replay the recording into the same graftd, a second recorder taking the inputs.
     let again = dir.join("again.mcap");
-    let rec = recorder(&domain, &again, &["--inputs"]);
+    let mut rec = recorder(&domain, &again, &["--inputs"]);
     let out = dir.join("out.mcap");
     let replay =
         run_ok(Command::new(graft_bag()).arg("replay").arg(&recorded).arg("--out").arg(&out).args([
@@ -92,7 +92,7 @@ fn record_then_replay_reproduces_the_inputs_byte_for_byte() {
     let summary = String::from_utf8_lossy(&replay.stdout);
     assert!(summary.contains(&format!("frames out: {FRAMES}")), "{summary}");
     std::thread::sleep(Duration::from_millis(300));
-    let (status, log) = rec.stop();
+    let (status, log) = rec.stop_within(Duration::from_secs(30)).unwrap();
     assert!(status.success(), "{log}");
 
     let (a, b) = (payloads(&recorded), payloads(&again));
@@ -123,7 +123,7 @@ fn record_then_replay_reproduces_the_inputs_byte_for_byte() {
     let read = python_read(&out, &dir.join("py-out"));
     assert_eq!(read["topics"]["/graft/disparity"]["count"], FRAMES);
 
-    let (status, log) = graftd.stop();
+    let (status, log) = graftd.stop().unwrap();
     assert!(status.success(), "{log}");
     finish(domain);
     std::fs::remove_dir_all(&dir).unwrap();

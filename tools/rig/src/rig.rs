@@ -1,12 +1,15 @@
 //! A simulated sensor rig: `graft-sim` frames published through `graft-client` exactly as a
-//! camera and LiDAR driver would publish them. Drives the demo, the end-to-end tests and the
-//! end-to-end bench.
+//! camera and LiDAR driver would publish them, from this process ([`SimRig`], or its own
+//! thread: [`spawn_rig`]). Drives the demo, the end-to-end tests and the end-to-end bench.
 
 use graft_client::schemas::{time::monotonic_ns, CameraId, LidarPoint, LidarScanHeader, PixelEncoding};
 use graft_client::{
     CalibrationPublisher, CameraPublisher, ConnectError, GraftNode, LidarPublisher, PublishError,
 };
 use graft_sim::{Frame, SceneConfig, SimError, Simulator};
+use std::sync::Arc;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
 /// One pre-rendered frame and the sparse scan the rig sends with it.
 pub struct RigFrame {
@@ -111,4 +114,29 @@ pub fn epe(disparity: &[f32], frame: &Frame) -> Option<(f64, f64)> {
         }
     }
     (n > 0).then(|| (sum / n as f64, bad as f64 / n as f64 * 100.0))
+}
+
+/// Publishes `frames` (cycling through `scenes`) at `rate_hz` from its own thread (iceoryx2
+/// ports stay on the thread that made them). Returns when done.
+pub fn spawn_rig(
+    shm_prefix: String,
+    scenes: Arc<Vec<RigFrame>>,
+    frames: u64,
+    rate_hz: f64,
+) -> JoinHandle<Result<(), RigError>> {
+    std::thread::spawn(move || {
+        let node = GraftNode::builder().shm_prefix(&shm_prefix).name("graft-harness-rig").create()?;
+        let (w, h) = (scenes[0].frame.width(), scenes[0].frame.height());
+        let rig = SimRig::connect(&node, w, h)?;
+        rig.publish_calibration(&scenes[0].frame)?;
+        std::thread::sleep(Duration::from_millis(100));
+        let period = Duration::from_secs_f64(1.0 / rate_hz.max(0.1));
+        let mut next = Instant::now();
+        for id in 0..frames {
+            rig.publish(&scenes[(id as usize) % scenes.len()], id, 0)?;
+            next += period;
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        }
+        Ok(())
+    })
 }

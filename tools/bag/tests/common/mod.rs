@@ -1,13 +1,12 @@
 //! Helpers of graft-bag's multi-process tests: real graftd, graft-rig and graft-bag
-//! processes on a private iceoryx2 domain per test, and the Python reference readers.
-#![allow(dead_code)]
+//! processes (through `graft-harness`) on a private iceoryx2 domain per test, and the Python
+//! reference readers.
+#![allow(dead_code, unused_imports)]
 
-use graft_client::testing::ShmDomain;
-use std::io::{BufRead, BufReader};
+pub use graft_harness::{assert_no_leftovers as finish, GraftdCommand, Proc, ShmDomain};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
-use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::process::{Command, Output};
+use std::time::Duration;
 
 pub const WIDTH: u32 = 320;
 pub const HEIGHT: u32 = 96;
@@ -20,10 +19,7 @@ pub fn repo() -> PathBuf {
 
 /// A binary of another workspace member, built beside this test by `cargo test --workspace`.
 pub fn workspace_bin(name: &str) -> PathBuf {
-    let exe = std::env::current_exe().unwrap();
-    let path = exe.parent().unwrap().parent().unwrap().join(name);
-    assert!(path.exists(), "{} missing: run the tests with `cargo test --workspace`", path.display());
-    path
+    graft_harness::workspace_bin(name).unwrap()
 }
 
 pub fn graft_bag() -> PathBuf {
@@ -102,93 +98,11 @@ pub fn python_read(bag: &Path, out_dir: &Path) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
-/// A running child whose output lines are collected.
-pub struct Proc {
-    pub child: Child,
-    lines: Arc<Mutex<Vec<String>>>,
-    name: String,
-}
-
-impl Proc {
-    pub fn spawn(name: &str, mut cmd: Command) -> Self {
-        cmd.stdout(Stdio::piped()).stderr(Stdio::piped()).env("NO_COLOR", "1");
-        let mut child = cmd.spawn().unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
-        let lines = Arc::new(Mutex::new(Vec::new()));
-        for stream in [
-            Box::new(child.stderr.take().unwrap()) as Box<dyn std::io::Read + Send>,
-            Box::new(child.stdout.take().unwrap()),
-        ] {
-            let lines = lines.clone();
-            std::thread::spawn(move || {
-                for line in BufReader::new(stream).lines().map_while(Result::ok) {
-                    lines.lock().unwrap().push(line);
-                }
-            });
-        }
-        Self { child, lines, name: name.into() }
-    }
-
-    pub fn log(&self) -> String {
-        self.lines.lock().unwrap().join("\n")
-    }
-
-    pub fn wait_for(&mut self, needle: &str, timeout: Duration) {
-        let start = Instant::now();
-        while !self.log().contains(needle) {
-            if let Ok(Some(status)) = self.child.try_wait() {
-                panic!("{} exited ({status}) before printing `{needle}`:\n{}", self.name, self.log());
-            }
-            assert!(start.elapsed() < timeout, "{} did not print `{needle}`:\n{}", self.name, self.log());
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    #[allow(unsafe_code)] // kill(2) on our own child
-    pub fn interrupt(&self) {
-        // SAFETY: kill(2) on a child we spawned and have not reaped.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGINT) };
-    }
-
-    /// Waits for the process to exit; its status and output.
-    pub fn wait_exit(mut self, timeout: Duration) -> (std::process::ExitStatus, String) {
-        let start = Instant::now();
-        loop {
-            if let Some(status) = self.child.try_wait().unwrap() {
-                std::thread::sleep(Duration::from_millis(50));
-                return (status, self.log());
-            }
-            assert!(start.elapsed() < timeout, "{} still running:\n{}", self.name, self.log());
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    /// SIGINT, then waits for a clean exit.
-    pub fn stop(self) -> (std::process::ExitStatus, String) {
-        self.interrupt();
-        self.wait_exit(Duration::from_secs(30))
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if matches!(self.child.try_wait(), Ok(None)) {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
-
 /// graftd on the domain, ready.
 pub fn start_graftd(domain: &ShmDomain, dir: &Path) -> Proc {
-    let mut cmd = Command::new(workspace_bin("graftd"));
-    cmd.arg("run").arg("--config").arg(graftd_config(domain, dir));
-    let mut p = Proc::spawn("graftd", cmd);
-    p.wait_for("graftd ready", Duration::from_secs(120));
-    p
-}
-
-/// Asserts the domain left nothing behind once every process is gone.
-pub fn finish(domain: ShmDomain) {
-    let left = domain.finish();
-    assert!(left.is_empty(), "shared-memory files left behind: {left:?}");
+    GraftdCommand::new()
+        .config(&graftd_config(domain, dir))
+        .ready_timeout(Duration::from_secs(120))
+        .start()
+        .unwrap()
 }

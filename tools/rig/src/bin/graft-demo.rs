@@ -7,8 +7,8 @@ use clap::Parser;
 use graft_client::schemas::time::monotonic_ns;
 use graft_client::testing::ShmDomain;
 use graft_client::{DisparitySubscriber, GraftNode};
-use graft_rig::harness::{spawn_rig, Graftd};
-use graft_rig::rig::{epe, render_frames};
+use graft_harness::GraftdCommand;
+use graft_rig::rig::{epe, render_frames, spawn_rig};
 use graft_sim::SceneConfig;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -65,7 +65,7 @@ fn main() -> Result<()> {
     if let Some(model) = &args.model {
         graftd_args.extend(["--model".to_string(), model.display().to_string()]);
     }
-    let graftd = Graftd::start(&graftd_args, true)?;
+    let mut graftd = GraftdCommand::new().args(&graftd_args).echo(true).start()?;
 
     let node = GraftNode::builder().shm_prefix(domain.prefix()).name("demo-subscriber").create()?;
     let subscriber = DisparitySubscriber::builder().create(&node)?;
