@@ -10,7 +10,7 @@ use std::process::Command;
 const LOCATION_DEPENDENT: [&str; 2] = ["model_dir", "prefill_model"];
 
 fn print_config(config: Option<&std::path::Path>) -> toml::Table {
-    let mut cmd = Command::new(common::graftd_exe());
+    let mut cmd = Command::new(common::workspace_bin("graftd"));
     cmd.arg("print-config");
     if let Some(path) = config {
         cmd.arg("--config").arg(path);

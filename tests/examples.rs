@@ -3,8 +3,7 @@
 
 mod common;
 
-use common::{start_graftd, Proc};
-use graft_client::testing::ShmDomain;
+use common::{Deployment, Proc};
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::Duration;
@@ -28,22 +27,22 @@ fn kitti_sample() -> PathBuf {
 
 #[test]
 fn the_example_producer_and_consumer_get_depth_through_a_real_graftd() {
-    let domain = ShmDomain::new("examples");
-    let graftd = start_graftd(&domain, "");
+    let deployment = Deployment::start("examples", "");
+    let prefix = deployment.domain.prefix();
 
     let mut consumer = Command::new(example_bin("consumer"));
-    consumer.args(["--shm-prefix", domain.prefix(), "--frames", "3", "--timeout-s", "60"]);
-    let mut consumer = Proc::spawn("consumer", consumer);
-    consumer.wait_for("consumer ready", Duration::from_secs(30));
+    consumer.args(["--shm-prefix", prefix, "--frames", "3", "--timeout-s", "60"]);
+    let mut consumer = Proc::spawn("consumer", consumer).unwrap();
+    consumer.wait_for("consumer ready", Duration::from_secs(30)).unwrap();
 
     let mut producer = Command::new(example_bin("producer"));
     producer.arg("--kitti").arg(kitti_sample());
-    producer.args(["--frame", "000001", "--frames", "40", "--rate-hz", "2", "--shm-prefix", domain.prefix()]);
-    let producer = Proc::spawn("producer", producer);
+    producer.args(["--frame", "000001", "--frames", "40", "--rate-hz", "2", "--shm-prefix", prefix]);
+    let mut producer = Proc::spawn("producer", producer).unwrap();
 
-    let (status, log) = consumer.wait_exit(Duration::from_secs(120));
+    let (status, log) = consumer.wait_exit(Duration::from_secs(120)).unwrap();
     producer.kill();
-    let (_, graftd_log) = graftd.stop();
+    let graftd_log = deployment.log();
     assert!(status.success(), "consumer failed:\n{log}\ngraftd:\n{graftd_log}");
     let frames: Vec<&str> = log.lines().filter(|l| l.starts_with("frame ")).collect();
     assert_eq!(frames.len(), 3, "{log}");
@@ -55,5 +54,6 @@ fn the_example_producer_and_consumer_get_depth_through_a_real_graftd() {
             line.split("median depth ").nth(1).unwrap().split(' ').next().unwrap().parse().unwrap();
         assert!((3.0..60.0).contains(&median), "median depth {median} m on a street scene: {line}");
     }
-    common::finish(domain);
+    drop(producer);
+    deployment.finish();
 }
