@@ -6,13 +6,16 @@
 //! - [`write`]: MCAP files of ROS 2 messages with their `ros2msg` schemas embedded;
 //! - [`convert`]: graft's wire types to and from those messages (results as
 //!   `stereo_msgs/DisparityImage`, a back-projected `PointCloud2` and `graft_msgs/Status`);
-//! - [`msg`], [`schema`]: the message structs (CDR through the `cdr` crate) and definitions.
+//! - [`msg`], [`schema`]: the message structs and definitions; [`cdr_decode`]: their CDR
+//!   decoding, bounded by the payload (encoding through the `cdr` crate).
 //!
 //! The `graft-bag` binary drives them: `replay`, `from-kitti` and `record`.
 
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod cdr_decode;
 pub mod convert;
+pub mod mcap_read;
 pub mod msg;
 pub mod read;
 pub mod schema;

@@ -5,8 +5,9 @@
 //! (`00 01 00 00`: CDR, little endian). The kept `cdr` crate does exactly that: the header,
 //! alignment of each primitive to its size counted from the end of the header, strings as
 //! `u32` length including a NUL terminator, sequences as `u32` count + elements, fixed arrays
-//! (`float64[9]`) with no count; it also reads big-endian payloads. Nothing here is
-//! hand-written CDR. (Checked against Python `mcap-ros2-support` both ways by the tests.)
+//! (`float64[9]`) with no count. Decoding is [`crate::cdr_decode`]'s, which bounds every
+//! length by the bytes left (the crate allocates a declared length first) and reads either
+//! endianness. (Checked against Python `mcap-ros2-support` both ways by the tests.)
 
 use serde::{Deserialize, Serialize};
 
@@ -202,7 +203,7 @@ pub struct Calibration {
     pub velo_to_cam: [f64; 12],
 }
 
-/// A message that failed to (de)serialise.
+/// A message that failed to serialise.
 #[derive(Debug, thiserror::Error)]
 #[error("CDR: {0}")]
 pub struct CdrError(#[from] cdr::Error);
@@ -213,13 +214,12 @@ pub fn encode<T: Serialize>(msg: &T) -> Result<Vec<u8>, CdrError> {
 }
 
 /// Deserialises a ROS 2 CDR payload (either endianness). A payload shorter than the message
-/// is an error, not zeros.
-pub fn decode<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T, CdrError> {
-    // The size limit bounds the bytes read by the payload itself, so a corrupt length field
-    // fails instead of reading on (`cdr` allocates a sequence's declared length, at most
-    // 4 GiB, before that check: a known limit of the crate for crafted files).
-    Ok(cdr::deserialize_from::<_, _, _>(bytes, cdr::Bounded(bytes.len() as u64))?)
+/// is an error, not zeros, and no length field can make it allocate more than the payload.
+pub fn decode<T: for<'de> Deserialize<'de>>(bytes: &[u8]) -> Result<T, DecodeError> {
+    crate::cdr_decode::decode(bytes)
 }
+
+pub use crate::cdr_decode::DecodeError;
 
 #[cfg(test)]
 mod tests {

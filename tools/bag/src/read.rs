@@ -7,10 +7,11 @@
 
 use crate::convert::{self, CameraImage, Unusable};
 use crate::msg::{self, CameraInfo, Image, PointCloud2, TfMessage, TransformStamped};
-use crate::schema;
+use crate::{mcap_read, schema};
 use graft_client::schemas::{LidarPoint, StereoCalibration};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// The topics replay reads (each overridable on the command line).
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -70,8 +71,8 @@ impl Default for ReadOptions {
 pub enum ReadError {
     #[error("cannot read {path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
-    #[error("{path} is not an MCAP file: {source}")]
-    NotMcap { path: PathBuf, source: mcap::McapError },
+    #[error("{path} is not an MCAP file: {detail}")]
+    NotMcap { path: PathBuf, detail: String },
     #[error(
         "{path} is truncated or damaged after {read} messages ({last}): {detail}; \
          pass --allow-truncated to replay the messages before it"
@@ -127,7 +128,7 @@ pub struct StampedScan {
 pub struct InputFrame {
     pub left: StampedImage,
     pub right: StampedImage,
-    pub lidar: Option<StampedScan>,
+    pub lidar: Option<Arc<StampedScan>>,
 }
 
 /// Where the calibration came from.
@@ -159,13 +160,83 @@ pub struct BagInputs {
 struct Collected {
     lefts: Vec<StampedImage>,
     rights: Vec<StampedImage>,
-    scans: Vec<StampedScan>,
+    scans: Vec<Arc<StampedScan>>,
     left_info: Option<CameraInfo>,
     right_info: Option<CameraInfo>,
     transforms: Vec<TransformStamped>,
     graft_calibration: Option<StereoCalibration>,
     skipped: Vec<Skipped>,
     topics: BTreeMap<String, (String, usize)>,
+}
+
+impl Collected {
+    /// Decodes one message of a topic replay reads (its type already checked) and keeps what
+    /// replay needs of it; an unusable message is recorded with its reason.
+    fn collect(&mut self, t: &Topics, topic: &str, index: usize, data: &[u8]) {
+        let skipped = &mut self.skipped;
+        let unusable = |e: Unusable| Skipped {
+            topic: topic.into(),
+            index,
+            kind: unusable_kind(&e),
+            reason: e.to_string(),
+        };
+        if topic == t.left || topic == t.right {
+            let Some(img) = decode_or_skip::<Image>(data, topic, index, skipped) else { return };
+            match convert::camera_image(&img) {
+                Ok(image) => {
+                    let stamped = StampedImage {
+                        index,
+                        stamp_ns: img.header.stamp.as_ns(),
+                        frame_id: img.header.frame_id,
+                        image,
+                    };
+                    if topic == t.left {
+                        self.lefts.push(stamped)
+                    } else {
+                        self.rights.push(stamped)
+                    }
+                }
+                Err(e) => skipped.push(unusable(e)),
+            }
+        } else if topic == t.lidar {
+            let Some(cloud) = decode_or_skip::<PointCloud2>(data, topic, index, skipped) else { return };
+            match convert::lidar_points(&cloud) {
+                Ok((points, non_finite)) => self.scans.push(Arc::new(StampedScan {
+                    index,
+                    stamp_ns: cloud.header.stamp.as_ns(),
+                    frame_id: cloud.header.frame_id,
+                    points,
+                    non_finite,
+                })),
+                Err(e) => skipped.push(unusable(e)),
+            }
+        } else if topic == t.left_info || topic == t.right_info {
+            let Some(info) = decode_or_skip::<CameraInfo>(data, topic, index, skipped) else { return };
+            let slot = if topic == t.left_info { &mut self.left_info } else { &mut self.right_info };
+            slot.get_or_insert(info);
+        } else if topic == t.tf_static {
+            let Some(tf) = decode_or_skip::<TfMessage>(data, topic, index, skipped) else { return };
+            self.transforms.extend(tf.transforms);
+        } else if topic == t.calibration {
+            let Some(cal) = decode_or_skip::<msg::Calibration>(data, topic, index, skipped) else { return };
+            self.graft_calibration.get_or_insert(convert::calibration_from_msg(&cal));
+        }
+    }
+}
+
+/// What to say about a file that is not an MCAP file: what it looks like instead.
+fn not_a_bag(path: &Path, buf: &[u8], detail: String) -> ReadError {
+    const SQLITE_MAGIC: &[u8] = b"SQLite format 3\0";
+    let looks_like = if buf.starts_with(SQLITE_MAGIC) {
+        "an SQLite database (rosbag2's sqlite3 storage, `.db3`), which graft-bag does not read yet: \
+         convert it with `ros2 bag convert` to mcap storage"
+            .to_string()
+    } else if buf.is_empty() {
+        "an empty file".to_string()
+    } else {
+        detail
+    };
+    ReadError::NotMcap { path: path.into(), detail: looks_like }
 }
 
 fn decode_or_skip<T: for<'de> serde::Deserialize<'de>>(
@@ -203,90 +274,36 @@ pub fn read_bag(
     ];
     let mut c = Collected::default();
     let mut truncated = None;
-    let stream = mcap::MessageStream::new_with_options(&buf, mcap::read::Options::IgnoreEndMagic.into())
-        .map_err(|source| ReadError::NotMcap { path: path.into(), source })?;
     let mut read = 0usize;
     let mut last = String::from("none read");
     let mut damage = None;
-    for message in stream {
-        let message = match message {
-            Ok(m) => m,
-            Err(e) => {
-                damage = Some(e.to_string());
-                break;
-            }
-        };
+    let outcome = mcap_read::for_each_message(&buf, |channel, data| {
         read += 1;
-        let topic = message.channel.topic.as_str();
-        let type_name = message.channel.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default();
+        let topic = channel.topic.as_str();
+        let type_name = &channel.type_name;
         let entry = c.topics.entry(topic.to_string()).or_insert((type_name.clone(), 0));
         let index = entry.1;
         entry.1 += 1;
         last = format!("the last one #{index} on {topic}");
-        let Some(&(_, want)) = expected.iter().find(|(name, _)| *name == topic) else { continue };
+        let Some(&(_, want)) = expected.iter().find(|(name, _)| *name == topic) else { return Ok(()) };
         // ROS 2 writes `sensor_msgs/msg/Image`; ROS 1 style `sensor_msgs/Image` is accepted too.
-        let same_type = type_name == want || type_name == want.replace("/msg/", "/");
-        if !same_type || message.channel.message_encoding != "cdr" {
+        let same_type = *type_name == want || *type_name == want.replace("/msg/", "/");
+        if !same_type || channel.message_encoding != "cdr" {
             return Err(ReadError::WrongType {
                 topic: topic.into(),
-                found: type_name,
-                encoding: message.channel.message_encoding.clone(),
+                found: type_name.clone(),
+                encoding: channel.message_encoding.clone(),
                 expected: want,
             });
         }
-        let data = &message.data;
-        let skipped = &mut c.skipped;
-        if topic == t.left || topic == t.right {
-            let Some(img) = decode_or_skip::<Image>(data, topic, index, skipped) else { continue };
-            match convert::camera_image(&img) {
-                Ok(image) => {
-                    let stamped = StampedImage {
-                        index,
-                        stamp_ns: img.header.stamp.as_ns(),
-                        frame_id: img.header.frame_id,
-                        image,
-                    };
-                    if topic == t.left {
-                        c.lefts.push(stamped)
-                    } else {
-                        c.rights.push(stamped)
-                    }
-                }
-                Err(e) => skipped.push(Skipped {
-                    topic: topic.into(),
-                    index,
-                    kind: unusable_kind(&e),
-                    reason: e.to_string(),
-                }),
-            }
-        } else if topic == t.lidar {
-            let Some(cloud) = decode_or_skip::<PointCloud2>(data, topic, index, skipped) else { continue };
-            match convert::lidar_points(&cloud) {
-                Ok((points, non_finite)) => c.scans.push(StampedScan {
-                    index,
-                    stamp_ns: cloud.header.stamp.as_ns(),
-                    frame_id: cloud.header.frame_id,
-                    points,
-                    non_finite,
-                }),
-                Err(e) => skipped.push(Skipped {
-                    topic: topic.into(),
-                    index,
-                    kind: unusable_kind(&e),
-                    reason: e.to_string(),
-                }),
-            }
-        } else if topic == t.left_info || topic == t.right_info {
-            let Some(info) = decode_or_skip::<CameraInfo>(data, topic, index, skipped) else { continue };
-            let slot = if topic == t.left_info { &mut c.left_info } else { &mut c.right_info };
-            slot.get_or_insert(info);
-        } else if topic == t.tf_static {
-            let Some(tf) = decode_or_skip::<TfMessage>(data, topic, index, skipped) else { continue };
-            c.transforms.extend(tf.transforms);
-        } else if topic == t.calibration {
-            let Some(cal) = decode_or_skip::<msg::Calibration>(data, topic, index, skipped) else { continue };
-            c.graft_calibration.get_or_insert(convert::calibration_from_msg(&cal));
-        }
+        c.collect(t, topic, index, data);
+        Ok(())
+    });
+    match outcome {
+        Ok(()) => {}
+        Err(mcap_read::Stop::Handler(e)) => return Err(e),
+        Err(mcap_read::Stop::NotMcap(detail)) => return Err(not_a_bag(path, &buf, detail)),
+        Err(mcap_read::Stop::Damaged(detail)) => damage = Some(detail),
     }
     const MAGIC_LEN: usize = 8;
     let ends_well = buf.len() >= 2 * MAGIC_LEN && buf[buf.len() - MAGIC_LEN..] == *mcap::MAGIC;
