@@ -10,8 +10,21 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// Which LiDAR guidance produced the initial disparity the iterations started from. In
 /// config files and on command lines it is its [`Guidance::name`] (serde, `FromStr`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    serde::Serialize,
+    serde::Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::VariantArray,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase", parse_err_ty = UnknownGuidance, parse_err_fn = UnknownGuidance::from)]
 #[repr(u32)]
 pub enum Guidance {
     /// Zero initial disparity: plain stereo.
@@ -37,16 +50,11 @@ impl Guidance {
     }
 
     /// Every guidance, in raw-value order.
-    pub const ALL: [Guidance; 4] = [Self::None, Self::Naive, Self::IpBasic, Self::Neural];
+    pub const ALL: &'static [Guidance] = <Self as strum::VariantArray>::VARIANTS;
 
-    /// Lower-case name used in config files and logs.
-    pub const fn name(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::Naive => "naive",
-            Self::IpBasic => "ipbasic",
-            Self::Neural => "neural",
-        }
+    /// Lower-case name used in config files and logs (serde's too).
+    pub fn name(self) -> &'static str {
+        self.into()
     }
 }
 
@@ -55,10 +63,9 @@ impl Guidance {
 #[error("`{0}` is not a guidance (none, naive, ipbasic, neural)")]
 pub struct UnknownGuidance(pub String);
 
-impl std::str::FromStr for Guidance {
-    type Err = UnknownGuidance;
-    fn from_str(s: &str) -> Result<Self, UnknownGuidance> {
-        Self::ALL.into_iter().find(|g| g.name() == s).ok_or_else(|| UnknownGuidance(s.to_string()))
+impl From<&str> for UnknownGuidance {
+    fn from(name: &str) -> Self {
+        Self(name.to_string())
     }
 }
 
@@ -252,5 +259,17 @@ mod tests {
         assert_eq!(Guidance::from_raw(2), Some(Guidance::IpBasic));
         assert_eq!(Guidance::from_raw(9), None);
         assert!(h.deadline_held());
+    }
+
+    #[test]
+    fn guidance_names_parse_back_and_match_serde() {
+        let names: Vec<&str> = Guidance::ALL.iter().map(|g| g.name()).collect();
+        assert_eq!(names, ["none", "naive", "ipbasic", "neural"]);
+        for &g in Guidance::ALL {
+            assert_eq!(g.name().parse::<Guidance>(), Ok(g));
+            assert_eq!(toml::Value::try_from(g).unwrap().as_str(), Some(g.name()), "serde name");
+        }
+        let e = "IpBasic".parse::<Guidance>().unwrap_err();
+        assert_eq!(e.to_string(), "`IpBasic` is not a guidance (none, naive, ipbasic, neural)");
     }
 }

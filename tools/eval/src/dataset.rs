@@ -15,26 +15,40 @@ use image::RgbImage;
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-/// A dataset layout.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+/// A dataset layout; its [`Format::name`] on command lines and in reports (serde keeps its
+/// own spelling: `kitti2015`).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    strum::IntoStaticStr,
+    strum::EnumString,
+    strum::Display,
+    strum::VariantArray,
+)]
 #[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case", parse_err_ty = String, parse_err_fn = unknown_format)]
 pub enum Format {
     Sim,
     KittiObject,
+    #[strum(serialize = "kitti-2015")]
     Kitti2015,
     KittiDc,
 }
 
+fn unknown_format(s: &str) -> String {
+    format!("`{s}` is not a format (sim, kitti-object, kitti-2015, kitti-dc)")
+}
+
 impl Format {
-    pub const ALL: [Format; 4] = [Format::Sim, Format::KittiObject, Format::Kitti2015, Format::KittiDc];
+    pub const ALL: &'static [Format] = <Self as strum::VariantArray>::VARIANTS;
 
     pub fn name(self) -> &'static str {
-        match self {
-            Format::Sim => "sim",
-            Format::KittiObject => "kitti-object",
-            Format::Kitti2015 => "kitti-2015",
-            Format::KittiDc => "kitti-dc",
-        }
+        self.into()
     }
 
     /// Whether `beams:N` guidance exists (it needs a LiDAR scan).
@@ -56,22 +70,6 @@ impl Format {
         } else {
             Err(DatasetError::Undetected(root.to_path_buf()))
         }
-    }
-}
-
-impl fmt::Display for Format {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for Format {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Format::ALL
-            .into_iter()
-            .find(|f| f.name() == s)
-            .ok_or_else(|| format!("`{s}` is not a format (sim, kitti-object, kitti-2015, kitti-dc)"))
     }
 }
 
@@ -449,5 +447,26 @@ impl EvalFrame {
                 Ok(Sample { guide: sparse.to_dense().into_vec(), guide_is_depth: is_depth, truth })
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod format_tests {
+    use super::Format;
+
+    #[test]
+    fn format_names_parse_back_and_serde_keeps_its_spelling() {
+        let names: Vec<&str> = Format::ALL.iter().map(|f| f.name()).collect();
+        assert_eq!(names, ["sim", "kitti-object", "kitti-2015", "kitti-dc"]);
+        for &f in Format::ALL {
+            assert_eq!(f.name().parse::<Format>(), Ok(f));
+            assert_eq!(f.to_string(), f.name());
+        }
+        let serde: Vec<String> = Format::ALL.iter().map(|f| serde_json::to_string(f).unwrap()).collect();
+        assert_eq!(serde, ["\"sim\"", "\"kitti-object\"", "\"kitti2015\"", "\"kitti-dc\""]);
+        assert_eq!(
+            "kitti".parse::<Format>().unwrap_err(),
+            "`kitti` is not a format (sim, kitti-object, kitti-2015, kitti-dc)"
+        );
     }
 }

@@ -15,7 +15,7 @@ const LEVEL_SCALE: [f32; 9] = [1.0, 0.5, 0.25, 0.125, 0.0625, 0.031_25, 0.015_62
 
 /// The texture kinds in the bank (index = discriminant). Frequency content ranges from
 /// nearly flat (`Smooth`) to texel-level grain, with strongly repetitive ones on purpose.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, strum::VariantArray)]
 pub(crate) enum Tex {
     /// Asphalt-like fine grain with stone speckles.
     Grain,
@@ -51,24 +51,8 @@ pub(crate) enum Tex {
 }
 
 impl Tex {
-    pub(crate) const ALL: [Tex; 16] = [
-        Tex::Grain,
-        Tex::Blotch,
-        Tex::Bricks,
-        Tex::Windows,
-        Tex::Siding,
-        Tex::Paving,
-        Tex::Foliage,
-        Tex::Smooth,
-        Tex::Streaks,
-        Tex::Panels,
-        Tex::Corrugated,
-        Tex::Checker,
-        Tex::Grass,
-        Tex::Clouds,
-        Tex::Cobbles,
-        Tex::Gravel,
-    ];
+    /// Every kind, in discriminant order.
+    pub(crate) const ALL: &'static [Tex] = <Self as strum::VariantArray>::VARIANTS;
 }
 
 /// A square power-of-two texture and its mip chain, values in [0, 1] (floats: measured a

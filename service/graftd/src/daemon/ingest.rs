@@ -186,7 +186,7 @@ impl Ingest {
         self.drain_camera(&self.left, CameraId::Left, Stream::Left, sync, &mut on_drop, &mut counts);
         self.drain_camera(&self.right, CameraId::Right, Stream::Right, sync, &mut on_drop, &mut counts);
         self.drain_lidar(sync, &mut on_drop, &mut counts);
-        for stream in Stream::ALL {
+        for &stream in Stream::ALL {
             let i = stream as usize;
             for (reason, n) in [
                 (Rejection::Malformed, counts.malformed[i]),

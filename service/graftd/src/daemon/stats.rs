@@ -6,8 +6,10 @@ use std::time::{Duration, Instant};
 /// Frames remembered for percentiles (a ring; preallocated so recording never allocates).
 const WINDOW: usize = 1024;
 
-/// Why an input was rejected before it reached the sync.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Why an input was rejected before it reached the sync; its [`Rejection::name`] is the
+/// stats line's counter.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "snake_case")]
 pub enum Rejection {
     /// Header invalid or disagreeing with the payload (dims, encoding, counts, limits).
     Malformed,
@@ -18,14 +20,10 @@ pub enum Rejection {
 }
 
 impl Rejection {
-    pub const ALL: [Rejection; 3] = [Rejection::Malformed, Rejection::Receive, Rejection::FutureStamp];
+    pub const ALL: &'static [Rejection] = <Self as strum::VariantArray>::VARIANTS;
 
-    pub const fn name(self) -> &'static str {
-        match self {
-            Rejection::Malformed => "malformed",
-            Rejection::Receive => "receive",
-            Rejection::FutureStamp => "future_stamp",
-        }
+    pub fn name(self) -> &'static str {
+        self.into()
     }
 }
 
@@ -201,8 +199,8 @@ impl Stats {
         let latency_p99 = percentile(&self.latencies_us[..n], &mut self.scratch[..n], 0.99);
         let iterations_p50 = percentile(&self.iterations[..n], &mut self.scratch[..n], 0.50);
         let mut detail = Vec::new();
-        for stream in Stream::ALL {
-            for reason in DropReason::ALL {
+        for &stream in Stream::ALL {
+            for &reason in DropReason::ALL {
                 let c = self.drops(stream, reason);
                 if c > 0 {
                     detail.push(format!("{}:{}={c}", stream.name(), reason.name()));
@@ -211,7 +209,7 @@ impl Stats {
             if self.gaps(stream) > 0 {
                 detail.push(format!("{}:gap={}", stream.name(), self.gaps(stream)));
             }
-            for reason in Rejection::ALL {
+            for &reason in Rejection::ALL {
                 let c = self.rejections(stream, reason);
                 if c > 0 {
                     detail.push(format!("{}:{}={c}", stream.name(), reason.name()));
@@ -260,6 +258,20 @@ fn percentile(values: &[u32], scratch: &mut [u32], q: f64) -> u32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn stream_reason_and_rejection_names_are_the_stats_lines() {
+        let names = |v: &[&'static str]| v.join(",");
+        assert_eq!(names(&Stream::ALL.iter().map(|s| s.name()).collect::<Vec<_>>()), "left,right,lidar");
+        assert_eq!(
+            names(&DropReason::ALL.iter().map(|r| r.name()).collect::<Vec<_>>()),
+            "superseded,stale,overflow,expired"
+        );
+        assert_eq!(
+            names(&Rejection::ALL.iter().map(|r| r.name()).collect::<Vec<_>>()),
+            "malformed,receive,future_stamp"
+        );
+    }
 
     #[test]
     fn percentiles_and_counters() {

@@ -19,8 +19,9 @@ pub enum MatchBy {
     Stamp { tolerance_ms: f64 },
 }
 
-/// The input streams.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// The input streams ([`Stream::name`]: as in the stats line).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "snake_case")]
 pub enum Stream {
     Left,
     Right,
@@ -28,19 +29,17 @@ pub enum Stream {
 }
 
 impl Stream {
-    pub const ALL: [Stream; 3] = [Stream::Left, Stream::Right, Stream::Lidar];
+    pub const ALL: &'static [Stream] = <Self as strum::VariantArray>::VARIANTS;
 
-    pub const fn name(self) -> &'static str {
-        match self {
-            Stream::Left => "left",
-            Stream::Right => "right",
-            Stream::Lidar => "lidar",
-        }
+    pub fn name(self) -> &'static str {
+        self.into()
     }
 }
 
-/// Why a part was dropped without being processed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+/// Why a part was dropped without being processed ([`DropReason::name`]: as in the stats
+/// line).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, strum::IntoStaticStr, strum::VariantArray)]
+#[strum(serialize_all = "snake_case")]
 pub enum DropReason {
     /// A newer complete set was processed first (newest frame wins).
     Superseded,
@@ -53,16 +52,10 @@ pub enum DropReason {
 }
 
 impl DropReason {
-    pub const ALL: [DropReason; 4] =
-        [DropReason::Superseded, DropReason::Stale, DropReason::Overflow, DropReason::Expired];
+    pub const ALL: &'static [DropReason] = <Self as strum::VariantArray>::VARIANTS;
 
-    pub const fn name(self) -> &'static str {
-        match self {
-            DropReason::Superseded => "superseded",
-            DropReason::Stale => "stale",
-            DropReason::Overflow => "overflow",
-            DropReason::Expired => "expired",
-        }
+    pub fn name(self) -> &'static str {
+        self.into()
     }
 }
 
@@ -173,7 +166,7 @@ impl<T> FrameSync<T> {
     /// Takes the newest complete set, if any, handing every older part to `dropped`, and
     /// every part older than the maximum age first.
     pub fn poll(&mut self, now_ns: u64, dropped: &mut impl FnMut(Stream, DropReason, Part<T>)) -> Poll<T> {
-        for stream in Stream::ALL {
+        for &stream in Stream::ALL {
             let queue = &mut self.pending[stream as usize];
             while queue.front().is_some_and(|p| now_ns.saturating_sub(p.stamp_ns) > self.max_age_ns) {
                 dropped(stream, DropReason::Expired, queue.pop_front().expect("non-empty"));
@@ -217,7 +210,7 @@ impl<T> FrameSync<T> {
 
     /// Drops everything waiting (e.g. on shutdown), handing each part to `dropped`.
     pub fn clear(&mut self, dropped: &mut impl FnMut(Stream, DropReason, Part<T>)) {
-        for stream in Stream::ALL {
+        for &stream in Stream::ALL {
             while let Some(part) = self.pending[stream as usize].pop_front() {
                 dropped(stream, DropReason::Superseded, part);
             }
@@ -370,7 +363,7 @@ mod tests {
     fn a_restarted_producer_starts_a_new_sequence() {
         let mut s = sync(MatchBy::FrameId);
         let mut drops = Drops::new();
-        for stream in Stream::ALL {
+        for &stream in Stream::ALL {
             push(&mut s, stream, part(500, 100), &mut drops);
         }
         assert!(matches!(poll(&mut s, 100, &mut drops), Poll::Ready(_)));
