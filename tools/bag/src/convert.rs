@@ -6,6 +6,7 @@ use crate::msg::{
 };
 use graft_client::schemas::{DisparityHeader, Guidance, LidarPoint, PixelEncoding, StereoCalibration};
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Matrix4, Translation3, UnitQuaternion};
+use std::collections::HashMap;
 
 /// The ROS `encoding` string of a graft pixel encoding.
 pub fn encoding_name(encoding: PixelEncoding) -> &'static str {
@@ -110,13 +111,21 @@ pub fn lidar_points(cloud: &PointCloud2) -> Result<(Vec<LidarPoint>, usize), Unu
         )));
     }
     let (width, height) = (cloud.width as usize, cloud.height as usize);
-    let row_step = if cloud.row_step == 0 { step * width } else { cloud.row_step as usize };
-    if row_step < step * width {
+    // Every size in checked arithmetic: the fields are the sender's, and a product that wraps
+    // would pass the length check and then index (or allocate) far beyond the message.
+    let overflow = || Unusable::Layout(format!("{width}x{height} points of {step} bytes overflow a size"));
+    let packed_row = step.checked_mul(width).ok_or_else(overflow)?;
+    let row_step = if cloud.row_step == 0 { packed_row } else { cloud.row_step as usize };
+    if row_step < packed_row {
         return Err(Unusable::Layout(format!(
             "row_step {row_step} is less than {width} points of {step} bytes"
         )));
     }
-    let needed = if height == 0 || width == 0 { 0 } else { row_step * (height - 1) + step * width };
+    let needed = if height == 0 || width == 0 {
+        0
+    } else {
+        row_step.checked_mul(height - 1).and_then(|rows| rows.checked_add(packed_row)).ok_or_else(overflow)?
+    };
     if cloud.data.len() < needed {
         return Err(Unusable::Layout(format!(
             "{width}x{height} points of {step} bytes need {needed} bytes, the message has {}",
@@ -132,6 +141,7 @@ pub fn lidar_points(cloud: &PointCloud2) -> Result<(Vec<LidarPoint>, usize), Unu
             f32::from_le_bytes(b)
         }
     };
+    // At most `data.len() / point_step` points (checked above): bounded by the message.
     let mut points = Vec::with_capacity(width * height);
     let mut non_finite = 0;
     for r in 0..height {
@@ -256,58 +266,80 @@ pub fn lidar_transform(header: Header, lidar_frame: &str, calib: &StereoCalibrat
 pub enum CalibrationError {
     #[error("no chain of /tf_static transforms links `{from}` to `{to}` (transforms: {known})")]
     NoTransform { from: String, to: String, known: String },
+    #[error("the /tf_static transform {parent} -> {child} is not a rigid transform (a non-finite entry or a zero quaternion)")]
+    BadTransform { parent: String, child: String },
     #[error("{0}")]
     Invalid(String),
 }
 
-fn isometry(t: &Transform) -> Isometry3<f64> {
-    let q = nalgebra::Quaternion::new(t.rotation.w, t.rotation.x, t.rotation.y, t.rotation.z);
-    Isometry3::from_parts(
-        Translation3::new(t.translation.x, t.translation.y, t.translation.z),
-        UnitQuaternion::from_quaternion(q),
-    )
+/// The transform as an isometry; `None` when an entry is not finite or the rotation's
+/// quaternion has no length (it cannot be normalised).
+fn isometry(t: &Transform) -> Option<Isometry3<f64>> {
+    let (v, r) = (&t.translation, &t.rotation);
+    let q = nalgebra::Quaternion::new(r.w, r.x, r.y, r.z);
+    let finite = [v.x, v.y, v.z, r.w, r.x, r.y, r.z].iter().all(|c| c.is_finite());
+    if !finite || q.norm() < 1e-9 {
+        return None;
+    }
+    Some(Isometry3::from_parts(Translation3::new(v.x, v.y, v.z), UnitQuaternion::from_quaternion(q)))
 }
 
 /// The transform mapping points of frame `from` into frame `to`, chained through the static
-/// transforms (either direction of each), breadth first.
+/// transforms (either direction of each), breadth first over a map of each frame's links:
+/// linear in the number of transforms, however long the chain.
 pub fn lookup_transform(
     transforms: &[TransformStamped],
     from: &str,
     to: &str,
 ) -> Result<Isometry3<f64>, CalibrationError> {
-    // Each node: the transform from `from` into it.
-    let mut reached: Vec<(String, Isometry3<f64>)> = vec![(from.to_string(), Isometry3::identity())];
-    let mut frontier = 0;
-    while frontier < reached.len() {
-        let (frame, to_frame) = reached[frontier].clone();
+    let name = |frame: &str| frame.trim_start_matches('/').to_string();
+    // Each frame's links: (the other frame, the transform, whether it maps the other frame's
+    // points into this one, i.e. this frame is the parent).
+    let mut links: HashMap<String, Vec<(String, usize, bool)>> = HashMap::new();
+    for (i, t) in transforms.iter().enumerate() {
+        let (parent, child) = (name(&t.header.frame_id), name(&t.child_frame_id));
+        links.entry(child.clone()).or_default().push((parent.clone(), i, false));
+        links.entry(parent).or_default().push((child, i, true));
+    }
+    let (from, to) = (name(from), name(to));
+    // Each reached frame: the transform from `from` into it.
+    let mut reached: HashMap<String, Isometry3<f64>> = HashMap::from([(from.clone(), Isometry3::identity())]);
+    let mut queue = std::collections::VecDeque::from([from.clone()]);
+    while let Some(frame) = queue.pop_front() {
+        let to_frame = reached[&frame];
         if frame == to {
             return Ok(to_frame);
         }
-        for t in transforms {
-            let (parent, child) =
-                (t.header.frame_id.trim_start_matches('/'), t.child_frame_id.trim_start_matches('/'));
-            // parent_T_child maps child points into the parent.
-            let next = if child == frame {
-                Some((parent, isometry(&t.transform) * to_frame))
-            } else if parent == frame {
-                Some((child, isometry(&t.transform).inverse() * to_frame))
-            } else {
-                None
-            };
-            if let Some((name, iso)) = next {
-                if !reached.iter().any(|(n, _)| n == name) {
-                    reached.push((name.to_string(), iso));
-                }
+        for (other, i, frame_is_parent) in links.get(&frame).into_iter().flatten() {
+            if reached.contains_key(other) {
+                continue;
             }
+            let t = &transforms[*i];
+            // parent_T_child maps child points into the parent.
+            let parent_t_child = isometry(&t.transform).ok_or_else(|| CalibrationError::BadTransform {
+                parent: t.header.frame_id.clone(),
+                child: t.child_frame_id.clone(),
+            })?;
+            let iso = if *frame_is_parent {
+                parent_t_child.inverse() * to_frame
+            } else {
+                parent_t_child * to_frame
+            };
+            reached.insert(other.clone(), iso);
+            queue.push_back(other.clone());
         }
-        frontier += 1;
     }
-    let known = transforms
+    const LISTED: usize = 16;
+    let mut known = transforms
         .iter()
+        .take(LISTED)
         .map(|t| format!("{} -> {}", t.header.frame_id, t.child_frame_id))
         .collect::<Vec<_>>()
         .join(", ");
-    Err(CalibrationError::NoTransform { from: from.into(), to: to.into(), known })
+    if transforms.len() > LISTED {
+        known += &format!(" and {} more", transforms.len() - LISTED);
+    }
+    Err(CalibrationError::NoTransform { from, to, known })
 }
 
 /// The stereo calibration from both CameraInfos (`P`, and the left `R` as the rectifying
@@ -326,7 +358,11 @@ pub fn calibration_from_ros(
         r0_rect: r,
         velo_to_cam: m.fixed_view::<3, 4>(0, 0).into_owned(),
     };
-    calib.check().map_err(|e| CalibrationError::Invalid(format!("camera_info P: {e}")))?;
+    calib.check().map_err(|e| {
+        CalibrationError::Invalid(format!(
+            "the calibration from camera_info (P, R) and the LiDAR transform: {e}"
+        ))
+    })?;
     Ok(calib)
 }
 
@@ -470,6 +506,58 @@ mod tests {
         assert_eq!(lidar_points(&cloud).unwrap(), (pts.to_vec(), 0));
         cloud.fields.retain(|f| f.name != "z");
         assert!(matches!(lidar_points(&cloud), Err(Unusable::MissingField("z", _))));
+    }
+
+    #[test]
+    fn cloud_sizes_that_overflow_are_unusable_not_a_panic_or_a_huge_allocation() {
+        let pts = [LidarPoint { x: 1.0, y: 2.0, z: 3.0, intensity: 0.5 }; 4];
+        let good = lidar_cloud(Header::default(), &pts);
+        for (width, height, row_step) in
+            [(1 << 30, 1 << 30, 0), (u32::MAX, u32::MAX, 0), (u32::MAX, 2, u32::MAX)]
+        {
+            let cloud = PointCloud2 { width, height, row_step, ..good.clone() };
+            match lidar_points(&cloud) {
+                Err(Unusable::Layout(why)) => {
+                    assert!(["overflow", "less than", "need"].iter().any(|w| why.contains(w)), "{why}")
+                }
+                other => panic!("{width}x{height}, row_step {row_step}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_sixty_thousand_link_tf_chain_is_walked_once() {
+        let link = |i: usize| TransformStamped {
+            header: header(0, &format!("f{i}")),
+            child_frame_id: format!("f{}", i + 1),
+            transform: Transform {
+                translation: Vector3 { x: 0.001, y: 0.0, z: 0.0 },
+                rotation: Quaternion { w: 1.0, ..Default::default() },
+            },
+        };
+        let n = 60_000;
+        let mut tfs: Vec<_> = (0..n).map(link).collect();
+        tfs.reverse();
+        let iso = lookup_transform(&tfs, &format!("f{n}"), "f0").unwrap();
+        let p = iso * nalgebra::Point3::origin();
+        assert!((p.x - 60.0).abs() < 1e-6, "{p}");
+        let missing = lookup_transform(&tfs, "f0", "nowhere").unwrap_err().to_string();
+        assert!(missing.contains("and 59984 more"), "the list of transforms is cut short: {}", missing.len());
+    }
+
+    #[test]
+    fn a_bad_tf_is_blamed_on_the_tf_not_on_camera_info() {
+        let mut t = lidar_transform(header(0, "camera"), "velodyne", &StereoCalibration::kitti_default());
+        t.transform.rotation = Quaternion { x: 0.0, y: 0.0, z: 0.0, w: 0.0 };
+        let e = lookup_transform(&[t.clone()], "velodyne", "camera").unwrap_err();
+        assert_eq!(e, CalibrationError::BadTransform { parent: "camera".into(), child: "velodyne".into() });
+        t.transform.translation.x = f64::NAN;
+        t.transform.rotation.w = 1.0;
+        assert!(e.to_string().contains("/tf_static transform camera -> velodyne"), "{e}");
+        assert!(matches!(
+            lookup_transform(&[t], "velodyne", "camera"),
+            Err(CalibrationError::BadTransform { .. })
+        ));
     }
 
     #[test]

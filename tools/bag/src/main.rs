@@ -9,7 +9,7 @@ use graft_bag::read::{self, CalibrationSource, ReadOptions, Topics};
 use graft_bag::write::BagWriter;
 use graft_bag::{frames, schema, topics};
 use graft_client::schemas::{
-    time::monotonic_ns, CameraId, DisparityHeader, LidarScanHeader, StereoCalibration,
+    time::monotonic_ns, CameraId, DisparityHeader, LidarScanHeader, Limits, StereoCalibration,
 };
 use graft_client::{
     CalibrationPublisher, CameraPublisher, DisparityResult, DisparitySubscriber, GraftNode, LidarPublisher,
@@ -47,6 +47,10 @@ struct Connection {
     /// iceoryx2's own].
     #[arg(long)]
     shm_prefix: Option<String>,
+    /// The size limits graftd runs with (the --config's `[limits]`, else graft's defaults):
+    /// replay and record validate frames against the same ones.
+    #[arg(skip)]
+    limits: Limits,
 }
 
 impl Connection {
@@ -54,7 +58,8 @@ impl Connection {
         self.prefix.as_deref().unwrap_or("graft")
     }
 
-    /// Takes the prefixes this command was not given from a graftd.toml's `[service]`.
+    /// Takes the prefixes this command was not given from a graftd.toml's `[service]`, and
+    /// the size limits from its `[limits]` (a key it leaves out keeps graft's default).
     fn or_from_config(mut self, config: &Path) -> Result<Self> {
         let text =
             std::fs::read_to_string(config).with_context(|| format!("cannot read {}", config.display()))?;
@@ -65,11 +70,26 @@ impl Connection {
             |name: &str| service.and_then(|s| s.get(name)).and_then(|v| v.as_str()).map(str::to_string);
         self.prefix = self.prefix.or_else(|| field("prefix"));
         self.shm_prefix = self.shm_prefix.or_else(|| field("shm_prefix"));
+        let limits = value.get("limits");
+        let limit = |name: &str, default: u32| -> Result<u32> {
+            match limits.and_then(|l| l.get(name)) {
+                None => Ok(default),
+                Some(v) => v.as_integer().and_then(|n| u32::try_from(n).ok()).with_context(|| {
+                    format!("{}: limits.{name} = {v} is not a count (0 to {})", config.display(), u32::MAX)
+                }),
+            }
+        };
+        let d = Limits::DEFAULT;
+        self.limits = Limits {
+            max_width: limit("max_width", d.max_width)?,
+            max_height: limit("max_height", d.max_height)?,
+            max_points: limit("max_points", d.max_points)?,
+        };
         Ok(self)
     }
 
     fn node(&self, name: &str) -> Result<GraftNode> {
-        let mut builder = GraftNode::builder().prefix(self.prefix()).name(name);
+        let mut builder = GraftNode::builder().prefix(self.prefix()).name(name).limits(self.limits);
         if let Some(shm) = &self.shm_prefix {
             builder = builder.shm_prefix(shm);
         }
@@ -81,9 +101,15 @@ impl Connection {
     }
 }
 
-/// True once SIGINT or SIGTERM arrived (iceoryx2 records them); sleeps up to `d`.
+/// True once SIGINT or SIGTERM arrived (iceoryx2 records them); sleeps up to `d`. Sticky:
+/// iceoryx2 reports a signal to one wait, and every later check must see it too.
 fn stop_requested(node: &GraftNode, d: Duration) -> bool {
-    node.iceoryx2().wait(d).is_err()
+    use std::sync::atomic::{AtomicBool, Ordering};
+    static STOP: AtomicBool = AtomicBool::new(false);
+    if STOP.load(Ordering::Relaxed) || node.iceoryx2().wait(d).is_err() {
+        STOP.store(true, Ordering::Relaxed);
+    }
+    STOP.load(Ordering::Relaxed)
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -104,6 +130,13 @@ fn parse_rate(s: &str) -> Result<Rate, String> {
     }
 }
 
+fn parse_gap(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(g) if g.is_finite() && g >= 0.0 => Ok(g),
+        _ => Err(format!("`{s}`: seconds >= 0")),
+    }
+}
+
 #[derive(Args)]
 struct ReplayArgs {
     /// The bag to replay (MCAP with ROS 2 CDR messages).
@@ -121,6 +154,10 @@ struct ReplayArgs {
     /// of the previous one came back).
     #[arg(long, default_value = "1.0", value_parser = parse_rate)]
     rate: Rate,
+    /// The longest wait between two frames at a --rate factor, in bag seconds: a longer gap
+    /// in the stamps (a pause in the recording, a bad stamp) is played as this long.
+    #[arg(long, default_value_t = 1.0, value_parser = parse_gap)]
+    max_gap_s: f64,
     /// Start this graftd binary (`graftd run`) for the replay instead of using a running one.
     #[arg(long)]
     graftd: Option<PathBuf>,
@@ -484,7 +521,13 @@ fn replay(args: ReplayArgs) -> Result<()> {
     let progress = bar(inputs.frames.len() as u64, "replaying");
     let receive =
         |out: &mut ResultWriter, sent: &mut HashMap<u64, Sent>, wait: Duration| -> Result<Option<u64>> {
-            let Some(result) = subscriber.wait(wait)? else { return Ok(None) };
+            let result = match subscriber.wait(wait) {
+                Ok(result) => result,
+                // Ctrl-C ends the wait with an error: the run stops with its summary.
+                Err(_) if stop_requested(&node, Duration::ZERO) => None,
+                Err(e) => return Err(e.into()),
+            };
+            let Some(result) = result else { return Ok(None) };
             let id = result.header().frame_id;
             match sent.remove(&id) {
                 Some(s) => {
@@ -508,7 +551,11 @@ fn replay(args: ReplayArgs) -> Result<()> {
         };
 
     let started = Instant::now();
-    let first_stamp = inputs.frames[0].left.stamp_ns;
+    // Bag time since the first frame, each gap between frames at most --max-gap-s.
+    let mut bag_time = Duration::ZERO;
+    let mut previous_stamp = inputs.frames[0].left.stamp_ns;
+    let max_gap = Duration::from_secs_f64(args.max_gap_s);
+    let (mut gaps_shortened, mut longest_gap) = (0u64, Duration::ZERO);
     let mut published = 0u64;
     let mut without_lidar = 0u64;
     let mut publish_failed: Vec<String> = Vec::new();
@@ -517,14 +564,21 @@ fn replay(args: ReplayArgs) -> Result<()> {
     for (i, frame) in inputs.frames.iter().enumerate() {
         let id = i as u64;
         if let Rate::Scaled(rate) = args.rate {
-            let offset = frame.left.stamp_ns.saturating_sub(first_stamp) as f64 / 1e9 / rate;
-            let due = started + Duration::from_secs_f64(offset);
-            while Instant::now() < due {
+            let gap = Duration::from_nanos(frame.left.stamp_ns.saturating_sub(previous_stamp));
+            previous_stamp = frame.left.stamp_ns;
+            if gap > max_gap {
+                gaps_shortened += 1;
+                longest_gap = longest_gap.max(gap);
+            }
+            bag_time += gap.min(max_gap);
+            let due = started + bag_time.div_f64(rate);
+            while Instant::now() < due && !interrupted {
                 receive(
                     &mut out,
                     &mut sent,
                     due.saturating_duration_since(Instant::now()).min(Duration::from_millis(20)),
                 )?;
+                interrupted = stop_requested(&node, Duration::ZERO);
             }
         }
         if stop_requested(&node, Duration::ZERO) {
@@ -603,6 +657,14 @@ fn replay(args: ReplayArgs) -> Result<()> {
     );
     println!("  frames in: {} (image pairs assembled from the bag)", inputs.frames.len());
     println!("  frames published: {published} ({without_lidar} without a LiDAR scan)");
+    if gaps_shortened > 0 {
+        println!(
+            "  stamp gaps over {:.1} s played as {:.1} s (--max-gap-s): {gaps_shortened}, the longest {:.1} s",
+            max_gap.as_secs_f64(),
+            max_gap.as_secs_f64(),
+            longest_gap.as_secs_f64()
+        );
+    }
     println!("  frames out: {} in {:.2} s -> {}", tally.results, elapsed.as_secs_f64(), args.out.display());
     let dropped = no_result + tally.superseded + publish_failed.len() as u64;
     println!("  frames dropped: {dropped}");
@@ -743,7 +805,7 @@ fn record(args: RecordArgs) -> Result<()> {
                     }
                 };
                 if let Some(prev) = *last {
-                    *gaps += h.frame_id.saturating_sub(prev + 1);
+                    *gaps += h.frame_id.saturating_sub(prev.saturating_add(1));
                 }
                 *last = Some(h.frame_id);
                 let stamp = ros_ns(h.stamp_ns);
@@ -779,7 +841,7 @@ fn record(args: RecordArgs) -> Result<()> {
                 idle = false;
                 let h = *sample.user_header();
                 if let Some(prev) = lidar_last {
-                    lidar_gaps += h.frame_id.saturating_sub(prev + 1);
+                    lidar_gaps += h.frame_id.saturating_sub(prev.saturating_add(1));
                 }
                 lidar_last = Some(h.frame_id);
                 let stamp = ros_ns(h.stamp_ns);

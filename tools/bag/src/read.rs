@@ -219,7 +219,19 @@ impl Collected {
             self.transforms.extend(tf.transforms);
         } else if topic == t.calibration {
             let Some(cal) = decode_or_skip::<msg::Calibration>(data, topic, index, skipped) else { return };
-            self.graft_calibration.get_or_insert(convert::calibration_from_msg(&cal));
+            let cal = convert::calibration_from_msg(&cal);
+            // Checked as graftd checks it: a bad one is skipped (and named), not replayed.
+            match cal.check() {
+                Ok(()) => {
+                    self.graft_calibration.get_or_insert(cal);
+                }
+                Err(e) => skipped.push(Skipped {
+                    topic: topic.into(),
+                    index,
+                    kind: "invalid calibration",
+                    reason: e.to_string(),
+                }),
+            }
         }
     }
 }
@@ -403,12 +415,16 @@ fn assemble(
     let mut scans: Vec<(u64, usize)> = c.scans.iter().enumerate().map(|(i, s)| (s.stamp_ns, i)).collect();
     scans.sort_unstable();
     let mut scan_used = vec![false; c.scans.len()];
+    let (mut rights_free, mut scans_free) = (FreeSlots::all(by_stamp.len()), FreeSlots::all(scans.len()));
     let mut frames = Vec::with_capacity(c.lefts.len());
     let mut skipped = c.skipped;
     c.lefts.sort_by_key(|l| l.stamp_ns);
     for left in c.lefts {
-        let right = nearest(&by_stamp, left.stamp_ns, options.pair_tolerance_ns, |i| rights[i].is_some())
-            .and_then(|i| rights[i].take());
+        let right =
+            nearest(&by_stamp, left.stamp_ns, options.pair_tolerance_ns, &mut rights_free).and_then(|k| {
+                rights_free.take(k);
+                rights[by_stamp[k].1].take()
+            });
         let Some(right) = right else {
             skipped.push(Skipped {
                 topic: t.left.clone(),
@@ -435,9 +451,11 @@ fn assemble(
             });
             continue;
         }
-        let lidar = nearest(&scans, left.stamp_ns, options.lidar_tolerance_ns, |_| true).map(|i| {
+        // A scan may serve several frames (shared, not copied): none is taken.
+        let lidar = nearest(&scans, left.stamp_ns, options.lidar_tolerance_ns, &mut scans_free).map(|k| {
+            let i = scans[k].1;
             scan_used[i] = true;
-            c.scans[i].clone()
+            Arc::clone(&c.scans[i])
         });
         frames.push(InputFrame { left, right, lidar });
     }
@@ -469,34 +487,99 @@ fn assemble(
     Ok(BagInputs { frames, calibration, calibration_source: source, skipped, topics: c.topics, truncated })
 }
 
-/// Index (into the sorted `(stamp, index)` list) of the entry nearest `stamp` within
-/// `tolerance` among those `available`.
-fn nearest(
-    sorted: &[(u64, usize)],
-    stamp: u64,
-    tolerance: u64,
-    available: impl Fn(usize) -> bool,
-) -> Option<usize> {
+/// Position (in the sorted `(stamp, index)` list) of the free entry nearest `stamp` within
+/// `tolerance`; on a tie the later stamp. Stamps grow away from `stamp` in each direction, so
+/// the first free entry each way is that way's best: two look-ups, however many entries share
+/// a stamp or have been taken.
+fn nearest(sorted: &[(u64, usize)], stamp: u64, tolerance: u64, free: &mut FreeSlots) -> Option<usize> {
     let at = sorted.partition_point(|&(s, _)| s < stamp);
-    let mut best: Option<(u64, usize)> = None;
-    // Walk outwards both ways while within tolerance.
-    let mut consider = |k: usize| {
-        let (s, i) = sorted[k];
-        let diff = s.abs_diff(stamp);
-        if diff <= tolerance && available(i) && best.is_none_or(|(d, _)| diff < d) {
-            best = Some((diff, i));
-        }
-        diff <= tolerance
-    };
-    for k in at..sorted.len() {
-        if !consider(k) {
-            break;
-        }
+    let diff = |k: usize| sorted[k].0.abs_diff(stamp);
+    let after = free.first_at_or_after(at).filter(|&k| diff(k) <= tolerance);
+    let before = at.checked_sub(1).and_then(|k| free.last_at_or_before(k)).filter(|&k| diff(k) <= tolerance);
+    match (after, before) {
+        (Some(a), Some(b)) => Some(if diff(a) <= diff(b) { a } else { b }),
+        (a, b) => a.or(b),
     }
-    for k in (0..at).rev() {
-        if !consider(k) {
-            break;
-        }
+}
+
+/// Which positions of a list are still free, with the nearest free one either way found in
+/// near-constant amortised time (two disjoint-set forests with path compression).
+struct FreeSlots {
+    /// `next[k]` leads to the first free position `>= k` (`len`: none).
+    next: Vec<usize>,
+    /// `prev[k + 1]` leads to 1 + the last free position `<= k` (0: none).
+    prev: Vec<usize>,
+}
+
+impl FreeSlots {
+    fn all(len: usize) -> Self {
+        Self { next: (0..=len).collect(), prev: (0..=len).collect() }
     }
-    best.map(|(_, i)| i)
+
+    fn take(&mut self, k: usize) {
+        self.next[k] = k + 1;
+        self.prev[k + 1] = k;
+    }
+
+    fn first_at_or_after(&mut self, k: usize) -> Option<usize> {
+        let root = Self::root(&mut self.next, k);
+        (root < self.next.len() - 1).then_some(root)
+    }
+
+    fn last_at_or_before(&mut self, k: usize) -> Option<usize> {
+        Self::root(&mut self.prev, k + 1).checked_sub(1)
+    }
+
+    fn root(parent: &mut [usize], k: usize) -> usize {
+        let mut root = k;
+        while parent[root] != root {
+            root = parent[root];
+        }
+        let mut at = k;
+        while parent[at] != root {
+            (at, parent[at]) = (parent[at], root);
+        }
+        root
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_nearest_free_entry_wins_and_a_taken_one_is_passed_over() {
+        let sorted = [(10, 0), (20, 1), (20, 2), (30, 3)];
+        let mut free = FreeSlots::all(sorted.len());
+        assert_eq!(
+            nearest(&sorted, 21, 5, &mut free),
+            Some(2),
+            "of two on one stamp, the nearer in the list"
+        );
+        free.take(2);
+        assert_eq!(nearest(&sorted, 21, 5, &mut free), Some(1));
+        free.take(1);
+        assert_eq!(nearest(&sorted, 21, 5, &mut free), None, "10 and 30 are beyond the tolerance");
+        assert_eq!(nearest(&sorted, 21, 9, &mut free), Some(3), "30 is nearer than 10");
+        assert_eq!(nearest(&sorted, 20, 10, &mut free), Some(3), "a tie goes to the later stamp");
+        free.take(3);
+        assert_eq!(nearest(&sorted, 20, 10, &mut free), Some(0));
+        free.take(0);
+        assert_eq!(nearest(&sorted, 20, u64::MAX, &mut free), None);
+        assert_eq!(nearest(&[], 20, u64::MAX, &mut FreeSlots::all(0)), None);
+    }
+
+    #[test]
+    fn sixty_thousand_images_on_one_stamp_pair_one_to_one() {
+        let n = 60_000;
+        let sorted: Vec<(u64, usize)> = (0..n).map(|i| (7, i)).collect();
+        let mut free = FreeSlots::all(n);
+        let mut paired = vec![false; n];
+        for _ in 0..n {
+            let k = nearest(&sorted, 7, 0, &mut free).expect("a free entry is left");
+            free.take(k);
+            assert!(!std::mem::replace(&mut paired[sorted[k].1], true), "entry {k} paired twice");
+        }
+        assert_eq!(nearest(&sorted, 7, 0, &mut free), None);
+    }
 }

@@ -154,3 +154,90 @@ fn a_bag_written_by_python_from_the_standard_definitions_replays() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A 3-frame bag of noise images whose stamps jump by 1.7e9 s after the first, each frame with
+/// a scan of `points` points, and graft's calibration (KITTI's rig scaled to WIDTH x HEIGHT).
+fn gap_bag(path: &Path, points: usize) {
+    use graft_bag::convert::{self, header};
+    use graft_bag::{schema, write::BagWriter};
+    use graft_client::schemas::{LidarPoint, PixelEncoding};
+    let mut calib = StereoCalibration::kitti_default();
+    for p in [&mut calib.p_left, &mut calib.p_right] {
+        for col in 0..4 {
+            p[(0, col)] *= WIDTH as f64 / 1242.0;
+            p[(1, col)] *= HEIGHT as f64 / 375.0;
+        }
+    }
+    let mut bag = BagWriter::create(path).unwrap();
+    bag.write(
+        "/graft/calibration",
+        &schema::CALIBRATION,
+        0,
+        &convert::calibration_msg(header(0, "camera_left"), &calib),
+    )
+    .unwrap();
+    let scan: Vec<LidarPoint> = (0..points)
+        .map(|k| LidarPoint {
+            x: 5.0 + (k % 97) as f32 * 0.4,
+            y: ((k / 97) % 61) as f32 * 0.2 - 6.0,
+            z: ((k / 5917) % 17) as f32 * 0.1 - 1.5,
+            intensity: 0.5,
+        })
+        .collect();
+    for (i, stamp) in [0u64, 1_700_000_000_000_000_000, 1_700_000_000_100_000_000].into_iter().enumerate() {
+        for (topic, frame) in
+            [("/camera/left/image_rect", "camera_left"), ("/camera/right/image_rect", "camera_right")]
+        {
+            let pixels: Vec<u8> = (0..WIDTH * HEIGHT * 3)
+                .map(|k| (k.wrapping_mul(2_654_435_761) >> 13) as u8 ^ i as u8)
+                .collect();
+            let img = convert::ros_image(header(stamp, frame), PixelEncoding::Rgb8, WIDTH, HEIGHT, &pixels);
+            bag.write(topic, &schema::IMAGE, stamp, &img).unwrap();
+        }
+        let cloud = convert::lidar_cloud(header(stamp, "velodyne"), &scan);
+        bag.write("/lidar/points", &schema::POINT_CLOUD2, stamp, &cloud).unwrap();
+    }
+    bag.finish().unwrap();
+}
+
+#[test]
+fn a_decades_long_stamp_gap_plays_as_max_gap_and_the_configs_limits_admit_a_big_scan() {
+    let dir = scratch("replay-gap");
+    let input = dir.join("gap.mcap");
+    // Over graft's default limit of 262,144 points; the config's [limits] admits it.
+    gap_bag(&input, 300_000);
+    let domain = ShmDomain::new("bag_gap");
+    let config = graftd_config(&domain, &dir);
+    let mut toml = std::fs::read_to_string(&config).unwrap();
+    toml.push_str("\n[limits]\nmax_points = 400000\n");
+    std::fs::write(&config, toml).unwrap();
+    let mut replay = Command::new(graft_bag());
+    replay.arg("replay").arg(&input).arg("--out").arg(dir.join("out.mcap"));
+    replay.args(["--rate", "1.0", "--graftd"]).arg(workspace_bin("graftd")).arg("--config").arg(&config);
+    let summary = String::from_utf8_lossy(&run_ok(&mut replay).stdout).into_owned();
+    assert!(summary.contains("frames published: 3 (0 without a LiDAR scan)"), "{summary}");
+    assert!(summary.contains("frames out: 3"), "{summary}");
+    assert!(
+        summary
+            .contains("stamp gaps over 1.0 s played as 1.0 s (--max-gap-s): 1, the longest 1700000000.0 s"),
+        "{summary}"
+    );
+
+    // Ctrl-C in the middle of a long gap ends the run with its summary.
+    let mut long_gap = Command::new(graft_bag());
+    long_gap.arg("replay").arg(&input).arg("--out").arg(dir.join("interrupted.mcap"));
+    long_gap.args(["--rate", "1.0", "--max-gap-s", "3600", "--graftd"]).arg(workspace_bin("graftd"));
+    long_gap.arg("--config").arg(&config);
+    let mut long_gap = Proc::spawn("graft-bag", long_gap).unwrap();
+    long_gap.wait_for("graft-bag replay: 3 frames", std::time::Duration::from_secs(120)).unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    long_gap.interrupt();
+    let (status, log) = long_gap.wait_exit(std::time::Duration::from_secs(60)).unwrap();
+    assert_eq!(status.code(), Some(1), "{log}");
+    assert!(log.contains("graft-bag replay summary") && log.contains(", interrupted)"), "{log}");
+    assert!(log.contains("not replayed (interrupted)"), "{log}");
+    assert!(!log.contains("cannot wait"), "{log}");
+    drop(long_gap);
+    finish(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
