@@ -462,6 +462,36 @@ fn the_calibration_belongs_to_its_first_publisher_or_to_the_config() {
     d.finish();
 }
 
+/// client/README's one-liner, `CalibrationPublisher::create(&node)?.publish(&calib)?`, drops
+/// the publisher (and the memory its sample lives in) at once: the calibration still reaches
+/// graftd, since a dropped publisher waits until graftd has read its sample. Before it
+/// arrives graftd says that it runs without one and counts the frames.
+#[test]
+fn a_calibration_from_a_publisher_dropped_at_once_reaches_graftd_and_its_absence_is_warned() {
+    use graft_client::CalibrationPublisher;
+
+    let mut d = Deployment::start("e2e_calib_handoff", "");
+    let (node, subscriber) = d.connect();
+    let config = graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(6);
+    let frames = graft_rig::rig::render_frames(&config, 1, 300).unwrap();
+    let rig = graft_rig::rig::SimRig::connect(&node, WIDTH, HEIGHT).unwrap();
+    rig.publish(&frames[0], 1, 0).unwrap();
+    let r = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!(r.len(), 1, "{}", d.log());
+    assert!(r[0].status.contains(ResultStatus::MISSING_CALIBRATION) && r[0].focal_px == 0.0, "{:?}", r[0]);
+    d.wait_for("running without a calibration", Duration::from_secs(10));
+    d.wait_for("missing_calibration=1", Duration::from_secs(10));
+
+    CalibrationPublisher::create(&node).unwrap().publish(&frames[0].frame.calib).unwrap();
+    d.wait_for("calibration received", Duration::from_secs(10));
+    rig.publish(&frames[0], 2, 0).unwrap();
+    let r = collect(&subscriber, 1, Duration::from_secs(60));
+    assert_eq!(r.len(), 1, "{}", d.log());
+    assert!(!r[0].status.contains(ResultStatus::MISSING_CALIBRATION) && r[0].focal_px > 150.0, "{:?}", r[0]);
+    drop((rig, subscriber, node));
+    d.finish();
+}
+
 /// Cameras without LiDAR are served unguided and flagged
 /// `MISSING_LIDAR` within the deadline; a frame sent on the wrong camera's stream (here a
 /// left-labelled frame on the right stream, by a raw publisher) is rejected and counted, and

@@ -53,6 +53,12 @@ impl ServiceNames {
         format!("{}/calibration", self.prefix)
     }
 
+    /// graftd's answer to calibration samples (an event service): it notifies once it has
+    /// read them, so that their publisher may go (its samples live in its own memory).
+    pub fn calibration_received(&self) -> String {
+        format!("{}/calibration/received", self.prefix)
+    }
+
     /// Disparity results (`[f32]` + [`crate::DisparityHeader`]).
     pub fn disparity(&self) -> String {
         format!("{}/disparity", self.prefix)

@@ -8,12 +8,13 @@ use super::stats::{Rejection, Stats};
 use super::sync::{DropReason, FrameSync, Part, Stream};
 use graft_schemas::time::monotonic_ns;
 use graft_schemas::transport::ConnectError;
-use graft_schemas::transport::{self, EVENT_NOTIFIER_DEAD};
+use graft_schemas::transport::{self, EVENT_NOTIFIER_DEAD, EVENT_SAMPLE};
 use graft_schemas::{
     CalibrationWire, CameraFrameHeader, CameraId, FrameLayout, LidarPoint, LidarScanHeader, Limits,
     ServiceNames, StereoCalibration,
 };
 use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
@@ -112,6 +113,8 @@ pub struct Ingest {
     right: Port<[u8], CameraFrameHeader>,
     lidar: Port<[LidarPoint], LidarScanHeader>,
     calibration: Port<CalibrationWire, ()>,
+    /// Tells calibration publishers that their samples were read (they may go then).
+    calibration_received: Notifier<ipc::Service>,
     limits: Limits,
     /// Capture stamps later than now + this are rejected (ns).
     future_tolerance_ns: u64,
@@ -151,6 +154,13 @@ impl Ingest {
             right: open_port!(node, names.right_camera(), transport::open_camera),
             lidar: open_port!(node, names.lidar(), transport::open_lidar),
             calibration: open_port!(node, names.calibration(), transport::open_calibration),
+            calibration_received: {
+                let service = names.calibration_received();
+                transport::open_event(node, &service)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| port_error(&service, "notifier", e))?
+            },
             limits,
             future_tolerance_ns: u64::try_from(future_tolerance.as_nanos()).unwrap_or(u64::MAX),
             last_ids: Default::default(),
@@ -314,6 +324,9 @@ impl Ingest {
                 calibration: sample.payload().to_calibration(),
                 origin: sample.origin().value(),
             });
+        }
+        if newest.is_some() {
+            let _ = self.calibration_received.notify_with_custom_event_id(EVENT_SAMPLE);
         }
         newest
     }

@@ -75,7 +75,12 @@ struct Core {
     stats: Stats,
     /// Stop after this many published results (tests, benches); `None` = run until a signal.
     max_frames: Option<u64>,
+    /// When graftd last warned that it runs without a calibration.
+    missing_calibration_warned: Option<Instant>,
 }
+
+/// How often graftd repeats that it runs without a calibration.
+const MISSING_CALIBRATION_WARNING_EVERY: Duration = Duration::from_secs(5);
 
 /// Why a received calibration was not used.
 #[derive(Debug, thiserror::Error)]
@@ -178,6 +183,7 @@ impl Daemon {
             calibration,
             stats: Stats::default(),
             max_frames: None,
+            missing_calibration_warned: None,
         };
         core.stats.network_fits = network_fits;
         Ok(Self { ingest, core })
@@ -363,6 +369,23 @@ impl Core {
         exit
     }
 
+    /// Says that frames run without a calibration: on the first such frame, then at most
+    /// every [`MISSING_CALIBRATION_WARNING_EVERY`] while it lasts.
+    fn warn_missing_calibration(&mut self, now: Instant) {
+        if self
+            .missing_calibration_warned
+            .is_some_and(|at| now.duration_since(at) < MISSING_CALIBRATION_WARNING_EVERY)
+        {
+            return;
+        }
+        self.missing_calibration_warned = Some(now);
+        tracing::warn!(
+            frames_so_far = self.stats.missing_calibration + 1,
+            "running without a calibration: results have f = 0 and T = 0 (no depth) and are unguided; \
+             publish one with a CalibrationPublisher kept alive until graftd has it, or set [calibration] in graftd.toml"
+        );
+    }
+
     fn log_stats(&mut self) {
         let s = self.stats.summarize();
         tracing::info!(
@@ -373,6 +396,7 @@ impl Core {
             latency_p99_ms = format_args!("{:.1}", s.latency_p99_ms),
             deadline_misses = s.deadline_misses,
             missing_lidar = s.missing_lidar,
+            missing_calibration = s.missing_calibration,
             engine_errors = s.engine_errors,
             non_finite_outputs = s.non_finite_outputs,
             calibrations_rejected = s.calibrations_rejected,
@@ -427,6 +451,7 @@ impl Core {
         }
         if self.calibration.is_none() {
             status.insert(ResultStatus::MISSING_CALIBRATION);
+            self.warn_missing_calibration(now);
         }
         let _span = tracing::debug_span!("frame", frame_id = set.left.frame_id).entered();
         let guidance = self.engine.guidance();
@@ -558,12 +583,7 @@ impl Core {
             Ok(sent_ns) => {
                 let latency = Duration::from_nanos(sent_ns.saturating_sub(complete_ns));
                 let missed = sent_ns > deadline_ns;
-                self.stats.record_result(
-                    latency,
-                    refined.iterations,
-                    missed,
-                    status.contains(ResultStatus::MISSING_LIDAR),
-                );
+                self.stats.record_result(latency, refined.iterations, missed, status);
                 tracing::debug!(
                     frame_id = header.frame_id,
                     iterations = refined.iterations,

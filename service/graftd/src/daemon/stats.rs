@@ -1,6 +1,7 @@
 //! Running statistics for the periodic stats line: fps, iterations, latency, misses, drops.
 
 use super::sync::{DropReason, Stream};
+use graft_schemas::ResultStatus;
 use std::time::{Duration, Instant};
 
 /// Frames remembered for percentiles (a ring; preallocated so recording never allocates).
@@ -38,6 +39,8 @@ pub struct Stats {
     pub deadline_misses: u64,
     /// Frames run without LiDAR.
     pub missing_lidar: u64,
+    /// Frames run without a calibration (published with f = 0, T = 0, unguided).
+    pub missing_calibration: u64,
     /// Frames whose engine run failed (published flagged, or not at all).
     pub engine_errors: u64,
     /// Results in which non-finite values were replaced by 0 (flagged `NON_FINITE_OUTPUT`).
@@ -92,6 +95,7 @@ impl Default for Stats {
             published: 0,
             deadline_misses: 0,
             missing_lidar: 0,
+            missing_calibration: 0,
             engine_errors: 0,
             network_fits: true,
             non_finite_outputs: 0,
@@ -126,6 +130,7 @@ pub struct Summary {
     pub latency_p99_ms: f64,
     pub deadline_misses: u64,
     pub missing_lidar: u64,
+    pub missing_calibration: u64,
     pub engine_errors: u64,
     pub network_fits: bool,
     pub non_finite_outputs: u64,
@@ -171,11 +176,13 @@ impl Stats {
         self.rejected[stream as usize][reason as usize]
     }
 
-    /// Records one published result.
-    pub fn record_result(&mut self, latency: Duration, iterations: u32, missed: bool, missing_lidar: bool) {
+    /// Records one published result (`missed`: after its deadline; `status`: the flags it
+    /// was published with).
+    pub fn record_result(&mut self, latency: Duration, iterations: u32, missed: bool, status: ResultStatus) {
         self.published += 1;
         self.deadline_misses += missed as u64;
-        self.missing_lidar += missing_lidar as u64;
+        self.missing_lidar += status.contains(ResultStatus::MISSING_LIDAR) as u64;
+        self.missing_calibration += status.contains(ResultStatus::MISSING_CALIBRATION) as u64;
         self.latencies_us[self.window_next] = latency.as_micros().min(u32::MAX as u128) as u32;
         self.iterations[self.window_next] = iterations;
         self.window_next = (self.window_next + 1) % WINDOW;
@@ -224,6 +231,7 @@ impl Stats {
             latency_p99_ms: latency_p99 as f64 / 1e3,
             deadline_misses: self.deadline_misses,
             missing_lidar: self.missing_lidar,
+            missing_calibration: self.missing_calibration,
             engine_errors: self.engine_errors,
             network_fits: self.network_fits,
             non_finite_outputs: self.non_finite_outputs,
@@ -277,7 +285,14 @@ mod tests {
     fn percentiles_and_counters() {
         let mut stats = Stats::default();
         for i in 1..=100u64 {
-            stats.record_result(Duration::from_millis(i), 8, i > 98, i % 50 == 0);
+            let mut status = ResultStatus::empty();
+            if i % 50 == 0 {
+                status.insert(ResultStatus::MISSING_LIDAR);
+            }
+            if i % 25 == 1 {
+                status.insert(ResultStatus::MISSING_CALIBRATION);
+            }
+            stats.record_result(Duration::from_millis(i), 8, i > 98, status);
         }
         stats.record_drop(Stream::Left, DropReason::Superseded);
         stats.record_drop(Stream::Lidar, DropReason::Stale);
@@ -289,6 +304,7 @@ mod tests {
         assert_eq!(s.latency_p99_ms, 99.0);
         assert_eq!(s.iterations_p50, 8);
         assert_eq!((s.deadline_misses, s.missing_lidar, s.dropped, s.rejected), (2, 2, 2, 1));
+        assert_eq!(s.missing_calibration, 4);
         assert_eq!(s.gaps, 2);
         assert_eq!(s.drop_detail, "left:superseded=1 right:gap=2 right:malformed=1 lidar:stale=1");
     }
@@ -297,10 +313,10 @@ mod tests {
     fn the_window_is_a_ring() {
         let mut stats = Stats::default();
         for _ in 0..WINDOW {
-            stats.record_result(Duration::from_millis(500), 1, false, false);
+            stats.record_result(Duration::from_millis(500), 1, false, ResultStatus::empty());
         }
         for _ in 0..WINDOW {
-            stats.record_result(Duration::from_millis(5), 1, false, false);
+            stats.record_result(Duration::from_millis(5), 1, false, ResultStatus::empty());
         }
         assert_eq!(stats.summarize().latency_p99_ms, 5.0);
     }
