@@ -28,9 +28,10 @@ mod error;
 pub use error::{cause, Cause, ConnectError, ErrorChain};
 
 use crate::{CalibrationWire, CameraFrameHeader, DisparityHeader, LidarPoint, LidarScanHeader};
+use core::fmt::Debug;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{
-    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+    self as pubsub_builder, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
 };
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
@@ -80,61 +81,74 @@ fn header_type_name<T: ZeroCopySend>() -> &'static str {
     unsafe { <T as ZeroCopySend>::type_name() }
 }
 
+/// How a graft publish-subscribe service is sized. Every one has safe overflow: a slow
+/// subscriber loses its oldest sample and never blocks a producer.
+struct Sizing {
+    publishers: usize,
+    subscribers: usize,
+    buffer: usize,
+    borrowed: usize,
+    history: usize,
+}
+
+/// The camera and LiDAR services: no history (a late subscriber wants the next frame).
+const INPUT_SIZING: Sizing = Sizing {
+    publishers: INPUT_MAX_PUBLISHERS,
+    subscribers: INPUT_MAX_SUBSCRIBERS,
+    buffer: INPUT_BUFFER,
+    borrowed: INPUT_BORROWED,
+    history: 0,
+};
+
+fn sized<P: Debug + IceoryxSend + ?Sized, H: Debug + ZeroCopySend>(
+    builder: pubsub_builder::Builder<P, H, ipc::Service>,
+    s: Sizing,
+) -> pubsub_builder::Builder<P, H, ipc::Service> {
+    builder
+        .max_publishers(s.publishers)
+        .max_subscribers(s.subscribers)
+        .subscriber_max_buffer_size(s.buffer)
+        .subscriber_max_borrowed_samples(s.borrowed)
+        .history_size(s.history)
+        .enable_safe_overflow(true)
+}
+
 /// Opens (or creates) a camera service.
 pub fn open_camera(node: &Node<ipc::Service>, name: &str) -> Result<CameraService, ConnectError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<[u8]>()
-        .user_header::<CameraFrameHeader>()
-        .max_publishers(INPUT_MAX_PUBLISHERS)
-        .max_subscribers(INPUT_MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(INPUT_BUFFER)
-        .subscriber_max_borrowed_samples(INPUT_BORROWED)
-        .history_size(0)
-        .enable_safe_overflow(true)
+    let builder = node.service_builder(&service_name(name)?).publish_subscribe::<[u8]>();
+    sized(builder.user_header::<CameraFrameHeader>(), INPUT_SIZING)
         .open_or_create()
         .map_err(|e| open_error(name, header_type_name::<CameraFrameHeader>(), e))
 }
 
 /// Opens (or creates) the LiDAR service.
 pub fn open_lidar(node: &Node<ipc::Service>, name: &str) -> Result<LidarService, ConnectError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<[LidarPoint]>()
-        .user_header::<LidarScanHeader>()
-        .max_publishers(INPUT_MAX_PUBLISHERS)
-        .max_subscribers(INPUT_MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(INPUT_BUFFER)
-        .subscriber_max_borrowed_samples(INPUT_BORROWED)
-        .history_size(0)
-        .enable_safe_overflow(true)
+    let builder = node.service_builder(&service_name(name)?).publish_subscribe::<[LidarPoint]>();
+    sized(builder.user_header::<LidarScanHeader>(), INPUT_SIZING)
         .open_or_create()
         .map_err(|e| open_error(name, header_type_name::<LidarScanHeader>(), e))
 }
 
 /// Opens (or creates) the calibration service: history 1, so a late subscriber gets the latest.
 pub fn open_calibration(node: &Node<ipc::Service>, name: &str) -> Result<CalibrationService, ConnectError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<CalibrationWire>()
-        .max_publishers(INPUT_MAX_PUBLISHERS)
-        .max_subscribers(4)
-        .subscriber_max_buffer_size(1)
-        .subscriber_max_borrowed_samples(1)
-        .history_size(1)
-        .enable_safe_overflow(true)
+    let sizing =
+        Sizing { publishers: INPUT_MAX_PUBLISHERS, subscribers: 4, buffer: 1, borrowed: 1, history: 1 };
+    sized(node.service_builder(&service_name(name)?).publish_subscribe::<CalibrationWire>(), sizing)
         .open_or_create()
         .map_err(|e| open_error(name, header_type_name::<CalibrationWire>(), e))
 }
 
 /// Opens (or creates) the disparity result service.
 pub fn open_disparity(node: &Node<ipc::Service>, name: &str) -> Result<DisparityService, ConnectError> {
-    node.service_builder(&service_name(name)?)
-        .publish_subscribe::<[f32]>()
-        .user_header::<DisparityHeader>()
-        .max_publishers(RESULT_MAX_PUBLISHERS)
-        .max_subscribers(RESULT_MAX_SUBSCRIBERS)
-        .subscriber_max_buffer_size(RESULT_BUFFER)
-        .subscriber_max_borrowed_samples(1)
-        .history_size(0)
-        .enable_safe_overflow(true)
+    let sizing = Sizing {
+        publishers: RESULT_MAX_PUBLISHERS,
+        subscribers: RESULT_MAX_SUBSCRIBERS,
+        buffer: RESULT_BUFFER,
+        borrowed: 1,
+        history: 0,
+    };
+    let builder = node.service_builder(&service_name(name)?).publish_subscribe::<[f32]>();
+    sized(builder.user_header::<DisparityHeader>(), sizing)
         .open_or_create()
         .map_err(|e| open_error(name, header_type_name::<DisparityHeader>(), e))
 }

@@ -108,77 +108,8 @@ pub fn for_each_message<E>(
 mod tests {
     use super::*;
 
-    fn record(opcode: u8, body: &[u8]) -> Vec<u8> {
-        let mut out = vec![opcode];
-        out.extend_from_slice(&(body.len() as u64).to_le_bytes());
-        out.extend_from_slice(body);
-        out
-    }
-
-    fn string(s: &str) -> Vec<u8> {
-        let mut out = (s.len() as u32).to_le_bytes().to_vec();
-        out.extend_from_slice(s.as_bytes());
-        out
-    }
-
-    /// An uncompressed chunk around `records` (the MCAP spec's layout).
-    fn chunk(records: &[u8]) -> Vec<u8> {
-        let mut body = Vec::new();
-        body.extend_from_slice(&0u64.to_le_bytes()); // message start time
-        body.extend_from_slice(&0u64.to_le_bytes()); // message end time
-        body.extend_from_slice(&(records.len() as u64).to_le_bytes()); // uncompressed size
-        body.extend_from_slice(&0u32.to_le_bytes()); // uncompressed crc (0: none)
-        body.extend_from_slice(&string("")); // compression
-        body.extend_from_slice(&(records.len() as u64).to_le_bytes()); // records length
-        body.extend_from_slice(records);
-        record(mcap::records::op::CHUNK, &body)
-    }
-
-    fn file(records: &[u8]) -> Vec<u8> {
-        let mut out = mcap::MAGIC.to_vec();
-        let mut header = string("");
-        header.extend_from_slice(&string(""));
-        out.extend(record(mcap::records::op::HEADER, &header));
-        out.extend_from_slice(records);
-        out
-    }
-
-    fn count(file: &[u8]) -> Result<usize, Stop<()>> {
-        let mut n = 0;
-        for_each_message(file, |_, _| {
-            n += 1;
-            Ok(())
-        })?;
-        Ok(n)
-    }
-
-    #[test]
-    fn a_top_level_record_claiming_u64_max_bytes_is_damage_not_a_panic() {
-        let mut bytes = b"\x89MCAP0\r\n\x01".to_vec();
-        bytes.extend_from_slice(&[0xff; 8]);
-        bytes.extend_from_slice(&[0; 16]);
-        bytes.extend_from_slice(b"\x89MCAP0\r\n");
-        assert!(matches!(count(&bytes), Err(Stop::Damaged(_))));
-    }
-
-    #[test]
-    fn a_record_inside_a_chunk_claiming_more_than_the_cap_is_damage_before_any_allocation() {
-        for claim in [u64::MAX, 1 << 63, 1 << 40, 6 << 30, MAX_RECORD_BYTES as u64 + 1] {
-            let mut inner = vec![mcap::records::op::MESSAGE];
-            inner.extend_from_slice(&claim.to_le_bytes());
-            inner.extend_from_slice(&[0; 32]);
-            let result = count(&file(&chunk(&inner)));
-            assert!(matches!(result, Err(Stop::Damaged(_))), "a claim of {claim} bytes: {result:?}");
-        }
-    }
-
-    #[test]
-    fn a_text_file_and_an_empty_one_are_not_mcap() {
-        let text = count(b"hello, this is not a bag\n");
-        assert!(matches!(text, Err(Stop::NotMcap(_))), "{text:?}");
-        let empty = count(b"");
-        assert!(matches!(empty, Err(Stop::NotMcap(_))), "{empty:?}");
-    }
+    // Hostile files (huge record lengths, not MCAP at all): tests/hostile.rs, as a library
+    // and as a process under an address-space limit.
 
     #[test]
     fn messages_of_a_written_file_come_back_with_their_channels() {

@@ -93,6 +93,19 @@ fn records_claiming_huge_lengths_are_damage_not_a_panic_an_abort_or_gigabytes() 
 }
 
 #[test]
+fn the_reader_stops_at_any_record_over_its_cap_before_allocating_it() {
+    use graft_bag::mcap_read::{for_each_message, Stop, MAX_RECORD_BYTES};
+    for claim in [u64::MAX, 1 << 63, 1 << 40, 6 << 30, MAX_RECORD_BYTES as u64 + 1] {
+        let result = for_each_message::<()>(&chunk_claiming(claim), |_, _| Ok(()));
+        assert!(matches!(result, Err(Stop::Damaged(_))), "a claim of {claim} bytes: {result:?}");
+    }
+    for text in [&b"hello, this is not a bag\n"[..], b""] {
+        let result = for_each_message::<()>(text, |_, _| Ok(()));
+        assert!(matches!(result, Err(Stop::NotMcap(_))), "{text:?}: {result:?}");
+    }
+}
+
+#[test]
 fn files_that_are_not_bags_are_named_for_what_they_are() {
     let dir = scratch("hostile-kinds");
     let cases: [(&str, &[u8], &[&str]); 3] = [
