@@ -59,7 +59,14 @@ pub fn camera_image(img: &Image) -> Result<CameraImage, Unusable> {
     if step < row {
         return Err(Unusable::Layout(format!("step {step} is less than a row of {row} bytes")));
     }
-    let needed = step * (img.height as usize - 1) + row;
+    // Checked: the fields are the sender's (u32 x u32 plus a row can pass usize).
+    let needed = step.checked_mul(img.height as usize - 1).and_then(|rows| rows.checked_add(row));
+    let Some(needed) = needed else {
+        return Err(Unusable::Layout(format!(
+            "{}x{} with step {step} overflows a size",
+            img.width, img.height
+        )));
+    };
     if img.data.len() < needed {
         return Err(Unusable::Layout(format!(
             "{}x{} {} needs {needed} bytes, the message has {}",
@@ -571,6 +578,14 @@ mod tests {
             ..Default::default()
         };
         assert_eq!(camera_image(&img).unwrap().pixels, vec![1, 2, 3, 4]);
+        let huge = Image {
+            width: u32::MAX,
+            height: u32::MAX,
+            step: u32::MAX,
+            encoding: "rgb8".into(),
+            ..img.clone()
+        };
+        assert!(matches!(camera_image(&huge), Err(Unusable::Layout(_))));
         let bad = Image { encoding: "yuv422".into(), ..img };
         assert_eq!(camera_image(&bad), Err(Unusable::Encoding("yuv422".into())));
     }
