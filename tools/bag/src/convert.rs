@@ -1,8 +1,8 @@
 //! Between graft's wire types and ROS 2 messages.
 
 use crate::msg::{
-    Calibration, CameraInfo, DisparityImage, Header, Image, PointCloud2, PointField, Quaternion,
-    RegionOfInterest, Status, Time, Transform, TransformStamped, Vector3,
+    Calibration, CameraInfo, CompressedImage, DisparityImage, Header, Image, PointCloud2, PointField,
+    Quaternion, RegionOfInterest, Status, Time, Transform, TransformStamped, Vector3,
 };
 use graft_client::schemas::{DisparityHeader, Guidance, LidarPoint, PixelEncoding, StereoCalibration};
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Matrix4, Translation3, UnitQuaternion};
@@ -82,6 +82,47 @@ pub fn camera_image(img: &Image) -> Result<CameraImage, Unusable> {
         img.data.chunks(step).take(img.height as usize).flat_map(|r| &r[..row]).copied().collect()
     };
     Ok(CameraImage { encoding, width: img.width, height: img.height, pixels })
+}
+
+/// The largest side and pixel memory a compressed image may decode to: far above graft's
+/// limits (2048 x 1024), so that a real camera always fits and a decompression bomb never does.
+pub const MAX_DECODED_SIDE: u32 = 16_384;
+pub const MAX_DECODED_BYTES: u64 = 512 << 20;
+
+/// Decodes a `sensor_msgs/CompressedImage` (jpeg or png, 8 bits per channel) into rgb8, or
+/// mono8 for a grey image. The codec comes from `format`; colours come out as the file holds
+/// them (image_transport's encoders write true colours whatever the source encoding).
+pub fn compressed_image(img: &CompressedImage) -> Result<CameraImage, Unusable> {
+    let format = img.format.to_ascii_lowercase();
+    let codec = if format.contains("jpeg") || format.contains("jpg") {
+        image::ImageFormat::Jpeg
+    } else if format.contains("png") {
+        image::ImageFormat::Png
+    } else {
+        return Err(Unusable::Encoding(img.format.clone()));
+    };
+    let mut reader = image::ImageReader::with_format(std::io::Cursor::new(&img.data), codec);
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_DECODED_SIDE);
+    limits.max_image_height = Some(MAX_DECODED_SIDE);
+    limits.max_alloc = Some(MAX_DECODED_BYTES);
+    reader.limits(limits);
+    let decoded =
+        reader.decode().map_err(|e| Unusable::Layout(format!("{codec:?} image does not decode: {e}")))?;
+    let color = decoded.color();
+    if color.bytes_per_pixel() / color.channel_count() != 1 {
+        return Err(Unusable::Encoding(format!("{} ({color:?}: not 8 bits per channel)", img.format)));
+    }
+    let (width, height) = (decoded.width(), decoded.height());
+    if width == 0 || height == 0 {
+        return Err(Unusable::Layout(format!("empty image {width}x{height}")));
+    }
+    let (encoding, pixels) = if color.has_color() {
+        (PixelEncoding::Rgb8, decoded.into_rgb8().into_raw())
+    } else {
+        (PixelEncoding::Mono8, decoded.into_luma8().into_raw())
+    };
+    Ok(CameraImage { encoding, width, height, pixels })
 }
 
 /// A ROS Image of tightly packed pixels.

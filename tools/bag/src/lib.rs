@@ -19,6 +19,7 @@ pub mod mcap_read;
 pub mod msg;
 pub mod read;
 pub mod schema;
+pub mod storage;
 pub mod write;
 
 /// Topics graft-bag writes results to.

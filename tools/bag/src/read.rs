@@ -1,12 +1,15 @@
-//! Reading a ROS 2 bag (MCAP, CDR) into graft's input frames.
+//! Reading a ROS 2 bag (a `.mcap` or `.db3` file, or a rosbag2 folder; CDR messages) into
+//! graft's input frames.
 //!
-//! The file is read into memory whole and scanned once in file order (MCAP's linear stream,
-//! chunks decompressed as they come); each message is decoded as it is read, so peak memory
-//! is the file plus the decoded frames. Frames are then paired by header stamp and ordered by
+//! Each storage file is scanned once: an MCAP file read into memory whole, in file order
+//! (its linear stream, chunks decompressed as they come), an sqlite3 file row by row in stamp
+//! order. Each message is decoded as it is read, so peak memory is the largest file plus the
+//! decoded frames. Frames are then paired by header stamp and ordered by
 //! the left image's stamp, whatever order the file holds them in.
 
 use crate::convert::{self, CameraImage, Unusable};
-use crate::msg::{self, CameraInfo, Image, PointCloud2, TfMessage, TransformStamped};
+use crate::msg::{self, CameraInfo, CompressedImage, Image, PointCloud2, TfMessage, TransformStamped};
+use crate::storage::{self, Storage};
 use crate::{mcap_read, schema};
 use graft_client::schemas::{LidarPoint, StereoCalibration};
 use std::collections::BTreeMap;
@@ -81,7 +84,11 @@ pub enum ReadError {
     #[error("no message on {topic} ({kind}); topics in the bag: {available} (choose others with --{flag})")]
     MissingTopic { topic: String, kind: &'static str, flag: &'static str, available: String },
     #[error("{topic} carries `{found}` in `{encoding}`, expected {expected} in cdr")]
-    WrongType { topic: String, found: String, encoding: String, expected: &'static str },
+    WrongType { topic: String, found: String, encoding: String, expected: String },
+    #[error(transparent)]
+    Open(#[from] storage::OpenError),
+    #[error(transparent)]
+    Sqlite(Box<storage::SqliteError<ReadError>>),
     #[error("no calibration: {0}")]
     Calibration(String),
 }
@@ -172,7 +179,7 @@ struct Collected {
 impl Collected {
     /// Decodes one message of a topic replay reads (its type already checked) and keeps what
     /// replay needs of it; an unusable message is recorded with its reason.
-    fn collect(&mut self, t: &Topics, topic: &str, index: usize, data: &[u8]) {
+    fn collect(&mut self, t: &Topics, topic: &str, type_name: &str, index: usize, data: &[u8]) {
         let skipped = &mut self.skipped;
         let unusable = |e: Unusable| Skipped {
             topic: topic.into(),
@@ -181,13 +188,23 @@ impl Collected {
             reason: e.to_string(),
         };
         if topic == t.left || topic == t.right {
-            let Some(img) = decode_or_skip::<Image>(data, topic, index, skipped) else { return };
-            match convert::camera_image(&img) {
+            let (header, image) = if is_type(type_name, &schema::COMPRESSED_IMAGE) {
+                let Some(img) = decode_or_skip::<CompressedImage>(data, topic, index, skipped) else {
+                    return;
+                };
+                let image = convert::compressed_image(&img);
+                (img.header, image)
+            } else {
+                let Some(img) = decode_or_skip::<Image>(data, topic, index, skipped) else { return };
+                let image = convert::camera_image(&img);
+                (img.header, image)
+            };
+            match image {
                 Ok(image) => {
                     let stamped = StampedImage {
                         index,
-                        stamp_ns: img.header.stamp.as_ns(),
-                        frame_id: img.header.frame_id,
+                        stamp_ns: header.stamp.as_ns(),
+                        frame_id: header.frame_id,
                         image,
                     };
                     if topic == t.left {
@@ -238,16 +255,7 @@ impl Collected {
 
 /// What to say about a file that is not an MCAP file: what it looks like instead.
 fn not_a_bag(path: &Path, buf: &[u8], detail: String) -> ReadError {
-    const SQLITE_MAGIC: &[u8] = b"SQLite format 3\0";
-    let looks_like = if buf.starts_with(SQLITE_MAGIC) {
-        "an SQLite database (rosbag2's sqlite3 storage, `.db3`), which graft-bag does not read yet: \
-         convert it with `ros2 bag convert` to mcap storage"
-            .to_string()
-    } else if buf.is_empty() {
-        "an empty file".to_string()
-    } else {
-        detail
-    };
+    let looks_like = if buf.is_empty() { "an empty file".to_string() } else { detail };
     ReadError::NotMcap { path: path.into(), detail: looks_like }
 }
 
@@ -266,68 +274,122 @@ fn decode_or_skip<T: for<'de> serde::Deserialize<'de>>(
     }
 }
 
-/// Reads `path` (an MCAP file of ROS 2 messages) into frames; `calib` (from `--calib`) wins
-/// over any calibration in the bag.
+/// Whether a bag's type name is `def`'s: ROS 2 writes `sensor_msgs/msg/Image`; ROS 1 style
+/// `sensor_msgs/Image` is accepted too.
+fn is_type(type_name: &str, def: &schema::MsgDef) -> bool {
+    type_name == def.name || type_name == def.name.replace("/msg/", "/")
+}
+
+/// What replay reads of a bag's messages, whatever their storage.
+struct Reader<'a> {
+    options: &'a ReadOptions,
+    /// The topics replay reads with the types each may carry.
+    expected: [(&'a str, &'static [schema::MsgDef]); 7],
+    collected: Collected,
+}
+
+impl Reader<'_> {
+    /// One message: counted under its topic; checked for its type and decoded if replay
+    /// reads its topic. Its index on the topic and a description for damage reports.
+    fn message(
+        &mut self,
+        topic: &str,
+        type_name: &str,
+        encoding: &str,
+        data: &[u8],
+    ) -> Result<String, ReadError> {
+        let c = &mut self.collected;
+        let entry = c.topics.entry(topic.to_string()).or_insert((type_name.to_string(), 0));
+        let index = entry.1;
+        entry.1 += 1;
+        let last = format!("the last one #{index} on {topic}");
+        let Some(&(_, allowed)) = self.expected.iter().find(|(name, _)| *name == topic) else {
+            return Ok(last);
+        };
+        if !allowed.iter().any(|def| is_type(type_name, def)) || encoding != "cdr" {
+            return Err(ReadError::WrongType {
+                topic: topic.into(),
+                found: type_name.into(),
+                encoding: encoding.into(),
+                expected: allowed.iter().map(|d| d.name).collect::<Vec<_>>().join(" or "),
+            });
+        }
+        c.collect(&self.options.topics, topic, type_name, index, data);
+        Ok(last)
+    }
+
+    /// An MCAP file; its damage, if any, as the truncation warning (or the error without
+    /// `allow_truncated`).
+    fn mcap_file(&mut self, path: &Path) -> Result<Option<String>, ReadError> {
+        let buf = std::fs::read(path).map_err(|source| ReadError::Io { path: path.into(), source })?;
+        let mut read = 0usize;
+        let mut last = String::from("none read");
+        let mut damage = None;
+        let outcome = mcap_read::for_each_message(&buf, |channel, data| {
+            read += 1;
+            last = self.message(&channel.topic, &channel.type_name, &channel.message_encoding, data)?;
+            Ok(())
+        });
+        match outcome {
+            Ok(()) => {}
+            Err(mcap_read::Stop::Handler(e)) => return Err(e),
+            Err(mcap_read::Stop::NotMcap(detail)) => return Err(not_a_bag(path, &buf, detail)),
+            Err(mcap_read::Stop::Damaged(detail)) => damage = Some(detail),
+        }
+        const MAGIC_LEN: usize = 8;
+        let ends_well = buf.len() >= 2 * MAGIC_LEN && buf[buf.len() - MAGIC_LEN..] == *mcap::MAGIC;
+        if damage.is_none() && ends_well {
+            return Ok(None);
+        }
+        let detail = damage.unwrap_or_else(|| "the file ends without its footer".into());
+        if !self.options.allow_truncated {
+            return Err(ReadError::Truncated { path: path.into(), read, last, detail });
+        }
+        Ok(Some(format!("{path:?} truncated after {read} messages ({last}): {detail}")))
+    }
+
+    fn sqlite_file(&mut self, path: &Path) -> Result<(), ReadError> {
+        storage::for_each_sqlite_message(path, |topic, data| {
+            self.message(&topic.name, &topic.type_name, &topic.serialization_format, data).map(drop)
+        })
+        .map_err(|e| match e {
+            storage::SqliteError::Handler(e) => e,
+            other => ReadError::Sqlite(Box::new(other)),
+        })
+    }
+}
+
+/// Reads the bag at `path` (a `.mcap` or `.db3` file of ROS 2 messages, or a rosbag2 folder)
+/// into frames; `calib` (from `--calib`) wins over any calibration in the bag.
 pub fn read_bag(
     path: &Path,
     options: &ReadOptions,
     calib: Option<StereoCalibration>,
 ) -> Result<BagInputs, ReadError> {
-    let buf = std::fs::read(path).map_err(|source| ReadError::Io { path: path.into(), source })?;
+    let files = storage::bag_files(path)?;
     let t = &options.topics;
-    let expected: [(&str, &'static str); 7] = [
-        (&t.left, schema::IMAGE.name),
-        (&t.right, schema::IMAGE.name),
-        (&t.left_info, schema::CAMERA_INFO.name),
-        (&t.right_info, schema::CAMERA_INFO.name),
-        (&t.lidar, schema::POINT_CLOUD2.name),
-        (&t.tf_static, schema::TF_MESSAGE.name),
-        (&t.calibration, schema::CALIBRATION.name),
-    ];
-    let mut c = Collected::default();
+    const CAMERA: &[schema::MsgDef] = &[schema::IMAGE, schema::COMPRESSED_IMAGE];
+    let mut reader = Reader {
+        options,
+        expected: [
+            (&t.left, CAMERA),
+            (&t.right, CAMERA),
+            (&t.left_info, &[schema::CAMERA_INFO]),
+            (&t.right_info, &[schema::CAMERA_INFO]),
+            (&t.lidar, &[schema::POINT_CLOUD2]),
+            (&t.tf_static, &[schema::TF_MESSAGE]),
+            (&t.calibration, &[schema::CALIBRATION]),
+        ],
+        collected: Collected::default(),
+    };
     let mut truncated = None;
-    let mut read = 0usize;
-    let mut last = String::from("none read");
-    let mut damage = None;
-    let outcome = mcap_read::for_each_message(&buf, |channel, data| {
-        read += 1;
-        let topic = channel.topic.as_str();
-        let type_name = &channel.type_name;
-        let entry = c.topics.entry(topic.to_string()).or_insert((type_name.clone(), 0));
-        let index = entry.1;
-        entry.1 += 1;
-        last = format!("the last one #{index} on {topic}");
-        let Some(&(_, want)) = expected.iter().find(|(name, _)| *name == topic) else { return Ok(()) };
-        // ROS 2 writes `sensor_msgs/msg/Image`; ROS 1 style `sensor_msgs/Image` is accepted too.
-        let same_type = *type_name == want || *type_name == want.replace("/msg/", "/");
-        if !same_type || channel.message_encoding != "cdr" {
-            return Err(ReadError::WrongType {
-                topic: topic.into(),
-                found: type_name.clone(),
-                encoding: channel.message_encoding.clone(),
-                expected: want,
-            });
+    for file in &files {
+        match file.storage {
+            Storage::Mcap => truncated = reader.mcap_file(&file.path)?.or(truncated),
+            Storage::Sqlite3 => reader.sqlite_file(&file.path)?,
         }
-        c.collect(t, topic, index, data);
-        Ok(())
-    });
-    match outcome {
-        Ok(()) => {}
-        Err(mcap_read::Stop::Handler(e)) => return Err(e),
-        Err(mcap_read::Stop::NotMcap(detail)) => return Err(not_a_bag(path, &buf, detail)),
-        Err(mcap_read::Stop::Damaged(detail)) => damage = Some(detail),
     }
-    const MAGIC_LEN: usize = 8;
-    let ends_well = buf.len() >= 2 * MAGIC_LEN && buf[buf.len() - MAGIC_LEN..] == *mcap::MAGIC;
-    if damage.is_some() || !ends_well {
-        let detail = damage.unwrap_or_else(|| "the file ends without its footer".into());
-        let what = format!("{path:?} truncated after {read} messages ({last}): {detail}");
-        if !options.allow_truncated {
-            return Err(ReadError::Truncated { path: path.into(), read, last, detail });
-        }
-        truncated = Some(what);
-    }
-    assemble(c, options, calib, truncated)
+    assemble(reader.collected, options, calib, truncated)
 }
 
 fn unusable_kind(e: &Unusable) -> &'static str {

@@ -48,6 +48,12 @@ pub const IMAGE: MsgDef = MsgDef {
     deps: &["std_msgs/Header", "builtin_interfaces/Time"],
 };
 
+pub const COMPRESSED_IMAGE: MsgDef = MsgDef {
+    name: "sensor_msgs/msg/CompressedImage",
+    text: "std_msgs/Header header\nstring format\nuint8[] data\n",
+    deps: &["std_msgs/Header", "builtin_interfaces/Time"],
+};
+
 pub const CAMERA_INFO: MsgDef = MsgDef {
     name: "sensor_msgs/msg/CameraInfo",
     text: "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n\

@@ -111,7 +111,7 @@ fn files_that_are_not_bags_are_named_for_what_they_are() {
     let cases: [(&str, &[u8], &[&str]); 3] = [
         ("notes.txt", b"hello, this is not a bag\n", &["is not an MCAP file"]),
         ("empty.mcap", b"", &["is not an MCAP file", "empty"]),
-        ("old.db3", b"SQLite format 3\0\x10\x00\x01\x01", &["SQLite", "ros2 bag convert"]),
+        ("broken.db3", b"SQLite format 3\0\x10\x00\x01\x01", &["not a readable rosbag2 sqlite3 file"]),
     ];
     for (name, bytes, words) in cases {
         let path = dir.join(name);

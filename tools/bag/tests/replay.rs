@@ -241,3 +241,59 @@ fn a_decades_long_stamp_gap_plays_as_max_gap_and_the_configs_limits_admit_a_big_
     finish(domain);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// rosbag2 folders as Python `rosbags` writes them (sqlite3 and mcap storage), a lone `.db3`,
+/// and sensor_msgs/CompressedImage (png, jpeg) replay, calibrated from CameraInfo and
+/// /tf_static; png images (lossless) give the disparity that raw images give.
+#[test]
+fn rosbag2_folders_db3_files_and_compressed_images_replay() {
+    let dir = scratch("replay-rosbag2");
+    let kitti = sim_dataset(&dir, 2);
+    let write = |name: &str, storage: &str, images: &str| {
+        let out = dir.join(name);
+        run_ok(
+            Command::new(python())
+                .arg(script("write_rosbag2.py"))
+                .arg(&kitti)
+                .arg(&out)
+                .args(["2", storage, images]),
+        );
+        out
+    };
+    let raw_sqlite = write("raw-sqlite3", "sqlite3", "raw");
+    let png_mcap = write("png-mcap", "mcap", "png");
+    let jpeg_db3 = write("jpeg-sqlite3", "sqlite3", "jpeg").join("jpeg-sqlite3.db3");
+    assert!(jpeg_db3.is_file(), "rosbags names its storage file after the folder");
+
+    let domain = ShmDomain::new("bag_rosbag2");
+    let mut maps = Vec::new();
+    for (input, name) in [(&raw_sqlite, "raw"), (&png_mcap, "png"), (&jpeg_db3, "jpeg")] {
+        let out = dir.join(format!("{name}.mcap"));
+        let summary = replay(&domain, &dir, input, &out, "max");
+        assert!(
+            summary.contains("frames out: 2") && summary.contains("frames dropped: 0"),
+            "{name}: {summary}"
+        );
+        assert!(summary.contains("(0 without a LiDAR scan)"), "{name}: {summary}");
+        let read = python_read(&out, &dir.join(name));
+        let frames: Vec<Vec<f32>> = read["disparity"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| read_f32(&dir.join(name).join(d["file"].as_str().unwrap())))
+            .collect();
+        for s in read["status"].as_array().unwrap() {
+            assert!(s["lidar_points_used"].as_u64().unwrap() > 100, "{name}: {s}");
+        }
+        for map in &frames {
+            assert!(map.iter().filter(|&&v| v > 0.0).count() > map.len() / 2, "{name}: a dense map");
+        }
+        maps.push(frames);
+    }
+    finish(domain);
+    for (raw, png) in maps[0].iter().zip(&maps[1]) {
+        let worst = raw.iter().zip(png).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-4, "png images replay {worst} px away from raw ones");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
