@@ -82,7 +82,7 @@ fn lidar_projection_full_scan(bencher: divan::Bencher) {
 #[divan::bench(args = ["fast", "multiscale", "nearest", "fast_nearest"])]
 fn ip_basic_300_points(bencher: divan::Bencher, method: &str) {
     let (w, h) = size();
-    let method = PrefillMethod::ALL.into_iter().find(|m| m.name() == method).expect("method");
+    let method = PrefillMethod::ALL.iter().copied().find(|m| m.name() == method).expect("method");
     let config = PrefillConfig { method, ..Default::default() };
     let sparse = sparse_depth_300();
     let mut prefiller = Prefiller::new(w, h).expect("prefiller");

@@ -65,7 +65,7 @@ impl Score {
 
 fn variants() -> Vec<(String, PrefillConfig)> {
     let mut out = Vec::new();
-    for method in PrefillMethod::ALL {
+    for &method in PrefillMethod::ALL {
         out.push((method.name().to_string(), PrefillConfig { method, ..Default::default() }));
     }
     let fast_nearest = |ip_basic| PrefillConfig { method: PrefillMethod::FastNearest, ip_basic };

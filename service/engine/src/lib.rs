@@ -14,3 +14,8 @@ pub mod models;
 pub mod prefill;
 pub mod projection;
 pub mod runtime;
+
+/// The error of a config enum's `FromStr`: `what` `s` is not one of `names`.
+fn not_one_of(what: &str, s: &str, names: &[&str]) -> String {
+    format!("{what} `{s}` is not one of {}", names.join(", "))
+}

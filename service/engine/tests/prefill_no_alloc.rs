@@ -39,7 +39,7 @@ fn projection_and_prefill_do_not_allocate_after_warm_up() {
     let (mut depth, mut disparity) = (vec![0.0; width * height], vec![0.0; width * height]);
     let mut coarse = vec![0.0; sparse.reduced_size(4).0 * sparse.reduced_size(4).1];
     let mut configs: Vec<PrefillConfig> =
-        PrefillMethod::ALL.into_iter().map(|method| PrefillConfig { method, ..Default::default() }).collect();
+        PrefillMethod::ALL.iter().map(|&method| PrefillConfig { method, ..Default::default() }).collect();
     for ip_basic in [
         IpBasicOptions { blur: Blur::Gaussian, ..Default::default() },
         IpBasicOptions { extrapolate: true, ..Default::default() },

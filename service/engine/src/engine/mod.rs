@@ -63,8 +63,22 @@ const NEURAL_MAX_DISPARITY: f32 = 256.0;
 /// Where the loop's initial disparity (one value per feature block) comes from under
 /// `ipbasic` guidance. Either way the published t = 0 answer is the configured full-resolution
 /// pre-fill; [`NetworkInit::FeatureGrid`] only computes it when it is published.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case", parse_err_ty = String, parse_err_fn = unknown_network_init)]
 pub enum NetworkInit {
     /// Nearest-neighbour fill of the points at 1/2 of the frame, averaged per block
     /// ([`GridPrefill`]): ~0.6 ms instead of the 7-19 ms full-resolution pre-fill.
@@ -75,25 +89,15 @@ pub enum NetworkInit {
 }
 
 impl NetworkInit {
-    pub const ALL: [NetworkInit; 2] = [NetworkInit::FeatureGrid, NetworkInit::FramePrefill];
-
-    /// Its name in `graftd.toml` and on command lines.
+    /// Its name in `graftd.toml` and on command lines (its serde name; `FromStr` parses it).
     pub fn name(self) -> &'static str {
-        match self {
-            NetworkInit::FeatureGrid => "feature_grid",
-            NetworkInit::FramePrefill => "frame_prefill",
-        }
+        self.into()
     }
 }
 
-impl std::str::FromStr for NetworkInit {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|i| i.name() == s)
-            .ok_or_else(|| format!("network init `{s}` is not one of feature_grid, frame_prefill"))
-    }
+/// `FromStr`'s error: the names it knows.
+fn unknown_network_init(s: &str) -> String {
+    crate::not_one_of("network init", s, <NetworkInit as strum::VariantNames>::VARIANTS)
 }
 
 /// Engine settings (the `[engine]` table of `graftd.toml`).
@@ -1483,6 +1487,21 @@ fn run_neural(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn network_init_names_parse_and_match_serde() {
+        use strum::VariantArray;
+        let names: Vec<&str> = NetworkInit::VARIANTS.iter().map(|i| i.name()).collect();
+        assert_eq!(names, ["feature_grid", "frame_prefill"]);
+        for &i in NetworkInit::VARIANTS {
+            assert_eq!(i.name().parse::<NetworkInit>(), Ok(i));
+            assert_eq!(serde_json::to_string(&i).unwrap(), format!("\"{}\"", i.name()));
+        }
+        assert_eq!(
+            "zero".parse::<NetworkInit>(),
+            Err("network init `zero` is not one of feature_grid, frame_prefill".into())
+        );
+    }
 
     /// The three verdicts, from the plans' numbers (what graftd logs at start and
     /// `check-runtime --fit` prints).

@@ -99,8 +99,22 @@ pub const VALID_DEPTH: f32 = 0.1;
 pub const MAX_SIDE: usize = 16_384;
 
 /// Which pre-fill to run. In config files it is its [`PrefillMethod::name`] (serde, `FromStr`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case", parse_err_ty = String, parse_err_fn = unknown_method)]
 pub enum PrefillMethod {
     /// `fill_in_fast` alone: most of the frame stays empty with few points.
     Fast,
@@ -116,24 +130,12 @@ pub enum PrefillMethod {
 }
 
 impl PrefillMethod {
-    /// Every method, for evaluations.
-    pub const ALL: [PrefillMethod; 5] = [
-        PrefillMethod::Fast,
-        PrefillMethod::Multiscale,
-        PrefillMethod::Nearest,
-        PrefillMethod::FastNearest,
-        PrefillMethod::MultiscaleNearest,
-    ];
+    /// Every method in declaration order, for evaluations.
+    pub const ALL: &'static [PrefillMethod] = <Self as strum::VariantArray>::VARIANTS;
 
-    /// Short name (as in `graft_models.ipbasic.METHODS`).
+    /// Short name (as in `graft_models.ipbasic.METHODS`; its serde name, `FromStr` parses it).
     pub fn name(self) -> &'static str {
-        match self {
-            PrefillMethod::Fast => "fast",
-            PrefillMethod::Multiscale => "multiscale",
-            PrefillMethod::Nearest => "nearest",
-            PrefillMethod::FastNearest => "fast_nearest",
-            PrefillMethod::MultiscaleNearest => "multiscale_nearest",
-        }
+        self.into()
     }
 
     /// Whether the result is dense whenever the input holds at least one valid depth.
@@ -142,14 +144,9 @@ impl PrefillMethod {
     }
 }
 
-impl std::str::FromStr for PrefillMethod {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
-            let names: Vec<&str> = Self::ALL.iter().map(|m| m.name()).collect();
-            format!("pre-fill `{s}` is not one of {}", names.join(", "))
-        })
-    }
+/// `FromStr`'s error: the names it knows.
+fn unknown_method(s: &str) -> String {
+    crate::not_one_of("pre-fill", s, <PrefillMethod as strum::VariantNames>::VARIANTS)
 }
 
 /// What to run and with which IP-Basic options.
@@ -407,11 +404,26 @@ mod tests {
     }
 
     #[test]
+    fn method_names_parse_and_match_serde() {
+        let names: Vec<&str> = PrefillMethod::ALL.iter().map(|m| m.name()).collect();
+        assert_eq!(names, ["fast", "multiscale", "nearest", "fast_nearest", "multiscale_nearest"]);
+        for &m in PrefillMethod::ALL {
+            assert_eq!(m.name().parse::<PrefillMethod>(), Ok(m));
+            assert_eq!(serde_json::to_string(&m).unwrap(), format!("\"{}\"", m.name()));
+        }
+        assert_eq!(
+            "bogus".parse::<PrefillMethod>(),
+            Err("pre-fill `bogus` is not one of fast, multiscale, nearest, fast_nearest, multiscale_nearest"
+                .into())
+        );
+    }
+
+    #[test]
     fn an_empty_map_stays_empty_for_every_method() {
         let mut p = Prefiller::new(40, 30).unwrap();
         let sparse = vec![0.0; 1200];
         let mut out = vec![1.0; 1200];
-        for method in PrefillMethod::ALL {
+        for &method in PrefillMethod::ALL {
             for extrapolate in [false, true] {
                 let config =
                     PrefillConfig { method, ip_basic: IpBasicOptions { extrapolate, ..Default::default() } };
@@ -434,7 +446,7 @@ mod tests {
         let mut sparse = vec![0.0; 1000];
         sparse[10 * 50 + 25] = 12.5;
         let mut out = vec![0.0; 1000];
-        for method in PrefillMethod::ALL {
+        for &method in PrefillMethod::ALL {
             let stats =
                 p.prefill(&PrefillConfig { method, ..Default::default() }, &sparse, &mut out).unwrap();
             assert_eq!(stats.input_points, 1);

@@ -37,8 +37,22 @@ const NBITS: u16 = (WINDOW * WINDOW - 1) as u16;
 const OFFSET_ONE: f32 = 64.0;
 
 /// Whether and how the published answer is matched once more at full resolution.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case", parse_err_ty = String, parse_err_fn = unknown_method)]
 pub enum LocalMatchMethod {
     /// The network's upsampled answer is published as it is.
     Off,
@@ -53,27 +67,15 @@ pub enum LocalMatchMethod {
 }
 
 impl LocalMatchMethod {
-    pub const ALL: [LocalMatchMethod; 3] =
-        [LocalMatchMethod::Off, LocalMatchMethod::Census, LocalMatchMethod::SemiGlobal];
-
-    /// Its name in `graftd.toml` and on command lines.
+    /// Its name in `graftd.toml` and on command lines (its serde name; `FromStr` parses it).
     pub fn name(self) -> &'static str {
-        match self {
-            LocalMatchMethod::Off => "off",
-            LocalMatchMethod::Census => "census",
-            LocalMatchMethod::SemiGlobal => "semi_global",
-        }
+        self.into()
     }
 }
 
-impl std::str::FromStr for LocalMatchMethod {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|m| m.name() == s)
-            .ok_or_else(|| format!("local match `{s}` is not one of off, census, semi_global"))
-    }
+/// `FromStr`'s error: the names it knows.
+fn unknown_method(s: &str) -> String {
+    crate::not_one_of("local match", s, <LocalMatchMethod as strum::VariantNames>::VARIANTS)
 }
 
 /// The `[engine.local_match]` table.
@@ -177,8 +179,22 @@ impl Default for SemiGlobalConfig {
 }
 
 /// Whether the frame's LiDAR points decide between the network's answer and the match.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case", parse_err_ty = String, parse_err_fn = unknown_arbitration)]
 pub enum Arbitration {
     /// The match is published only where it agrees with more of the frame's guiding LiDAR
     /// points (within 1 px) than the network's answer does; otherwise the network's answer is
@@ -192,25 +208,15 @@ pub enum Arbitration {
 }
 
 impl Arbitration {
-    pub const ALL: [Arbitration; 2] = [Arbitration::Lidar, Arbitration::Off];
-
-    /// Its name in `graftd.toml` and on command lines.
+    /// Its name in `graftd.toml` and on command lines (its serde name; `FromStr` parses it).
     pub fn name(self) -> &'static str {
-        match self {
-            Arbitration::Lidar => "lidar",
-            Arbitration::Off => "off",
-        }
+        self.into()
     }
 }
 
-impl std::str::FromStr for Arbitration {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|a| a.name() == s)
-            .ok_or_else(|| format!("arbitration `{s}` is not one of lidar, off"))
-    }
+/// `FromStr`'s error: the names it knows.
+fn unknown_arbitration(s: &str) -> String {
+    crate::not_one_of("arbitration", s, <Arbitration as strum::VariantNames>::VARIANTS)
 }
 
 /// Fewer usable guiding points than this cannot judge a frame (a 1-point difference in 15
@@ -1817,6 +1823,28 @@ mod tests {
                 assert!(d.iter().all(|v| v.is_finite() && *v > 0.0), "{w}x{h} r{radius}: {d:?}");
             }
         }
+    }
+
+    #[test]
+    fn names_parse_and_match_serde() {
+        use strum::VariantArray;
+        let names: Vec<&str> = LocalMatchMethod::VARIANTS.iter().map(|m| m.name()).collect();
+        assert_eq!(names, ["off", "census", "semi_global"]);
+        for &m in LocalMatchMethod::VARIANTS {
+            assert_eq!(m.name().parse::<LocalMatchMethod>(), Ok(m));
+            assert_eq!(serde_json::to_string(&m).unwrap(), format!("\"{}\"", m.name()));
+        }
+        let names: Vec<&str> = Arbitration::VARIANTS.iter().map(|a| a.name()).collect();
+        assert_eq!(names, ["lidar", "off"]);
+        for &a in Arbitration::VARIANTS {
+            assert_eq!(a.name().parse::<Arbitration>(), Ok(a));
+            assert_eq!(serde_json::to_string(&a).unwrap(), format!("\"{}\"", a.name()));
+        }
+        assert_eq!(
+            "sgm".parse::<LocalMatchMethod>(),
+            Err("local match `sgm` is not one of off, census, semi_global".into())
+        );
+        assert_eq!("x".parse::<Arbitration>(), Err("arbitration `x` is not one of lidar, off".into()));
     }
 
     #[test]
