@@ -14,6 +14,7 @@ pub mod models;
 pub mod prefill;
 pub mod projection;
 pub mod runtime;
+mod simd;
 
 /// The error of a config enum's `FromStr`: `what` `s` is not one of `names`.
 fn not_one_of(what: &str, s: &str, names: &[&str]) -> String {

@@ -276,8 +276,8 @@ impl Prefilter {
     }
 }
 
-/// [`Prefilter::classify`], for AVX2 and AVX-512 as well as the baseline (`multiversion`).
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
+crate::simd::multiversioned! {
+/// [`Prefilter::classify`], for AVX2 and AVX-512 as well as the baseline (`simd::multiversioned!`).
 fn classify(
     prefilter: &Prefilter,
     points: &[LidarPoint],
@@ -316,6 +316,7 @@ fn classify(
         stats.beyond_range += count(&beyond);
         stats.outside_image += count(&outside);
     }
+}
 }
 
 /// The projection of one scan: kept points and the full-resolution sparse depth (0 = no point).

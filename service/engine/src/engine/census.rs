@@ -99,7 +99,7 @@ impl CensusTerm {
         // otherwise; any other shape takes the plain loop. All give the same bits.
         match (self.spec.radius, self.spec.cells) {
             #[cfg(target_arch = "x86_64")]
-            (2, 8) if std::arch::is_x86_feature_detected!("avx2") => avx2::lookup_r2_cells8(&rows, out),
+            (2, 8) if crate::simd::avx2() => avx2::lookup_r2_cells8(&rows, out),
             (2, 8) => lookup_cells::<5, 8, 8, 15>(&rows, out),
             (3, 4) => lookup_cells::<7, 10, 4, 13>(&rows, out),
             _ => lookup_plain(&rows, out),
@@ -116,6 +116,7 @@ struct Rows<'a> {
     wc: usize,
 }
 
+crate::simd::multiversioned! {
 /// [`CensusTerm::lookup`], one GRU cell row (`CELLS` fine pixels sharing its disparity) at a
 /// time, for `TAPS = 2r + 1` taps, `SCORES = TAPS + 3`, `WIN = CELLS + SCORES - 1`.
 ///
@@ -126,11 +127,6 @@ struct Rows<'a> {
 /// a branch. The portable twin of [`avx2`] (the compiler keeps it scalar: ~2.3 ms per census2
 /// step vs 1.0 ms); `floor` is one instruction from SSE4.1 on and `count_ones` one `popcnt`,
 /// hence the dispatch.
-#[multiversion::multiversion(targets(
-    "x86_64+avx512f+avx512vl+avx512vpopcntdq+popcnt",
-    "x86_64+avx2+popcnt",
-    "x86_64+sse4.1+popcnt"
-))]
 fn lookup_cells<const TAPS: usize, const SCORES: usize, const CELLS: usize, const WIN: usize>(
     rows: &Rows<'_>,
     out: &mut [f32],
@@ -198,6 +194,7 @@ fn lookup_cells<const TAPS: usize, const SCORES: usize, const CELLS: usize, cons
         }
     }
 }
+}
 
 /// [`lookup_cells`] for radius 2 and 8 cells (census2) in AVX2: one GRU cell row (8 fine
 /// pixels) per vector, bit for bit the same arithmetic (no FMA, floor as `roundps`).
@@ -242,7 +239,7 @@ mod avx2 {
     /// # Panics
     /// If the CPU lacks AVX2 (callers check), or on the shape asserts of the scalar twin.
     pub(super) fn lookup_r2_cells8(rows: &Rows<'_>, out: &mut [f32]) {
-        assert!(std::arch::is_x86_feature_detected!("avx2"));
+        assert!(crate::simd::avx2());
         // SAFETY: AVX2 is present (checked above); the function has no other precondition.
         unsafe { lookup(rows, out) }
     }
@@ -356,9 +353,9 @@ fn lookup_plain(rows: &Rows<'_>, out: &mut [f32]) {
 /// The largest search radius a model may ask for (model.json is checked against it).
 pub const MAX_SEARCH_RADIUS: usize = 8;
 
+crate::simd::multiversioned! {
 /// Sum of R, G, B over `stride × stride` blocks of `[3, H, W]` planes into the interior of
 /// `grey` (`(w + 2m) × (h + 2m)`), then `m` replicated pixels around it.
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2"))]
 fn pooled_grey(rgb: &[f32], width: usize, stride: usize, m: usize, w: usize, h: usize, grey: &mut [f32]) {
     let plane = rgb.len() / 3;
     let gw = w + 2 * m;
@@ -397,9 +394,10 @@ fn pooled_grey(rgb: &[f32], width: usize, stride: usize, m: usize, w: usize, h: 
         grey.copy_within((m + h - 1) * gw..(m + h) * gw, (m + h + y) * gw);
     }
 }
+}
 
+crate::simd::multiversioned! {
 /// Census codes of the padded grey image (`m = window / 2` pixels of margin).
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2"))]
 fn census(grey: &[f32], window: usize, w: usize, h: usize, codes: &mut [u32]) {
     let m = window / 2;
     let gw = w + 2 * m;
@@ -422,6 +420,7 @@ fn census(grey: &[f32], window: usize, w: usize, h: usize, codes: &mut [u32]) {
             }
         }
     }
+}
 }
 
 #[cfg(test)]

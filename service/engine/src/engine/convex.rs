@@ -198,11 +198,11 @@ impl Grid<'_> {
     }
 }
 
+crate::simd::multiversioned! {
 /// For each column x of one sub-pixel row: the softmax over the 9 neighbours of the
 /// logits `mask[first + k·stride + x]`, applied to `neighbours[k·fw + x]`; the weighted
 /// sum goes to `acc`, the weights' sum to `sum` (divide for the result). Compiled for
-/// AVX2+FMA and AVX-512 as well as the baseline, picked at run time (`multiversion`).
-#[multiversion::multiversion(targets("x86_64+avx512f+avx512vl", "x86_64+avx2+fma"))]
+/// AVX2+FMA and AVX-512 as well as the baseline, picked at run time (`simd::multiversioned!`).
 fn softmax_weighted_sum(
     mask: &[f32],
     first: usize,
@@ -232,6 +232,7 @@ fn softmax_weighted_sum(
             acc[x] += w * nb[x];
         }
     }
+}
 }
 
 /// The frame window of the padded grid.

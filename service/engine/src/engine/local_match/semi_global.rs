@@ -369,7 +369,7 @@ fn forward_rows<const COMBINE: bool>(
     let w = vertical.len() / LANES;
     let rows = bases.len() / w;
     #[cfg(target_arch = "x86_64")]
-    if rows == 2 && std::arch::is_x86_feature_detected!("avx2") {
+    if rows == 2 && crate::simd::avx2() {
         avx2::forward_pair::<COMBINE>(costs, bases, above, valid, penalties, vertical, stored, out);
         return;
     }
@@ -398,7 +398,7 @@ fn backward_rows<const COMBINE: bool>(
     let w = vertical.len() / LANES;
     let rows = bases.len() / w;
     #[cfg(target_arch = "x86_64")]
-    if rows == 2 && std::arch::is_x86_feature_detected!("avx2") {
+    if rows == 2 && crate::simd::avx2() {
         avx2::backward_pair::<COMBINE>(costs, stored, bases, below, valid, penalties, vertical, out);
         return;
     }
@@ -534,7 +534,7 @@ fn start(cost: &[u16], valid: &[u16; LANES], out: &mut [u16; LANES]) {
     }
 }
 
-pixel_loop! {
+crate::simd::multiversioned! {
 /// Pass 1 for one row: `vertical` holds the top-down line's sums of the row above (`above`:
 /// its bases; None for the first row) and is updated in place; `out = left-to-right +
 /// top-down`.
@@ -598,7 +598,7 @@ fn four_paths(
     out[LANES - 1] = cost[LANES - 1];
 }
 
-pixel_loop! {
+crate::simd::multiversioned! {
 /// The right-to-left and bottom-up lines of one row (`vertical`: the row below's, `below` its
 /// bases; None for the last row). `COMBINE`: `out` gets the four-path sums for the choice with
 /// `stored` (the row's other two lines, [`four_paths`]); else the two lines' sum.
@@ -680,7 +680,7 @@ mod avx2 {
         stored: &[u16],
         out: &mut [u16],
     ) {
-        assert!(std::arch::is_x86_feature_detected!("avx2"));
+        assert!(crate::simd::avx2());
         let w = vertical.len() / LANES;
         let n = 2 * w * LANES;
         assert!(bases.len() == 2 * w && costs.len() >= n && out.len() >= n);
@@ -707,7 +707,7 @@ mod avx2 {
         vertical: &mut [u16],
         out: &mut [u16],
     ) {
-        assert!(std::arch::is_x86_feature_detected!("avx2"));
+        assert!(crate::simd::avx2());
         let w = vertical.len() / LANES;
         let n = 2 * w * LANES;
         assert!(bases.len() == 2 * w && costs.len() >= n && out.len() >= n);
