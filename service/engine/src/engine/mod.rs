@@ -19,6 +19,10 @@
 //! | [`convex`] | RAFT-Stereo's convex upsampling in Rust, from `mask.onnx`'s logits |
 //! | [`anytime`] | one bounded step vs. when to stop: the deadline policy and cost estimates |
 //! | [`helper`] | a second thread for the Rust pixel stages between the ONNX Runtime runs |
+//!
+//! Here, beside the modules: the settings ([`EngineConfig`], checked by
+//! [`EngineConfig::check`]), the errors ([`EngineError`]), the fit report ([`NetworkFit`]) and
+//! the frame orchestration itself ([`Engine`]).
 
 pub mod anytime;
 pub mod census;
@@ -32,26 +36,30 @@ pub mod network;
 pub mod neural;
 pub mod stopper;
 
-use crate::fusion::{FusionError, FusionStats, XyzChannels};
+mod config;
+mod error;
+mod fit;
+
+pub use config::{EngineConfig, EngineConfigError, NetworkInit};
+pub use error::EngineError;
+pub use fit::NetworkFit;
+
+use crate::fusion::{FusionStats, XyzChannels};
 use crate::prefill::{
-    depth_to_disparity, GridPrefill, GridPrefillStats, PrefillConfig, PrefillError, PrefillMethod,
-    PrefillStats, Prefiller,
+    depth_to_disparity, GridPrefill, GridPrefillStats, PrefillConfig, PrefillMethod, PrefillStats, Prefiller,
 };
 use crate::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
 use crate::runtime::SessionOptions;
-use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StepEnd, StopPolicy, StopReason};
+use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StepEnd, StopReason};
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
-use helper::{HelperSpawnError, PixelHelper};
+use helper::PixelHelper;
 use image::Padding;
 use local_match::{
-    Arbitration, LidarVerdict, LocalMatchConfig, LocalMatchConfigError, LocalMatchMethod, LocalMatchStats,
-    LocalMatcher, RejectionMemory,
+    Arbitration, LidarVerdict, LocalMatchMethod, LocalMatchStats, LocalMatcher, RejectionMemory,
 };
 use model::ModelSpec;
 use network::{Bound, Network, NetworkError};
 use neural::NeuralPrefill;
-use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use stopper::RunEnd;
@@ -59,195 +67,6 @@ use stopper::RunEnd;
 /// The nearest a neural pre-fill prediction may be, as a disparity (px): beyond RAFT-Stereo's
 /// 192 px range, with room.
 const NEURAL_MAX_DISPARITY: f32 = 256.0;
-
-/// Where the loop's initial disparity (one value per feature block) comes from under
-/// `ipbasic` guidance. Either way the published t = 0 answer is the configured full-resolution
-/// pre-fill; [`NetworkInit::FeatureGrid`] only computes it when it is published.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    PartialEq,
-    Eq,
-    Default,
-    Serialize,
-    Deserialize,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-)]
-#[serde(rename_all = "snake_case")]
-#[strum(serialize_all = "snake_case", parse_err_ty = String, parse_err_fn = unknown_network_init)]
-pub enum NetworkInit {
-    /// Nearest-neighbour fill of the points at 1/2 of the frame, averaged per block
-    /// ([`GridPrefill`]): ~0.6 ms instead of the 7-19 ms full-resolution pre-fill.
-    #[default]
-    FeatureGrid,
-    /// Block means of the full-resolution pre-fill, as training computes the start.
-    FramePrefill,
-}
-
-impl NetworkInit {
-    /// Its name in `graftd.toml` and on command lines (its serde name; `FromStr` parses it).
-    pub fn name(self) -> &'static str {
-        self.into()
-    }
-}
-
-/// `FromStr`'s error: the names it knows.
-fn unknown_network_init(s: &str) -> String {
-    crate::not_one_of("network init", s, <NetworkInit as strum::VariantNames>::VARIANTS)
-}
-
-/// Engine settings (the `[engine]` table of `graftd.toml`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct EngineConfig {
-    /// Directory holding `model.json` and the graphs (default: `models/default`, found as
-    /// [`crate::models`] says: `$GRAFT_MODEL_DIR`, next to the binary, the repository).
-    pub model_dir: PathBuf,
-    /// ONNX Runtime intra-op threads per graph (inter-op is always 1).
-    pub intra_threads: usize,
-    /// Threads for the Rust pixel stages between the graphs (1 or 2): with 2, the census codes,
-    /// the convex upsampling and the local match split their work over a second, persistent
-    /// thread ([`helper`]), on the core ONNX Runtime's second thread uses while a graph runs.
-    pub pixel_threads: usize,
-    /// Initial disparity: `"none"`, `"naive"` (sparse points), `"ipbasic"` (pre-filled) or
-    /// `"neural"` (the neural pre-fill in `prefill_model`).
-    pub guidance: Guidance,
-    /// Directory holding the neural pre-fill (`prefill.json`, `prefill.onnx`); loaded only
-    /// for `guidance = "neural"`.
-    pub prefill_model: PathBuf,
-    /// Pre-fill pipeline: `fast`, `multiscale`, `nearest`, `fast_nearest`, `multiscale_nearest`.
-    pub prefill: PrefillMethod,
-    /// Where the loop starts from under `ipbasic` guidance.
-    pub network_init: NetworkInit,
-    /// LiDAR points farther than this are ignored (metres).
-    pub max_depth_m: f64,
-    /// Early fusion (models with extra input channels): how many of the neural pre-fill's
-    /// most confident pixels join the LiDAR points in the XYZ inputs (the paper's 1000).
-    pub top_k: usize,
-    /// When to stop iterating.
-    pub policy: StopPolicy,
-    /// The full-resolution census match around the network's answer ([`local_match`]).
-    pub local_match: LocalMatchConfig,
-    /// Prior guesses for the first frame, before costs are measured (milliseconds).
-    pub encoder_prior_ms: f64,
-    pub step_prior_ms: f64,
-    pub finish_prior_ms: f64,
-    pub local_match_prior_ms: f64,
-    /// Frame size to allocate and measure at start-up, so the first frame is not late;
-    /// `[0, 0]` skips it (the first frame of each size warms up instead).
-    pub warm_up_size: [u32; 2],
-}
-
-impl Default for EngineConfig {
-    fn default() -> Self {
-        Self {
-            model_dir: crate::models::find("default"),
-            intra_threads: 2,
-            // 2 since the semi-global match splits its two phases over both threads (11.5 ->
-            // 6.0 ms, micro bench): end to end it was as fast or faster, idle and with the other
-            // core busy, and on the real frames at tight budgets more accurate (README,
-            // 2026-12-20 late; before, the step loop had measured slower beside the helper).
-            pixel_threads: 2,
-            guidance: Guidance::IpBasic,
-            prefill_model: neural::default_dir(),
-            prefill: PrefillMethod::default(),
-            network_init: NetworkInit::default(),
-            max_depth_m: ProjectionConfig::default().max_depth_m,
-            top_k: 1000,
-            policy: StopPolicy::default(),
-            local_match: LocalMatchConfig::default(),
-            encoder_prior_ms: 40.0,
-            step_prior_ms: 7.0,
-            finish_prior_ms: 8.0,
-            local_match_prior_ms: 8.0,
-            warm_up_size: [1242, 375],
-        }
-    }
-}
-
-/// Why an [`EngineConfig`] was refused.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum EngineConfigError {
-    #[error("engine.intra_threads must be at least 1")]
-    NoThreads,
-    #[error("engine.pixel_threads must be 1 or 2, got {0}")]
-    PixelThreads(usize),
-    #[error("engine.max_depth_m must be positive, got {0}")]
-    MaxDepth(f64),
-    #[error("engine.{name} must be within 0..={max}, got {value}")]
-    OutOfRange { name: &'static str, value: f64, max: f64 },
-    #[error(transparent)]
-    LocalMatch(#[from] LocalMatchConfigError),
-}
-
-impl EngineConfig {
-    pub fn check(&self) -> Result<(), EngineConfigError> {
-        if self.intra_threads == 0 {
-            return Err(EngineConfigError::NoThreads);
-        }
-        if !(1..=2).contains(&self.pixel_threads) {
-            return Err(EngineConfigError::PixelThreads(self.pixel_threads));
-        }
-        if !self.max_depth_m.is_finite() || self.max_depth_m <= 0.0 {
-            return Err(EngineConfigError::MaxDepth(self.max_depth_m));
-        }
-        // Each becomes a Duration or scales one: finite and bounded, or a hostile config
-        // would overflow the planner's arithmetic.
-        let p = &self.policy;
-        let bounded = |name: &'static str, value: f64, max: f64| {
-            if value.is_finite() && (0.0..=max).contains(&value) {
-                Ok(())
-            } else {
-                Err(EngineConfigError::OutOfRange { name, value, max })
-            }
-        };
-        bounded("policy.margin_sigmas", f64::from(p.margin_sigmas), 100.0)?;
-        bounded("policy.reserve_ms", f64::from(p.reserve_ms), 60_000.0)?;
-        bounded("policy.relax_rate", f64::from(p.relax_rate), 1.0)?;
-        bounded("policy.converge_threshold", f64::from(p.converge_threshold), 1e6)?;
-        bounded("encoder_prior_ms", self.encoder_prior_ms, 60_000.0)?;
-        bounded("step_prior_ms", self.step_prior_ms, 60_000.0)?;
-        bounded("finish_prior_ms", self.finish_prior_ms, 60_000.0)?;
-        bounded("local_match_prior_ms", self.local_match_prior_ms, 60_000.0)?;
-        self.local_match.check()?;
-        Ok(())
-    }
-}
-
-/// Why a frame could not be processed.
-#[derive(Debug, thiserror::Error)]
-pub enum EngineError {
-    #[error(transparent)]
-    Config(#[from] EngineConfigError),
-    #[error(
-        "neural guidance needs the neural pre-fill in {} (prefill.json, prefill.onnx; \
-         models/export_prefill.py writes them)",
-        dir.display()
-    )]
-    NoNeuralPrefill { dir: PathBuf },
-    #[error(transparent)]
-    Network(#[from] NetworkError),
-    #[error(transparent)]
-    Helper(#[from] HelperSpawnError),
-    #[error("projection: {0}")]
-    Projection(#[from] ProjectionError),
-    #[error("pre-fill: {0}")]
-    Prefill(#[from] PrefillError),
-    #[error("early fusion: {0}")]
-    Fusion(#[from] FusionError),
-    #[error("left image is {left_width}x{left_height} but right is {right_width}x{right_height}")]
-    SizeMismatch { left_width: u32, left_height: u32, right_width: u32, right_height: u32 },
-    #[error("no frame loaded")]
-    NoFrame,
-    #[error("output buffer holds {found} values, the frame is {width}x{height}")]
-    OutputSize { found: usize, width: usize, height: usize },
-    #[error("sparse guidance holds {found} values, the frame is {width}x{height}")]
-    SparseSize { found: usize, width: usize, height: usize },
-}
 
 /// A sparse guidance map at frame resolution, row-major, `<= 0` = no point.
 #[derive(Debug, Clone, Copy)]
@@ -309,86 +128,6 @@ pub struct Refinement {
     pub skipped: Option<SkipReason>,
 }
 
-/// What [`Engine::network_fit`] found: the measured means and the plan.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct NetworkFit {
-    pub encoder: Duration,
-    pub step: Duration,
-    pub upsample: Duration,
-    /// The local match after upsampling (None when it is off).
-    pub local_match: Option<Duration>,
-    /// What the planner needs from the start of refinement to run the network
-    /// ([`StopPolicy::network_needs`]: a slow encoder and the fallback pre-fill with the
-    /// policy's margin, one step and the upsampling likely, the local match when on with the
-    /// full margin), reserve included.
-    pub planned: Duration,
-    pub before_network: Duration,
-    pub budget: Duration,
-    /// Iterations an idle frame should get (0: the pre-fill alone is published).
-    pub expected_iterations: u32,
-    /// With the local match on: the same plan without it, and its iterations (the planner
-    /// drops the local match alone when only that does not fit).
-    pub without_local_match: Option<(Duration, u32)>,
-}
-
-impl NetworkFit {
-    /// Whether the network runs at all (with or without the local match).
-    pub fn fits(&self) -> bool {
-        self.expected_iterations > 0 || self.without_local_match.is_some_and(|(_, n)| n > 0)
-    }
-
-    /// The smallest budget the network fits in (whole milliseconds; without the local match
-    /// when that is what fits first).
-    pub fn budget_that_fits_ms(&self) -> f64 {
-        let planned = self.without_local_match.map_or(self.planned, |(p, _)| p);
-        ((planned + self.before_network).as_secs_f64() * 1e3).ceil()
-    }
-
-    /// The smallest budget the whole configured pipeline fits in (whole milliseconds).
-    pub fn budget_that_fits_all_ms(&self) -> f64 {
-        ((self.planned + self.before_network).as_secs_f64() * 1e3).ceil()
-    }
-}
-
-impl std::fmt::Display for NetworkFit {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let ms = |d: Duration| d.as_secs_f64() * 1e3;
-        write!(
-            f,
-            "measured encoder {:.1} ms, step {:.1} ms, upsampling {:.1} ms",
-            ms(self.encoder),
-            ms(self.step),
-            ms(self.upsample)
-        )?;
-        if let Some(local) = self.local_match {
-            write!(f, ", local match {:.1} ms", ms(local))?;
-        }
-        write!(
-            f,
-            "; planned with margin {:.1} ms + {:.1} ms before the network, budget {:.1} ms: ",
-            ms(self.planned),
-            ms(self.before_network),
-            ms(self.budget)
-        )?;
-        match self.without_local_match {
-            _ if self.expected_iterations > 0 => {
-                write!(f, "fits, about {} iterations per idle frame", self.expected_iterations)
-            }
-            Some((_, n)) if n > 0 => write!(
-                f,
-                "fits only without the local match (about {n} iterations per idle frame, published \
-                 without it); a budget of {} ms would fit both",
-                self.budget_that_fits_all_ms()
-            ),
-            _ => write!(
-                f,
-                "does not fit (results will be the pre-fill alone); a budget of {} ms would",
-                self.budget_that_fits_ms()
-            ),
-        }
-    }
-}
-
 /// The engine, owning every buffer for the current frame size.
 pub struct Engine {
     config: EngineConfig,
@@ -411,7 +150,8 @@ pub struct Engine {
     /// configured method ...
     fallback_cost: CostEstimate,
     /// ... and with [`QUICK_FALLBACK`], used instead where the configured one would make the
-    /// frame late (an encoder that ran long): what [`StopPolicy::plan_network`] plans with.
+    /// frame late (an encoder that ran long): what
+    /// [`StopPolicy::plan_network`](anytime::StopPolicy::plan_network) plans with.
     quick_fallback_cost: CostEstimate,
     /// The costs measured at warm-up (idle), which skipped stages relax back to.
     idle_costs: Option<IdleCosts>,
@@ -1482,52 +1222,4 @@ fn run_neural(
         }
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn network_init_names_parse_and_match_serde() {
-        use strum::VariantArray;
-        let names: Vec<&str> = NetworkInit::VARIANTS.iter().map(|i| i.name()).collect();
-        assert_eq!(names, ["feature_grid", "frame_prefill"]);
-        for &i in NetworkInit::VARIANTS {
-            assert_eq!(i.name().parse::<NetworkInit>(), Ok(i));
-            assert_eq!(serde_json::to_string(&i).unwrap(), format!("\"{}\"", i.name()));
-        }
-        assert_eq!(
-            "zero".parse::<NetworkInit>(),
-            Err("network init `zero` is not one of feature_grid, frame_prefill".into())
-        );
-    }
-
-    /// The three verdicts, from the plans' numbers (what graftd logs at start and
-    /// `check-runtime --fit` prints).
-    #[test]
-    fn the_fit_says_what_runs() {
-        let ms = Duration::from_millis;
-        let fit = |expected, without: Option<(Duration, u32)>| NetworkFit {
-            encoder: ms(17),
-            step: ms(6),
-            upsample: ms(3),
-            local_match: Some(ms(7)),
-            planned: ms(40),
-            before_network: ms(6),
-            budget: ms(44),
-            expected_iterations: expected,
-            without_local_match: without,
-        };
-        let all = fit(3, Some((ms(32), 4)));
-        assert!(all.fits() && all.to_string().contains("fits, about 3 iterations"), "{all}");
-        let partly = fit(0, Some((ms(32), 1)));
-        assert!(partly.fits(), "{partly}");
-        assert!(partly.to_string().contains("fits only without the local match"), "{partly}");
-        assert_eq!((partly.budget_that_fits_all_ms(), partly.budget_that_fits_ms()), (46.0, 38.0));
-        let none = fit(0, Some((ms(50), 0)));
-        assert!(!none.fits() && none.to_string().contains("a budget of 56 ms would"), "{none}");
-        let off = NetworkFit { local_match: None, without_local_match: None, ..fit(0, None) };
-        assert!(!off.fits() && off.to_string().contains("a budget of 46 ms would"), "{off}");
-    }
 }
