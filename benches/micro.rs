@@ -19,13 +19,16 @@ use graft_client::{transport, CameraPublisher, GraftNode};
 use graft_engine::engine::census::CensusTerm;
 use graft_engine::engine::helper::PixelHelper;
 use graft_engine::engine::image::{camera_to_planar_rgb, camera_to_planar_rgb_pooled, Padding};
-use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatchMethod, LocalMatcher};
+use graft_engine::engine::local_match::LocalMatcher;
 use graft_engine::engine::lookup::{lookup, CorrLevel};
-use graft_engine::engine::model::{CensusSpec, ModelSpec};
+use graft_engine::engine::model::CensusSpec;
 use graft_engine::engine::network::{Bound, Network};
-use graft_engine::prefill::{GridPrefill, PrefillConfig, PrefillMethod, Prefiller};
-use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector, SparseScan};
-use graft_engine::runtime::SessionOptions;
+use graft_engine::prefill::{GridPrefill, Prefiller};
+use graft_engine::projection::sample_visible_points;
+use graft_engine::{
+    LocalMatchConfig, LocalMatchMethod, ModelSpec, PrefillConfig, PrefillMethod, ProjectionConfig, Projector,
+    SessionOptions, SparseScan,
+};
 use graft_sim::{Frame, SceneConfig, Simulator};
 use std::hint::black_box;
 use std::path::PathBuf;

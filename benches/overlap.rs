@@ -15,10 +15,9 @@
 //! (An early-fusion model cannot overlap: its encoder takes the pre-fill's XYZ.)
 
 use anyhow::{Context, Result};
-use graft_engine::engine::model::ModelSpec;
 use graft_engine::engine::network::{Bound, Network};
 use graft_engine::engine::neural::{self, NeuralPrefill};
-use graft_engine::runtime::SessionOptions;
+use graft_engine::{ModelSpec, SessionOptions};
 use std::path::PathBuf;
 use std::time::Instant;
 

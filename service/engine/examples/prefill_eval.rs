@@ -18,10 +18,8 @@
 mod common;
 
 use common::Rng;
-use graft_engine::prefill::{
-    depth_to_disparity, Blur, IpBasicOptions, PrefillConfig, PrefillMethod, Prefiller,
-};
-use graft_engine::projection::{ProjectionConfig, Projector};
+use graft_engine::prefill::{depth_to_disparity, Blur, IpBasicOptions, Prefiller};
+use graft_engine::{PrefillConfig, PrefillMethod, ProjectionConfig, Projector};
 
 /// Errors accumulated over scored pixels.
 #[derive(Default, Clone, Copy)]

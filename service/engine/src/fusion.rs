@@ -19,13 +19,33 @@ use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector3, Vector4};
 #[derive(Debug, thiserror::Error)]
 pub enum FusionError {
     #[error("calibration: {0}")]
+    /// The calibration is unusable.
     Calibration(#[from] KittiCalibError),
     #[error("the left projection P2 is not invertible")]
+    /// The left projection P2 is not invertible.
     SingularProjection,
     #[error("image size {width}x{height} is not supported")]
-    BadImageSize { width: usize, height: usize },
+    /// The image size is not supported.
+    BadImageSize {
+        /// The width (px).
+        width: usize,
+        /// The height (px).
+        height: usize,
+    },
     #[error("{what} has {found} values, expected {expected} ({width}x{height})")]
-    BufferSize { what: &'static str, found: usize, expected: usize, width: usize, height: usize },
+    /// A buffer does not hold `width * height` values.
+    BufferSize {
+        /// Which buffer.
+        what: &'static str,
+        /// Values it holds.
+        found: usize,
+        /// Values it should hold.
+        expected: usize,
+        /// The frame's width (px).
+        width: usize,
+        /// The frame's height (px).
+        height: usize,
+    },
 }
 
 /// One image's three planes (X, Y, Z) and the pixels written since the last clear.
@@ -77,6 +97,7 @@ pub struct FusionStats {
     pub top_k_points: usize,
     /// Pixels holding a point in the left / right image.
     pub left_pixels: usize,
+    /// Pixels holding a point in the right image.
     pub right_pixels: usize,
 }
 
@@ -123,10 +144,12 @@ impl XyzChannels {
         })
     }
 
+    /// The frame width (px).
     pub fn width(&self) -> usize {
         self.width
     }
 
+    /// The frame height (px).
     pub fn height(&self) -> usize {
         self.height
     }

@@ -47,19 +47,45 @@ impl Default for ProjectionConfig {
 pub enum ProjectionError {
     /// The image has no pixel, or more than `u32` can index.
     #[error("image size {width}x{height} is not supported")]
-    BadImageSize { width: usize, height: usize },
+    BadImageSize {
+        /// The width (px).
+        width: usize,
+        /// The height (px).
+        height: usize,
+    },
     /// The depth limits are not `0 <= min < max`, finite.
     #[error("depth limits must satisfy 0 <= min < max (finite), got min {min} m, max {max} m")]
-    BadDepthLimits { min: f64, max: f64 },
+    BadDepthLimits {
+        /// The nearest depth (m).
+        min: f64,
+        /// The farthest depth (m).
+        max: f64,
+    },
     /// The calibration is degenerate.
     #[error("calibration: {0}")]
     Calibration(#[from] KittiCalibError),
     /// A [`SparseScan`] made for another image size.
     #[error("scan buffer is {found_width}x{found_height}, the projector is {width}x{height}")]
-    ScanSize { found_width: usize, found_height: usize, width: usize, height: usize },
+    ScanSize {
+        /// The scan's width (px).
+        found_width: usize,
+        /// The scan's height (px).
+        found_height: usize,
+        /// The projector's width (px).
+        width: usize,
+        /// The projector's height (px).
+        height: usize,
+    },
     /// A reduction factor of zero, or an output buffer of the wrong size.
     #[error("cannot reduce by {factor} into {found} values (expected {expected})")]
-    BadReduction { factor: usize, found: usize, expected: usize },
+    BadReduction {
+        /// The reduction factor.
+        factor: usize,
+        /// Values the output holds.
+        found: usize,
+        /// Values it should hold.
+        expected: usize,
+    },
 }
 
 /// A point that made it into the maps.

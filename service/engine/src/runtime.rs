@@ -23,14 +23,30 @@ pub enum RuntimeError {
          root to fetch it, or set ORT_DYLIB_PATH to a libonnxruntime.so of version 1.31 or newer",
         .searched.join(", ")
     )]
-    LibraryNotFound { searched: Vec<String> },
+    /// No ONNX Runtime library was found.
+    LibraryNotFound {
+        /// Where it was looked for.
+        searched: Vec<String>,
+    },
     /// `reason` is the Debug form of ort's error: only it carries the loader's message.
     #[error("cannot load ONNX Runtime from {path}: {reason}")]
-    LibraryLoad { path: String, reason: String },
+    LibraryLoad {
+        /// The library.
+        path: String,
+        /// Why (see above).
+        reason: String,
+    },
     #[error("cannot create the ONNX Runtime environment")]
+    /// The ONNX Runtime environment could not be made.
     Environment(#[source] Arc<ort::Error>),
     #[error("cannot load model {path}")]
-    Model { path: String, source: Arc<ort::Error> },
+    /// A graph could not be loaded.
+    Model {
+        /// The `.onnx` file.
+        path: String,
+        /// ONNX Runtime's error.
+        source: Arc<ort::Error>,
+    },
 }
 
 /// How sessions are configured. Graph optimisation is always level 3 (NCHWc layouts were ~30%

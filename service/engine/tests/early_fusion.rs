@@ -2,8 +2,8 @@
 //! random weights) gets the frame's LiDAR points and the neural pre-fill's top-K pixels in
 //! both images, through real ONNX Runtime sessions.
 
-use graft_engine::engine::{Engine, EngineConfig, FrameLoad, SparseGuidance};
-use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector};
+use graft_engine::projection::sample_visible_points;
+use graft_engine::{Engine, EngineConfig, FrameLoad, ProjectionConfig, Projector, SparseGuidance};
 use graft_schemas::{CameraId, FrameLayout, Guidance, LidarPoint, PixelEncoding};
 use graft_sim::{Frame, SceneConfig, Simulator};
 use std::path::{Path, PathBuf};
@@ -21,7 +21,7 @@ fn engine(guidance: &str, top_k: usize, size: (u32, u32)) -> Engine {
         top_k,
         intra_threads: 1,
         warm_up_size: [size.0, size.1],
-        policy: graft_engine::engine::anytime::StopPolicy { max_iters: Some(3), ..Default::default() },
+        policy: graft_engine::StopPolicy { max_iters: Some(3), ..Default::default() },
         ..Default::default()
     })
     .unwrap()

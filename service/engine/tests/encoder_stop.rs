@@ -2,10 +2,9 @@
 //! run-options terminate flag), and the flag does not outlive the watch: the next runs go
 //! through. Real ONNX Runtime sessions on the committed golden and default models.
 
-use graft_engine::engine::model::ModelSpec;
 use graft_engine::engine::network::{Bound, Network};
 use graft_engine::engine::stopper::RunEnd;
-use graft_engine::runtime::SessionOptions;
+use graft_engine::{ModelSpec, SessionOptions};
 use std::path::Path;
 use std::time::{Duration, Instant};
 

@@ -8,9 +8,8 @@ use graft_engine::engine::convex::ConvexUpsampler;
 use graft_engine::engine::helper::PixelHelper;
 use graft_engine::engine::image::{init_disparity_to_features, Padding};
 use graft_engine::engine::lookup::{lookup, CorrLevel};
-use graft_engine::engine::model::ModelSpec;
 use graft_engine::engine::network::{Network, NetworkError};
-use graft_engine::runtime::SessionOptions;
+use graft_engine::{ModelSpec, SessionOptions};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 

@@ -3,10 +3,9 @@
 //! the model's `anytime.damping` says. Real ONNX Runtime sessions on
 //! the golden model, a generous deadline, so that only the cap stops the loop.
 
-use graft_engine::engine::anytime::StopPolicy;
 use graft_engine::engine::model::AnytimeSpec;
-use graft_engine::engine::{Engine, EngineConfig};
 use graft_engine::projection::sample_visible_points;
+use graft_engine::{Engine, EngineConfig, StopPolicy};
 use graft_schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_sim::{SceneConfig, Simulator};
 use std::path::{Path, PathBuf};

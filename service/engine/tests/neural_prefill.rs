@@ -1,8 +1,8 @@
 //! The neural pre-fill in the engine (`guidance = "neural"`): a real `prefill.onnx` session
 //! completes a simulated frame's 300 LiDAR points into the initial disparity.
 
-use graft_engine::engine::{Engine, EngineConfig, EngineError};
-use graft_engine::projection::{sample_visible_points, ProjectionConfig, Projector};
+use graft_engine::projection::sample_visible_points;
+use graft_engine::{Engine, EngineConfig, EngineError, ProjectionConfig, Projector};
 use graft_schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_sim::{SceneConfig, Simulator};
 use std::path::{Path, PathBuf};

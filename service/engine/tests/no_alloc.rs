@@ -2,11 +2,8 @@
 //! upsample) allocates on the Rust heap. A counting global allocator proves it.
 //! (ONNX Runtime's own arena is outside Rust's allocator and reuses its buffers.)
 
-use graft_engine::engine::anytime::StopPolicy;
-use graft_engine::engine::model::ModelSpec;
 use graft_engine::engine::network::Network;
-use graft_engine::engine::{Engine, EngineConfig};
-use graft_engine::runtime::SessionOptions;
+use graft_engine::{Engine, EngineConfig, ModelSpec, SessionOptions, StopPolicy};
 use graft_schemas::{CameraId, FrameLayout, LidarPoint, PixelEncoding, StereoCalibration};
 use std::path::Path;
 use std::time::{Duration, Instant};

@@ -1,6 +1,7 @@
 //! ONNX Runtime is loaded from the provisioned library and runs a real (tiny) committed model.
 
-use graft_engine::runtime::{self, SessionOptions};
+use graft_engine::runtime;
+use graft_engine::SessionOptions;
 use ort::value::TensorRef;
 use std::path::Path;
 

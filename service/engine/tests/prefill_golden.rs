@@ -15,8 +15,8 @@
 //! also covers OpenCV built without IPP, whose bilateral filter interpolates a 4096-bin
 //! weight table instead of evaluating `exp` (~4e-5 m from the IPP result on these maps).
 
-use graft_engine::prefill::{Blur, IpBasicOptions, PrefillConfig, PrefillMethod, Prefiller, VALID_DEPTH};
-use graft_engine::projection::{ProjectionConfig, Projector};
+use graft_engine::prefill::{Blur, IpBasicOptions, Prefiller, VALID_DEPTH};
+use graft_engine::{PrefillConfig, PrefillMethod, ProjectionConfig, Projector};
 use graft_schemas::{LidarPoint, StereoCalibration};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};

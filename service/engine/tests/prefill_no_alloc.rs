@@ -2,10 +2,8 @@
 //! allocating, and a `Projector` projects into a `SparseScan` without allocating (after the
 //! scan buffer has held the largest scan once). A counting global allocator proves it.
 
-use graft_engine::prefill::{
-    depth_to_disparity, Blur, IpBasicOptions, PrefillConfig, PrefillMethod, Prefiller,
-};
-use graft_engine::projection::{ProjectionConfig, Projector};
+use graft_engine::prefill::{depth_to_disparity, Blur, IpBasicOptions, Prefiller};
+use graft_engine::{PrefillConfig, PrefillMethod, ProjectionConfig, Projector};
 use graft_schemas::{LidarPoint, StereoCalibration};
 
 mod alloc_counter;

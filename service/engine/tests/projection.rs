@@ -1,6 +1,6 @@
 //! LiDAR projection: hand-computed points, drop reasons, the z-buffer, reduction.
 
-use graft_engine::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
+use graft_engine::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
 use graft_schemas::{LidarPoint, StereoCalibration};
 use nalgebra::{Matrix3, Vector3};
 

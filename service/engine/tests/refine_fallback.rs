@@ -3,8 +3,10 @@
 //! never the previous frame's refined disparity left in a buffer. Real ONNX Runtime sessions
 //! on the golden model, two different graft-sim frames.
 
-use graft_engine::engine::{Engine, EngineConfig};
 use graft_engine::projection::sample_visible_points;
+use graft_engine::{
+    Engine, EngineConfig, LidarVerdict, LocalMatchConfig, LocalMatchMethod, RestConfig, StopPolicy,
+};
 use graft_schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_sim::{SceneConfig, Simulator};
 use std::path::Path;
@@ -57,8 +59,6 @@ fn a_frame_without_steps_publishes_its_own_prefill_not_the_previous_answer() {
 /// pre-fill exactly.
 #[test]
 fn the_local_match_corrects_a_published_prefill_when_it_fits() {
-    use graft_engine::engine::anytime::StopPolicy;
-    use graft_engine::engine::local_match::{LocalMatchConfig, LocalMatchMethod};
     let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(3)).unwrap();
     let f = sim.render(2);
     let (w, h) = (f.width(), f.height());
@@ -102,7 +102,7 @@ fn the_local_match_corrects_a_published_prefill_when_it_fits() {
 /// published unjudged on an unguided one.
 #[test]
 fn a_guided_frames_match_is_judged_by_its_lidar_points() {
-    use graft_engine::engine::local_match::{LidarVerdict, MIN_GUIDE_POINTS};
+    use graft_engine::engine::local_match::MIN_GUIDE_POINTS;
     use graft_schemas::Guidance;
     let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(5)).unwrap();
     let f = sim.render(1);
@@ -138,7 +138,6 @@ fn a_guided_frames_match_is_judged_by_its_lidar_points() {
 /// golden model's random weights answer.
 #[test]
 fn a_match_the_lidar_check_keeps_rejecting_rests_and_is_probed_again() {
-    use graft_engine::engine::local_match::{LidarVerdict, LocalMatchConfig, LocalMatchMethod, RestConfig};
     use graft_schemas::Guidance;
     let sim = Simulator::new(SceneConfig::default().with_size(320, 96).with_seed(5)).unwrap();
     let f = sim.render(1);

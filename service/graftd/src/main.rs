@@ -6,7 +6,8 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use daemon::config::GraftdConfig;
 use daemon::Daemon;
-use graft_engine::runtime::{self, SessionOptions};
+use graft_engine::runtime;
+use graft_engine::{Engine, EngineConfig, SessionOptions};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -184,10 +185,10 @@ struct InferArgs {
     iters: Option<u32>,
     /// The full-resolution match after upsampling: semi_global, census or off.
     #[arg(long, default_value = "semi_global")]
-    local_match: graft_engine::engine::local_match::LocalMatchMethod,
+    local_match: graft_engine::LocalMatchMethod,
     /// Whether the LiDAR points judge the match per frame: lidar or off.
     #[arg(long, default_value = "lidar")]
-    arbitration: graft_engine::engine::local_match::Arbitration,
+    arbitration: graft_engine::Arbitration,
     /// Guidance: none, naive, ipbasic or neural.
     #[arg(long, default_value = "ipbasic")]
     guidance: graft_schemas::Guidance,
@@ -212,7 +213,6 @@ struct InferArgs {
 }
 
 fn infer(args: InferArgs) -> Result<()> {
-    use graft_engine::engine::{Engine, EngineConfig};
     use graft_schemas::{CameraId, FrameLayout, PixelEncoding, StereoCalibration};
     use std::time::{Duration, Instant};
 
@@ -419,13 +419,13 @@ struct EvalArgs {
     plot: Option<PathBuf>,
     /// Where the loop starts under ipbasic guidance: feature_grid or frame_prefill.
     #[arg(long, default_value = "feature_grid")]
-    network_init: graft_engine::engine::NetworkInit,
+    network_init: graft_engine::NetworkInit,
     /// The full-resolution match after upsampling: semi_global, census or off.
     #[arg(long, default_value = "semi_global")]
-    local_match: graft_engine::engine::local_match::LocalMatchMethod,
+    local_match: graft_engine::LocalMatchMethod,
     /// Whether the LiDAR points judge the match per frame: lidar or off.
     #[arg(long, default_value = "lidar")]
-    arbitration: graft_engine::engine::local_match::Arbitration,
+    arbitration: graft_engine::Arbitration,
     /// Its search radius (px; default as graftd's `engine.local_match`).
     #[arg(long)]
     local_match_radius: Option<usize>,
@@ -471,8 +471,8 @@ fn eval(args: EvalArgs) -> Result<()> {
         progress: true,
         network_init: args.network_init,
         local_match: {
-            let d = graft_engine::engine::local_match::LocalMatchConfig::default();
-            graft_engine::engine::local_match::LocalMatchConfig {
+            let d = graft_engine::LocalMatchConfig::default();
+            graft_engine::LocalMatchConfig {
                 method: args.local_match,
                 radius: args.local_match_radius.unwrap_or(d.radius),
                 aggregation: args.local_match_aggregation.unwrap_or(d.aggregation),

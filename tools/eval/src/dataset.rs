@@ -9,7 +9,7 @@
 //! | `kitti-dc` | `image_2/3`, `velodyne_raw`, `groundtruth` (PNG16 depth, value/256 m), `calib` (object format), same names | N random pixels of `velodyne_raw` | `groundtruth` as `f·b / Z` |
 
 use graft_dataset::{read_png16, DatasetError as SimDatasetError, Frame, KittiDataset, Raster};
-use graft_engine::projection::{ProjectionConfig, ProjectionError, Projector};
+use graft_engine::{ProjectionConfig, ProjectionError, Projector};
 use graft_schemas::{KittiCalibError, StereoCalibration};
 use image::RgbImage;
 use std::fmt;

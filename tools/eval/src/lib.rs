@@ -24,8 +24,7 @@ pub mod plot;
 pub mod report;
 
 use dataset::{Dataset, DatasetError, Format, Sparsity};
-use graft_engine::engine::local_match::LocalMatchConfig;
-use graft_engine::engine::{Engine, EngineConfig, EngineError, NetworkInit, SparseGuidance};
+use graft_engine::{Engine, EngineConfig, EngineError, LocalMatchConfig, NetworkInit, SparseGuidance};
 use graft_schemas::{CameraId, FrameLayout, Guidance, PixelEncoding};
 use metrics::MeanScores;
 use report::{EvalReport, Record};

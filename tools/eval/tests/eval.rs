@@ -3,7 +3,7 @@
 //! this checks the harness, not accuracy), and the two real KITTI object frames.
 
 use graft_dataset::{write_png16, KittiWriter};
-use graft_engine::engine::{Engine, EngineConfig, SparseGuidance};
+use graft_engine::{Engine, EngineConfig, SparseGuidance};
 use graft_eval::dataset::{Dataset, DatasetError, Format, Sparsity};
 use graft_eval::metrics::{self, MeanScores};
 use graft_eval::{self as eval, plot, report::EvalReport, EvalConfig, EvalError, GuidanceSpec};

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 /// One bounded unit of refinement work.
 pub trait RefinementStep {
+    /// The error a step can fail with.
     type Error;
     /// Runs one refinement, stopped once `stop_at` has passed if given; returns the mean
     /// absolute update it made (for convergence).
@@ -102,6 +103,7 @@ impl CostEstimate {
         Self { mean_s: mean, var_s2: (mean * 0.1).powi(2), samples: 0, excess_s: 0.0 }
     }
 
+    /// Adds one measured cost (the first replaces the prior).
     pub fn observe(&mut self, cost: Duration) {
         let x = cost.as_secs_f64();
         if self.samples == 0 {
@@ -119,10 +121,12 @@ impl CostEstimate {
         self.samples += 1;
     }
 
+    /// The estimated mean cost.
     pub fn mean(&self) -> Duration {
         Duration::from_secs_f64(self.mean_s.max(0.0))
     }
 
+    /// The estimated standard deviation of the cost.
     pub fn std_dev(&self) -> Duration {
         Duration::from_secs_f64(self.var_s2.max(0.0).sqrt())
     }
@@ -143,6 +147,7 @@ impl CostEstimate {
         self
     }
 
+    /// How many costs were observed.
     pub fn samples(&self) -> u64 {
         self.samples
     }
@@ -194,7 +199,11 @@ impl CostEstimate {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum NetworkPlan {
     /// Run the encoder and the loop, with or without the local match after upsampling.
-    Run { local_match: bool },
+    /// Run the encoder and the loop.
+    Run {
+        /// Whether the local match runs after upsampling.
+        local_match: bool,
+    },
     /// Publish the pre-fill.
     Skip(SkipReason),
 }
@@ -238,7 +247,9 @@ fn planned_duration(secs: f64) -> Duration {
 /// What one run of the loop did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RunReport {
+    /// Update steps run.
     pub iterations: u32,
+    /// Why the loop stopped.
     pub stop: StopReason,
     /// A first step tried at its likely cost was stopped (see [`StopPolicy::run`]).
     pub first_step_stopped: bool,

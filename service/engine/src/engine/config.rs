@@ -84,8 +84,11 @@ pub struct EngineConfig {
     pub local_match: LocalMatchConfig,
     /// Prior guesses for the first frame, before costs are measured (milliseconds).
     pub encoder_prior_ms: f64,
+    /// Prior guess for one update step (milliseconds).
     pub step_prior_ms: f64,
+    /// Prior guess for the upsampling (milliseconds).
     pub finish_prior_ms: f64,
+    /// Prior guess for the local match (milliseconds).
     pub local_match_prior_ms: f64,
     /// Frame size to allocate and measure at start-up, so the first frame is not late;
     /// `[0, 0]` skips it (the first frame of each size warms up instead).
@@ -123,18 +126,31 @@ impl Default for EngineConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EngineConfigError {
     #[error("engine.intra_threads must be at least 1")]
+    /// `intra_threads` is 0.
     NoThreads,
     #[error("engine.pixel_threads must be 1 or 2, got {0}")]
+    /// `pixel_threads` is neither 1 nor 2.
     PixelThreads(usize),
     #[error("engine.max_depth_m must be positive, got {0}")]
+    /// `max_depth_m` is not a positive, finite number.
     MaxDepth(f64),
     #[error("engine.{name} must be within 0..={max}, got {value}")]
-    OutOfRange { name: &'static str, value: f64, max: f64 },
+    /// A cost prior or a policy number is not finite or outside its range.
+    OutOfRange {
+        /// The setting.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+        /// The largest value allowed.
+        max: f64,
+    },
     #[error(transparent)]
+    /// The `[engine.local_match]` table was refused.
     LocalMatch(#[from] LocalMatchConfigError),
 }
 
 impl EngineConfig {
+    /// Checks every setting; the first that is refused is the error.
     pub fn check(&self) -> Result<(), EngineConfigError> {
         if self.intra_threads == 0 {
             return Err(EngineConfigError::NoThreads);

@@ -53,6 +53,8 @@ struct RowScratch {
 }
 
 impl ConvexUpsampler {
+    /// Buffers for a `fh × fw` feature grid upsampled by `factor` (the network's resolution),
+    /// then by `downscale` to the frame's (the network's input pooling; 1: none).
     pub fn new(fh: usize, fw: usize, factor: usize, downscale: usize) -> Self {
         let up = if downscale > 1 { vec![0.0; fh * factor * fw * factor] } else { Vec::new() };
         let scratch = RowScratch {

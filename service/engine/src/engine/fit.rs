@@ -6,8 +6,11 @@ use std::time::Duration;
 /// What [`Engine::network_fit`](super::Engine::network_fit) found: the measured means and the plan.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NetworkFit {
+    /// The measured mean cost of the encoder.
     pub encoder: Duration,
+    /// The measured mean cost of one update step.
     pub step: Duration,
+    /// The measured mean cost of the upsampling.
     pub upsample: Duration,
     /// The local match after upsampling (None when it is off).
     pub local_match: Option<Duration>,
@@ -16,7 +19,9 @@ pub struct NetworkFit {
     /// encoder and the fallback pre-fill with the policy's margin, one step and the upsampling
     /// likely, the local match when on with the full margin), reserve included.
     pub planned: Duration,
+    /// What runs before the network, as given (ingest, camera input, projection, its start).
     pub before_network: Duration,
+    /// The frame budget planned for.
     pub budget: Duration,
     /// Iterations an idle frame should get (0: the pre-fill alone is published).
     pub expected_iterations: u32,

@@ -7,12 +7,17 @@ use graft_schemas::{FrameLayout, PixelEncoding};
 /// Padding of a frame to a multiple, as (left, right, top, bottom).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Padding {
+    /// Columns added on the left.
     pub left: usize,
+    /// Columns added on the right.
     pub right: usize,
+    /// Rows added on top.
     pub top: usize,
+    /// Rows added at the bottom.
     pub bottom: usize,
     /// Frame size before padding.
     pub width: usize,
+    /// Frame height before padding.
     pub height: usize,
 }
 
@@ -24,10 +29,12 @@ impl Padding {
         Self { left: pw / 2, right: pw - pw / 2, top: ph / 2, bottom: ph - ph / 2, width, height }
     }
 
+    /// Width after padding.
     pub fn padded_width(&self) -> usize {
         self.width + self.left + self.right
     }
 
+    /// Height after padding.
     pub fn padded_height(&self) -> usize {
         self.height + self.top + self.bottom
     }

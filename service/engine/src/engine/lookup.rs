@@ -10,7 +10,9 @@
 /// One pyramid level: `[height, width, row_len]`, row-major (from the encoder's `corr{i}`).
 #[derive(Debug, Clone, Copy)]
 pub struct CorrLevel<'a> {
+    /// The level's correlation volume.
     pub data: &'a [f32],
+    /// Values per row of the volume (the last axis).
     pub row_len: usize,
 }
 

@@ -88,6 +88,7 @@ impl<'a> SparseGuidance<'a> {
 /// What [`Engine::load_frame`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FrameLoad {
+    /// The guidance the frame was loaded with.
     pub guidance: Option<Guidance>,
     /// Projection counters (None without a scan or calibration).
     pub projection: Option<ProjectionStats>,
@@ -97,22 +98,29 @@ pub struct FrameLoad {
     pub grid: Option<GridPrefillStats>,
     /// What the early-fusion inputs hold (None for late-fusion models or without points).
     pub fusion: Option<FusionStats>,
+    /// Converting the camera images into the network inputs.
     pub preprocess: Duration,
+    /// Projecting the scan.
     pub projection_time: Duration,
+    /// The pre-fill (or the feature-grid start).
     pub prefill_time: Duration,
 }
 
 /// What [`Engine::refine`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Refinement {
+    /// Update steps run.
     pub iterations: u32,
     /// Why the loop stopped; `None` when not even the encoder fitted (pre-fill published).
     pub stop: Option<StopReason>,
+    /// The encoder's run.
     pub encoder: Duration,
+    /// The update steps together.
     pub iterations_time: Duration,
     /// A first step tried where only its likely cost fitted ran long and was stopped: the
     /// pre-fill was published (`StopPolicy::run`).
     pub first_step_stopped: bool,
+    /// The upsampling to frame resolution.
     pub upsample: Duration,
     /// The full-resolution census match after upsampling (zero when it is off or no step ran).
     pub local_match: Duration,
@@ -350,10 +358,12 @@ impl Engine {
         })
     }
 
+    /// The loaded model's `model.json`.
     pub fn spec(&self) -> &ModelSpec {
         self.network.spec()
     }
 
+    /// The settings the engine runs with.
     pub fn config(&self) -> &EngineConfig {
         &self.config
     }

@@ -13,26 +13,55 @@ pub const FORMAT_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum ModelSpecError {
     #[error("cannot read {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    /// `model.json` could not be read.
+    Io {
+        /// The file.
+        path: String,
+        /// Why.
+        source: std::io::Error,
+    },
     #[error("{path} is not a valid model.json: {reason}")]
-    Parse { path: String, reason: String },
+    /// `model.json` is not valid JSON of the expected shape.
+    Parse {
+        /// The file.
+        path: String,
+        /// The parser's message.
+        reason: String,
+    },
     #[error("{path} is format `{format}` v{version}; this graftd reads `{FORMAT}` v{FORMAT_VERSION}")]
-    Version { path: String, format: String, version: u32 },
+    /// `model.json` is of another format or version.
+    Version {
+        /// The file.
+        path: String,
+        /// Its format.
+        format: String,
+        /// Its format version.
+        version: u32,
+    },
     #[error("model.json is inconsistent: {0}")]
+    /// The fields of `model.json` contradict one another (the message says how).
     Inconsistent(String),
 }
 
 /// The parsed `model.json`.
 #[derive(Debug, Clone, Deserialize)]
 pub struct ModelSpec {
+    /// The format name (`FORMAT`).
     pub format: String,
+    /// The format version (`FORMAT_VERSION`).
     pub format_version: u32,
+    /// The model's name.
     pub name: String,
     #[serde(default)]
+    /// Where the weights came from (free text).
     pub source: String,
+    /// What the graphs take as input.
     pub input: InputSpec,
+    /// The network's shape.
     pub network: NetworkSpec,
+    /// How the loop's initial disparity is made from the frame's.
     pub init_disparity: InitSpec,
+    /// The exported graphs.
     pub graphs: Graphs,
     /// How far this model's anytime curve has been validated (absent: [`AnytimeSpec::default`]).
     #[serde(default)]
@@ -61,7 +90,9 @@ pub struct AnytimeSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Damping {
+    /// Steps that add their whole increment.
     pub after: u32,
+    /// The factor each later step's increment is damped by, compounded.
     pub rate: f64,
 }
 
@@ -89,6 +120,7 @@ impl Default for AnytimeSpec {
 }
 
 #[derive(Debug, Clone, Deserialize)]
+/// `model.json`'s `input`: what the graphs take.
 pub struct InputSpec {
     /// The frame is padded to a multiple of this (both sides, edge replication, centred).
     pub pad_multiple: usize,
@@ -113,6 +145,7 @@ pub enum DownscaleBy {
 }
 
 #[derive(Debug, Clone, Deserialize)]
+/// `model.json`'s `network`: the network's shape.
 pub struct NetworkSpec {
     /// Frame pixels per feature pixel (`input_downscale × upsample_factor`).
     pub feature_stride: usize,
@@ -120,10 +153,15 @@ pub struct NetworkSpec {
     pub input_downscale: usize,
     /// Convex upsampling factor, `2^n_downsample`.
     pub upsample_factor: usize,
+    /// Levels of the correlation pyramid.
     pub corr_levels: usize,
+    /// Taps `-radius..=radius` per correlation level.
     pub corr_radius: usize,
+    /// Channels of the correlation features (all levels' taps).
     pub corr_channels: usize,
+    /// GRU layers of the update block.
     pub n_gru_layers: usize,
+    /// Hidden state channels per GRU layer.
     pub hidden_dims: Vec<usize>,
     /// Fixed matching terms the engine computes and looks up itself, their taps following
     /// the pyramid's in the update graph's `corr_taps` (CONTRACT.md, "Fine matching terms").
@@ -142,6 +180,7 @@ pub enum FineKind {
 /// One fine matching term of `model.json`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 pub struct FineTermSpec {
+    /// Which term.
     pub kind: FineKind,
     /// Frame pixels per fine-grid pixel.
     pub stride: usize,
@@ -158,9 +197,13 @@ pub struct FineTermSpec {
 /// A census term's parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CensusSpec {
+    /// Frame pixels per fine-grid pixel.
     pub stride: usize,
+    /// Taps `-radius..=radius` around the current disparity, in fine pixels.
     pub radius: usize,
+    /// Census window (odd).
     pub window: usize,
+    /// Fine pixels per GRU cell and axis.
     pub cells: usize,
 }
 
@@ -172,6 +215,7 @@ impl CensusSpec {
 }
 
 impl FineTermSpec {
+    /// The term's census parameters.
     pub fn census(&self) -> CensusSpec {
         let FineTermSpec { stride, radius, window, cells, .. } = *self;
         CensusSpec { stride, radius, window, cells }
@@ -179,16 +223,24 @@ impl FineTermSpec {
 }
 
 #[derive(Debug, Clone, Deserialize)]
+/// `model.json`'s `init_disparity`: how the loop's start is made from the frame's disparity.
 pub struct InitSpec {
+    /// The rule (`known_block_mean`: the mean of the known values per block).
     pub rule: String,
+    /// Block side in frame pixels (the feature stride).
     pub block: usize,
+    /// What the block means are divided by (the feature stride: disparity in feature pixels).
     pub divide_by: usize,
 }
 
 #[derive(Debug, Clone, Deserialize)]
+/// `model.json`'s `graphs`: the exported ONNX graphs.
 pub struct Graphs {
+    /// Features and correlation pyramid from the padded pair.
     pub encoder: GraphSpec,
+    /// One update step.
     pub update: GraphSpec,
+    /// The convex upsampling to frame resolution.
     pub upsample: GraphSpec,
     /// `upsample`'s mask head alone (CONTRACT.md §6): when present the engine does the
     /// convex upsampling itself.
@@ -197,20 +249,27 @@ pub struct Graphs {
 }
 
 #[derive(Debug, Clone, Deserialize)]
+/// One exported graph: its file and its tensors.
 pub struct GraphSpec {
+    /// The `.onnx` file, relative to the model directory.
     pub file: String,
+    /// Its inputs, in graph order.
     pub inputs: Vec<TensorSpec>,
+    /// Its outputs, in graph order.
     pub outputs: Vec<TensorSpec>,
 }
 
 /// One graph input or output.
 #[derive(Debug, Clone, Deserialize)]
 pub struct TensorSpec {
+    /// The tensor's name in the graph.
     pub name: String,
     /// Integers, or `"H"`, `"W"`, `"H/s"`, `"W/s"` (floor division of the padded frame size).
     pub shape: Vec<Dim>,
+    /// What the engine binds it to (e.g. `corr`, `hidden`).
     pub role: String,
     #[serde(default)]
+    /// Which level of its role (pyramids and GRU layers; absent: graph order).
     pub level: Option<usize>,
 }
 
@@ -218,7 +277,9 @@ pub struct TensorSpec {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(untagged)]
 pub enum Dim {
+    /// A fixed size.
     Fixed(usize),
+    /// A size from the padded frame (`H`, `W`, `H/s`, `W/s`).
     Symbolic(String),
 }
 
@@ -251,6 +312,7 @@ fn bad_dim(name: &str, dim: &str) -> ModelSpecError {
 }
 
 impl GraphSpec {
+    /// The graph's file in `dir`.
     pub fn path(&self, dir: &Path) -> PathBuf {
         dir.join(&self.file)
     }
@@ -260,6 +322,7 @@ impl GraphSpec {
         self.inputs.iter().filter(move |t| t.role == role)
     }
 
+    /// Outputs with `role`, in graph order.
     pub fn outputs_with_role<'a>(&'a self, role: &'a str) -> impl Iterator<Item = &'a TensorSpec> + 'a {
         self.outputs.iter().filter(move |t| t.role == role)
     }

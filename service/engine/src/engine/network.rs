@@ -29,18 +29,37 @@ use std::time::Instant;
 #[derive(Debug, thiserror::Error)]
 pub enum NetworkError {
     #[error(transparent)]
+    /// ONNX Runtime could not be loaded or a session made.
     Runtime(#[from] RuntimeError),
     #[error(transparent)]
+    /// The model directory could not be used.
     Spec(#[from] ModelSpecError),
     #[error("ONNX Runtime, {graph} graph")]
-    Ort { graph: &'static str, source: ort::Error },
+    /// A graph's run or binding failed.
+    Ort {
+        /// Which graph.
+        graph: &'static str,
+        /// ONNX Runtime's error.
+        source: ort::Error,
+    },
     #[error("neural pre-fill")]
+    /// The neural pre-fill's `prefill.json` could not be used.
     PrefillSpec(#[source] ModelSpecError),
     #[error("frame {height}x{width} is not a multiple of the model's pad multiple {multiple}")]
-    Unpadded { height: usize, width: usize, multiple: usize },
+    /// The frame is not padded to the model's multiple.
+    Unpadded {
+        /// The frame's height (px).
+        height: usize,
+        /// The frame's width (px).
+        width: usize,
+        /// The model's pad multiple.
+        multiple: usize,
+    },
     #[error("these buffers were bound to the sessions of another network")]
+    /// Buffers bound for another network were passed.
     ForeignBinding,
     #[error("{0}: run before its buffers were made (prepare)")]
+    /// A graph was run before its buffers were made (the graph is named).
     NotPrepared(&'static str),
 }
 
@@ -174,6 +193,7 @@ impl Network {
         Ok(Self { spec, id, encoder, update, upsample, mask, stopper, helper: None })
     }
 
+    /// The model's `model.json`.
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
     }
@@ -359,6 +379,7 @@ impl Bound {
         self.disp.extract_tensor_mut().1
     }
 
+    /// The current disparity (feature resolution).
     pub fn disparity(&self) -> &[f32] {
         self.disp.extract_tensor().1
     }

@@ -17,9 +17,12 @@ use std::path::{Path, PathBuf};
 /// `prefill.json`: what the engine needs of it.
 #[derive(Debug, Clone, Deserialize)]
 pub struct PrefillNetSpec {
+    /// The format name.
     pub format: String,
+    /// The format version.
     pub format_version: u32,
     #[serde(default)]
+    /// The model's name.
     pub name: String,
     /// Padded frame sides must be multiples of this.
     pub pad_multiple: usize,
@@ -72,6 +75,7 @@ impl NeuralPrefill {
         Ok(Self { spec, session, bound: None })
     }
 
+    /// The loaded `prefill.json`.
     pub fn spec(&self) -> &PrefillNetSpec {
         &self.spec
     }

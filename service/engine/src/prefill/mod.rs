@@ -180,10 +180,26 @@ pub struct PrefillStats {
 pub enum PrefillError {
     /// The image size is zero or beyond [`MAX_SIDE`].
     #[error("image size {width}x{height} is not supported (each side 1..={MAX_SIDE})")]
-    BadSize { width: usize, height: usize },
+    BadSize {
+        /// The width (px).
+        width: usize,
+        /// The height (px).
+        height: usize,
+    },
     /// A buffer does not hold `width * height` values.
     #[error("{what} holds {found} values, expected {expected} ({width}x{height})")]
-    BufferSize { what: &'static str, found: usize, expected: usize, width: usize, height: usize },
+    BufferSize {
+        /// Which buffer.
+        what: &'static str,
+        /// Values it holds.
+        found: usize,
+        /// Values it should hold.
+        expected: usize,
+        /// The frame's width (px).
+        width: usize,
+        /// The frame's height (px).
+        height: usize,
+    },
 }
 
 /// Runs pre-fills at one image size, owning every scratch buffer: after the first call at

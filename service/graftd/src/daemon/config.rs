@@ -3,7 +3,7 @@
 //! Every field is optional; `graftd run` without `--config` uses the defaults below.
 
 use super::sync::MatchBy;
-use graft_engine::engine::{EngineConfig, EngineConfigError};
+use graft_engine::{EngineConfig, EngineConfigError};
 use graft_schemas::calib::{CalibrationConfig, KittiCalibError};
 use graft_schemas::{Limits, StereoCalibration};
 use serde::{Deserialize, Serialize};

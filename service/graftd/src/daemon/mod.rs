@@ -14,8 +14,7 @@ pub mod stats;
 pub mod sync;
 
 use config::GraftdConfig;
-use graft_engine::engine::local_match::LidarVerdict;
-use graft_engine::engine::{Engine, EngineError};
+use graft_engine::{Engine, EngineError, LidarVerdict};
 use graft_schemas::time::monotonic_ns;
 use graft_schemas::transport::ConnectError;
 use graft_schemas::transport::ErrorChain;
@@ -83,7 +82,7 @@ enum CalibrationRejected {
     #[error("the calibration sample is invalid")]
     Invalid(#[source] graft_schemas::calib::KittiCalibError),
     #[error("the engine refused the calibration")]
-    Engine(#[source] graft_engine::engine::EngineError),
+    Engine(#[source] graft_engine::EngineError),
 }
 
 /// Who may set the calibration (issue 17 item 4): any same-user process can publish on the
@@ -490,15 +489,9 @@ impl Core {
             }
         };
         match refined.stop {
-            Some(graft_engine::engine::anytime::StopReason::Deadline) => {
-                status.insert(ResultStatus::DEADLINE_REACHED)
-            }
-            Some(graft_engine::engine::anytime::StopReason::Converged) => {
-                status.insert(ResultStatus::CONVERGED_EARLY)
-            }
-            Some(graft_engine::engine::anytime::StopReason::MaxIterations) => {
-                status.insert(ResultStatus::MAX_ITERATIONS)
-            }
+            Some(graft_engine::StopReason::Deadline) => status.insert(ResultStatus::DEADLINE_REACHED),
+            Some(graft_engine::StopReason::Converged) => status.insert(ResultStatus::CONVERGED_EARLY),
+            Some(graft_engine::StopReason::MaxIterations) => status.insert(ResultStatus::MAX_ITERATIONS),
             None => {}
         }
         if refined.iterations == 0 {
@@ -517,7 +510,7 @@ impl Core {
                 self.stats.local_match_rejected += 1;
             }
         }
-        if refined.skipped == Some(graft_engine::engine::anytime::SkipReason::EncoderStopped) {
+        if refined.skipped == Some(graft_engine::SkipReason::EncoderStopped) {
             self.stats.encoder_stopped += 1;
         }
         if refined.first_step_stopped {

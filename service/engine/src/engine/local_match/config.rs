@@ -26,7 +26,7 @@ pub enum LocalMatchMethod {
     /// 5x5 census, box aggregation, parabola sub-pixel fit (this module).
     Census,
     /// The default: the same costs (`semi_global.radius`, `semi_global.aggregation`), aggregated along four
-    /// scan lines with SGM's smoothness penalties before the choice ([`semi_global`]). On the
+    /// scan lines with SGM's smoothness penalties before the choice (the `semi_global` module). On the
     /// real KITTI frames it beats the census method by 1-5 Bad1 points (MODEL_CARD.md), for
     /// ~5x its time.
     #[default]
@@ -49,6 +49,7 @@ fn unknown_method(s: &str) -> String {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct LocalMatchConfig {
+    /// Which local match runs after upsampling (`off`: none).
     pub method: LocalMatchMethod,
     /// Candidates `round(D) - radius ..= round(D) + radius` (px).
     pub radius: usize,
@@ -100,6 +101,7 @@ pub struct SemiGlobalConfig {
     /// SGM's P1 and P2 (Hirschmüller 2008): the price of a 1 px step between neighbours and of
     /// a larger one, in census bits per pixel of the aggregation window.
     pub small_step: f32,
+    /// P2, see `small_step`.
     pub large_step: f32,
 }
 
@@ -131,7 +133,7 @@ impl Default for SemiGlobalConfig {
 pub enum Arbitration {
     /// The match is published only where it agrees with more of the frame's guiding LiDAR
     /// points (within 1 px) than the network's answer does; otherwise the network's answer is
-    /// (a frame with fewer than [`MIN_GUIDE_POINTS`] usable points keeps the match). On
+    /// (a frame with fewer than [`MIN_GUIDE_POINTS`](super::MIN_GUIDE_POINTS) usable points keeps the match). On
     /// held-out sim the network wins, on the real KITTI frames the match does: the points say
     /// which, per frame.
     #[default]
@@ -175,22 +177,34 @@ impl Default for LocalMatchConfig {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LocalMatchConfigError {
     #[error("engine.local_match.radius must be within 1..={max}, got {0}", max = MAX_RADIUS)]
+    /// `radius` is out of range.
     Radius(usize),
     #[error("engine.local_match.aggregation must be odd and within 1..={max}, got {0}", max = MAX_AGGREGATION)]
+    /// `aggregation` is even or out of range.
     Aggregation(usize),
     #[error("engine.local_match.min_texture must be within 0..=255, got {0}")]
+    /// `min_texture` is out of range.
     MinTexture(f32),
     #[error("engine.local_match.semi_global.radius must be within 1..={max}, got {0}", max = MAX_RADIUS)]
+    /// `semi_global.radius` is out of range.
     SemiGlobalRadius(usize),
     #[error("engine.local_match.semi_global.aggregation must be odd and within 1..={max}, got {0}", max = MAX_AGGREGATION)]
+    /// `semi_global.aggregation` is even or out of range.
     SemiGlobalAggregation(usize),
     #[error(
         "engine.local_match.semi_global: small_step ({small}) and large_step ({large}) must be \
          finite, 0 <= small_step <= large_step, and 4 paths of (24 + large_step) per window \
          pixel must fit the sums' 15 bits"
     )]
-    SemiGlobalPenalties { small: f32, large: f32 },
+    /// The semi-global penalties are not finite, not ordered, or too large for the sums.
+    SemiGlobalPenalties {
+        /// `small_step`.
+        small: f32,
+        /// `large_step`.
+        large: f32,
+    },
     #[error("engine.local_match.rest.probe_every must be within 1..={max}, got {0}", max = MAX_PROBE_EVERY)]
+    /// `rest.probe_every` is out of range.
     ProbeEvery(u32),
 }
 
@@ -217,6 +231,7 @@ impl LocalMatchConfig {
         }
     }
 
+    /// Checks every setting; the first that is refused is the error.
     pub fn check(&self) -> Result<(), LocalMatchConfigError> {
         if !(1..=MAX_RADIUS).contains(&self.radius) {
             return Err(LocalMatchConfigError::Radius(self.radius));

@@ -57,7 +57,9 @@ pub enum LidarVerdict {
 pub struct GuideAgreement {
     /// Points inside the frame where the network had an answer.
     pub points: usize,
+    /// Of those, where the network's answer missed by more than 1 px.
     pub network_off: usize,
+    /// Of those, where the local match's answer missed by more than 1 px.
     pub match_off: usize,
 }
 
