@@ -1,4 +1,4 @@
-//! Issue 15: an encoder run that passes its time is stopped by the watchdog (ONNX Runtime's
+//! An encoder run that passes its time is stopped by the watchdog (ONNX Runtime's
 //! run-options terminate flag), and the flag does not outlive the watch: the next runs go
 //! through. Real ONNX Runtime sessions on the committed golden and default models.
 

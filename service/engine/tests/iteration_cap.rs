@@ -1,4 +1,4 @@
-//! Issue 16 item 4: the iteration cap is the model's (`anytime.max_iters` in model.json, what
+//! The iteration cap is the model's (`anytime.max_iters` in model.json, what
 //! its held-out curve supports) unless graftd's config sets one; the loop damps the steps as
 //! the model's `anytime.damping` says. Real ONNX Runtime sessions on
 //! the golden model, a generous deadline, so that only the cap stops the loop.

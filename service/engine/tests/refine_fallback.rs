@@ -1,4 +1,4 @@
-//! Issue 17 item 2: whatever `Engine::refine` ends in, the caller's buffer holds *this*
+//! Whatever `Engine::refine` ends in, the caller's buffer holds *this*
 //! frame's answer. When no step fits, it is this frame's pre-fill (deferred, computed then),
 //! never the previous frame's refined disparity left in a buffer. Real ONNX Runtime sessions
 //! on the golden model, two different graft-sim frames.
@@ -98,7 +98,7 @@ fn the_local_match_corrects_a_published_prefill_when_it_fits() {
 }
 
 /// The default local match is judged by the frame's LiDAR points when the network ran on a
-/// guided frame (issue 16: the network's answer comes back when the points prefer it), and
+/// guided frame (the network's answer comes back when the points prefer it), and
 /// published unjudged on an unguided one.
 #[test]
 fn a_guided_frames_match_is_judged_by_its_lidar_points() {

@@ -42,11 +42,10 @@ pub struct StopPolicy {
     pub margin_sigmas: f32,
     /// Time kept free after the last step for upsampling and publishing, on top of its
     /// running estimate, in milliseconds. 5 ms: with the census model a frame runs up to its
-    /// deadline, and with the other core busy publishing and waking the subscriber took up
-    /// to ~4 ms more (end-to-end bench `--load`: 1 % late at 1 ms, none at 3 ms; with the
-    /// local match after upsampling 1 in 900 at 3 ms, 2026-12-18, a busier machine; with the
-    /// damped model's cap of 16, where nearly every `--load` frame runs to its deadline,
-    /// 2 in 900 at 4 ms, 2026-12-20). The local match stops at the deadline less this reserve.
+    /// deadline, and with the other core busy publishing and waking the subscriber takes up
+    /// to ~4 ms more (the end-to-end bench's `--load` run, where nearly every frame runs to
+    /// its deadline, still had a few late frames in a thousand with 3-4 ms). The local match
+    /// stops at the deadline less this reserve.
     pub reserve_ms: f32,
     /// A skipped stage is not measured, so a cost estimate inflated by a load spike would
     /// keep it skipped forever: each frame that skips a stage moves its estimate this

@@ -1,4 +1,4 @@
-//! The fixed census matching term (issue 16), looked up beside the learned correlation:
+//! The fixed census matching term, looked up beside the learned correlation:
 //! models/graft_models/fine.py (`census_codes`, `fine_disparity`, `fine_lookup`), ported so
 //! that every value is bit for bit what PyTorch computes (CONTRACT.md, "Fine matching terms").
 //!

@@ -100,10 +100,9 @@ impl Default for EngineConfig {
         Self {
             model_dir: crate::models::find("default"),
             intra_threads: 2,
-            // 2 since the semi-global match splits its two phases over both threads (11.5 ->
-            // 6.0 ms, micro bench): end to end it was as fast or faster, idle and with the other
-            // core busy, and on the real frames at tight budgets more accurate (README,
-            // 2026-12-20 late; before, the step loop had measured slower beside the helper).
+            // 2: the semi-global match splits its two phases over both threads (about half its
+            // time); end to end that is as fast or faster, idle and with the other core busy,
+            // and on the real frames at tight budgets more accurate.
             pixel_threads: 2,
             guidance: Guidance::IpBasic,
             prefill_model: neural::default_dir(),

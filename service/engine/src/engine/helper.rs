@@ -1,4 +1,4 @@
-//! A second thread for the engine's Rust pixel stages (issue 15: a 2-core machine).
+//! A second thread for the engine's Rust pixel stages, for a 2-core machine.
 //!
 //! ONNX Runtime spreads its graphs over both cores; the Rust stages between them (the local
 //! match, the census codes, the convex upsampling) ran on one, leaving the other idle for

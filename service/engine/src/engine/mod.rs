@@ -189,8 +189,8 @@ struct Rig {
 }
 
 /// The pre-fill a frame falls back to when the configured one would make it late (after an
-/// encoder that ran long): nearest-neighbour completion, a third of `fast_nearest`'s cost
-/// (micro benches: 4.0 vs 13.6 ms on an AVX2-only EPYC VM, 2.3 vs 6.7 ms on a Xeon), coarser.
+/// encoder that ran long): nearest-neighbour completion, about a third of `fast_nearest`'s
+/// cost (the `micro` bench's `ip_basic_300_points` times both), coarser.
 pub const QUICK_FALLBACK: PrefillMethod = PrefillMethod::Nearest;
 
 /// The fallback a frame plans with before its encoder runs: the quick pre-fill (`quick`)

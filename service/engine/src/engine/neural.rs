@@ -1,4 +1,4 @@
-//! The neural pre-fill (issue 9): `prefill.onnx` completes the sparse LiDAR depth, guided by
+//! The neural pre-fill: `prefill.onnx` completes the sparse LiDAR depth, guided by
 //! the left image, into dense depth with a per-pixel confidence (`models/export_prefill.py`
 //! writes it; `prefill.json` describes it).
 //!

@@ -1,4 +1,4 @@
-//! Stops an ONNX Runtime run at a set time, from a watchdog thread (issue 15).
+//! Stops an ONNX Runtime run at a set time, from a watchdog thread.
 //!
 //! The planner runs the encoder only where a slow encoder still leaves time to publish the
 //! pre-fill instead; a stall of the machine beyond that (the encoder at 97 ms against a

@@ -1,6 +1,6 @@
 //! The network's initial disparity computed at the feature grid's scale instead of from the
-//! full-resolution pre-fill (issue 15: the pre-fill was the largest fixed cost before the
-//! encoder, 8-19 ms, yet the loop starts from one value per 16x16 block).
+//! full-resolution pre-fill: the pre-fill was the largest fixed cost before the encoder,
+//! 8-19 ms, yet the loop starts from one value per 16x16 block.
 //!
 //! The sparse points go into a map at `1/cell` of the padded frame (a z-buffer: the nearest
 //! depth of a cell wins, as IP-Basic's inverted-depth dilation lets it win), every empty cell

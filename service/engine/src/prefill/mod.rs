@@ -60,17 +60,9 @@
 //! `Prefiller::band`); the median and bilateral filters settle flat neighbourhoods and
 //! neighbourhoods of zeros and one value (an isolated blob's edge) without sorting or
 //! weighing, which is most of an IP-Basic map; the 5x5 diamond dilation runs as two 3x3
-//! crosses. `cargo run --release -p graft-engine --example prefill_timing` times every
-//! variant at KITTI size on one thread (KITTI 000001, 300 points, `taskset -c 1`, this
-//! 2-vCPU VM, 2026-12-13, noisy; medians of 200 runs, each including the conversion to
-//! disparity; "before": commit 3080543, without these shortcuts):
-//!
-//! | variant | before | after |
-//! |---|---|---|
-//! | `fast` (`fill_in_fast`) | 5.78 ms | 4.66-4.83 ms |
-//! | `nearest` | 3.33 ms | 2.72 ms |
-//! | `fast_nearest` (default) | 10.25 ms | 8.91-9.07 ms |
-//! | `multiscale` | 16.38 ms | 16.0 ms |
+//! crosses. Together these take 10-20 % off `fast`, `nearest` and `fast_nearest` at KITTI
+//! size (300 points, one thread) and little off `multiscale`; the `micro` bench's
+//! `ip_basic_300_points` times every variant.
 //!
 //! Of `fast_nearest`, the nearest-neighbour completion of what `fill_in_fast` leaves empty
 //! costs ~4.3 ms: its column envelopes hold every LiDAR row, and their updates are

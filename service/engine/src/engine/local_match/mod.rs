@@ -1,4 +1,4 @@
-//! A fixed, full-resolution sub-pixel match around the network's answer (issue 16).
+//! A fixed, full-resolution sub-pixel match around the network's answer.
 //!
 //! The GRU grid is 1/16 of the frame and the convex upsampling only blends its cells, so the
 //! network's answer is rarely off by more than a few pixels but often by more than one: Bad1 is
