@@ -31,27 +31,38 @@ pub(crate) enum Tier {
     Avx512Popcnt,
 }
 
-/// The best tier this CPU runs (detected on the first call, then read from a cache).
+/// The best tier this CPU runs (detected on the first call, then read from a cache: one
+/// relaxed load, inlined into each dispatch).
+#[inline]
 pub(crate) fn tier() -> Tier {
     #[cfg(target_arch = "x86_64")]
     {
-        static TIER: AtomicU8 = AtomicU8::new(0);
-        let cached = TIER.load(Ordering::Relaxed);
-        match cached {
+        match TIER.load(Ordering::Relaxed) {
             1 => Tier::Baseline,
             2 => Tier::Sse41,
             3 => Tier::Avx2,
             4 => Tier::Avx512,
             5 => Tier::Avx512Popcnt,
-            _ => {
-                let tier = detect();
-                TIER.store(tier as u8, Ordering::Relaxed);
-                tier
-            }
+            _ => detect_and_keep(),
         }
     }
     #[cfg(not(target_arch = "x86_64"))]
     Tier::Baseline
+}
+
+/// [`tier`]'s cache (0: not detected yet).
+#[cfg(target_arch = "x86_64")]
+static TIER: AtomicU8 = AtomicU8::new(0);
+
+/// [`tier`]'s first call: detects the tier and caches it (out of line, so that the cached
+/// path stays small).
+#[cfg(target_arch = "x86_64")]
+#[cold]
+#[inline(never)]
+fn detect_and_keep() -> Tier {
+    let tier = detect();
+    TIER.store(tier as u8, Ordering::Relaxed);
+    tier
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -119,6 +130,13 @@ macro_rules! multiversioned {
                 fn sse41 $(<$(const $g: $gt),+>)? ($($arg: $ty),*) $(-> $ret)? {
                     portable $(::<$($g),+>)? ($($arg),*)
                 }
+                // The baseline copy out of line too, so that a caller inlining the dispatch
+                // does not also take in a body it will not run.
+                #[inline(never)]
+                #[allow(clippy::too_many_arguments)]
+                fn baseline $(<$(const $g: $gt),+>)? ($($arg: $ty),*) $(-> $ret)? {
+                    portable $(::<$($g),+>)? ($($arg),*)
+                }
                 match $crate::simd::tier() {
                     // SAFETY: the CPU has the tier's features (`tier` detected them).
                     Tier::Avx512Popcnt => return unsafe { avx512_popcnt $(::<$($g),+>)? ($($arg),*) },
@@ -128,9 +146,10 @@ macro_rules! multiversioned {
                     Tier::Avx2 => return unsafe { avx2 $(::<$($g),+>)? ($($arg),*) },
                     // SAFETY: as above.
                     Tier::Sse41 => return unsafe { sse41 $(::<$($g),+>)? ($($arg),*) },
-                    Tier::Baseline => {}
+                    Tier::Baseline => return baseline $(::<$($g),+>)? ($($arg),*),
                 }
             }
+            #[cfg(not(target_arch = "x86_64"))]
             portable $(::<$($g),+>)? ($($arg),*)
         }
     };
