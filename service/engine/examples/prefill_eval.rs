@@ -18,10 +18,8 @@
 mod common;
 
 use common::Rng;
-use graft_engine::prefill::{
-    depth_to_disparity, Blur, IpBasicOptions, PrefillConfig, PrefillMethod, Prefiller,
-};
-use graft_engine::projection::{ProjectionConfig, Projector};
+use graft_engine::prefill::{depth_to_disparity, Blur, IpBasicOptions, Prefiller};
+use graft_engine::{PrefillConfig, PrefillMethod, ProjectionConfig, Projector};
 
 /// Errors accumulated over scored pixels.
 #[derive(Default, Clone, Copy)]
@@ -65,7 +63,7 @@ impl Score {
 
 fn variants() -> Vec<(String, PrefillConfig)> {
     let mut out = Vec::new();
-    for method in PrefillMethod::ALL {
+    for &method in PrefillMethod::ALL {
         out.push((method.name().to_string(), PrefillConfig { method, ..Default::default() }));
     }
     let fast_nearest = |ip_basic| PrefillConfig { method: PrefillMethod::FastNearest, ip_basic };

@@ -1,12 +1,11 @@
-//! Issue 16 item 4: the iteration cap is the model's (`anytime.max_iters` in model.json, what
+//! The iteration cap is the model's (`anytime.max_iters` in model.json, what
 //! its held-out curve supports) unless graftd's config sets one; the loop damps the steps as
 //! the model's `anytime.damping` says. Real ONNX Runtime sessions on
 //! the golden model, a generous deadline, so that only the cap stops the loop.
 
-use graft_engine::engine::anytime::StopPolicy;
 use graft_engine::engine::model::AnytimeSpec;
-use graft_engine::engine::{Engine, EngineConfig};
 use graft_engine::projection::sample_visible_points;
+use graft_engine::{Engine, EngineConfig, StopPolicy};
 use graft_schemas::{CameraId, FrameLayout, PixelEncoding};
 use graft_sim::{SceneConfig, Simulator};
 use std::path::{Path, PathBuf};

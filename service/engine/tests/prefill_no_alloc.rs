@@ -2,10 +2,8 @@
 //! allocating, and a `Projector` projects into a `SparseScan` without allocating (after the
 //! scan buffer has held the largest scan once). A counting global allocator proves it.
 
-use graft_engine::prefill::{
-    depth_to_disparity, Blur, IpBasicOptions, PrefillConfig, PrefillMethod, Prefiller,
-};
-use graft_engine::projection::{ProjectionConfig, Projector};
+use graft_engine::prefill::{depth_to_disparity, Blur, IpBasicOptions, Prefiller};
+use graft_engine::{PrefillConfig, PrefillMethod, ProjectionConfig, Projector};
 use graft_schemas::{LidarPoint, StereoCalibration};
 
 mod alloc_counter;
@@ -39,7 +37,7 @@ fn projection_and_prefill_do_not_allocate_after_warm_up() {
     let (mut depth, mut disparity) = (vec![0.0; width * height], vec![0.0; width * height]);
     let mut coarse = vec![0.0; sparse.reduced_size(4).0 * sparse.reduced_size(4).1];
     let mut configs: Vec<PrefillConfig> =
-        PrefillMethod::ALL.into_iter().map(|method| PrefillConfig { method, ..Default::default() }).collect();
+        PrefillMethod::ALL.iter().map(|&method| PrefillConfig { method, ..Default::default() }).collect();
     for ip_basic in [
         IpBasicOptions { blur: Blur::Gaussian, ..Default::default() },
         IpBasicOptions { extrapolate: true, ..Default::default() },

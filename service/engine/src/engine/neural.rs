@@ -1,4 +1,4 @@
-//! The neural pre-fill (issue 9): `prefill.onnx` completes the sparse LiDAR depth, guided by
+//! The neural pre-fill: `prefill.onnx` completes the sparse LiDAR depth, guided by
 //! the left image, into dense depth with a per-pixel confidence (`models/export_prefill.py`
 //! writes it; `prefill.json` describes it).
 //!
@@ -17,9 +17,12 @@ use std::path::{Path, PathBuf};
 /// `prefill.json`: what the engine needs of it.
 #[derive(Debug, Clone, Deserialize)]
 pub struct PrefillNetSpec {
+    /// The format name.
     pub format: String,
+    /// The format version.
     pub format_version: u32,
     #[serde(default)]
+    /// The model's name.
     pub name: String,
     /// Padded frame sides must be multiples of this.
     pub pad_multiple: usize,
@@ -72,6 +75,7 @@ impl NeuralPrefill {
         Ok(Self { spec, session, bound: None })
     }
 
+    /// The loaded `prefill.json`.
     pub fn spec(&self) -> &PrefillNetSpec {
         &self.spec
     }

@@ -60,17 +60,9 @@
 //! `Prefiller::band`); the median and bilateral filters settle flat neighbourhoods and
 //! neighbourhoods of zeros and one value (an isolated blob's edge) without sorting or
 //! weighing, which is most of an IP-Basic map; the 5x5 diamond dilation runs as two 3x3
-//! crosses. `cargo run --release -p graft-engine --example prefill_timing` times every
-//! variant at KITTI size on one thread (KITTI 000001, 300 points, `taskset -c 1`, this
-//! 2-vCPU VM, 2026-12-13, noisy; medians of 200 runs, each including the conversion to
-//! disparity; "before": commit 3080543, without these shortcuts):
-//!
-//! | variant | before | after |
-//! |---|---|---|
-//! | `fast` (`fill_in_fast`) | 5.78 ms | 4.66-4.83 ms |
-//! | `nearest` | 3.33 ms | 2.72 ms |
-//! | `fast_nearest` (default) | 10.25 ms | 8.91-9.07 ms |
-//! | `multiscale` | 16.38 ms | 16.0 ms |
+//! crosses. Together these take 10-20 % off `fast`, `nearest` and `fast_nearest` at KITTI
+//! size (300 points, one thread) and little off `multiscale`; the `micro` bench's
+//! `ip_basic_300_points` times every variant.
 //!
 //! Of `fast_nearest`, the nearest-neighbour completion of what `fill_in_fast` leaves empty
 //! costs ~4.3 ms: its column envelopes hold every LiDAR row, and their updates are
@@ -99,8 +91,22 @@ pub const VALID_DEPTH: f32 = 0.1;
 pub const MAX_SIDE: usize = 16_384;
 
 /// Which pre-fill to run. In config files it is its [`PrefillMethod::name`] (serde, `FromStr`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case", parse_err_ty = String, parse_err_fn = unknown_method)]
 pub enum PrefillMethod {
     /// `fill_in_fast` alone: most of the frame stays empty with few points.
     Fast,
@@ -116,24 +122,12 @@ pub enum PrefillMethod {
 }
 
 impl PrefillMethod {
-    /// Every method, for evaluations.
-    pub const ALL: [PrefillMethod; 5] = [
-        PrefillMethod::Fast,
-        PrefillMethod::Multiscale,
-        PrefillMethod::Nearest,
-        PrefillMethod::FastNearest,
-        PrefillMethod::MultiscaleNearest,
-    ];
+    /// Every method in declaration order, for evaluations.
+    pub const ALL: &'static [PrefillMethod] = <Self as strum::VariantArray>::VARIANTS;
 
-    /// Short name (as in `graft_models.ipbasic.METHODS`).
+    /// Short name (as in `graft_models.ipbasic.METHODS`; its serde name, `FromStr` parses it).
     pub fn name(self) -> &'static str {
-        match self {
-            PrefillMethod::Fast => "fast",
-            PrefillMethod::Multiscale => "multiscale",
-            PrefillMethod::Nearest => "nearest",
-            PrefillMethod::FastNearest => "fast_nearest",
-            PrefillMethod::MultiscaleNearest => "multiscale_nearest",
-        }
+        self.into()
     }
 
     /// Whether the result is dense whenever the input holds at least one valid depth.
@@ -142,14 +136,9 @@ impl PrefillMethod {
     }
 }
 
-impl std::str::FromStr for PrefillMethod {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL.into_iter().find(|m| m.name() == s).ok_or_else(|| {
-            let names: Vec<&str> = Self::ALL.iter().map(|m| m.name()).collect();
-            format!("pre-fill `{s}` is not one of {}", names.join(", "))
-        })
-    }
+/// `FromStr`'s error: the names it knows.
+fn unknown_method(s: &str) -> String {
+    crate::not_one_of("pre-fill", s, <PrefillMethod as strum::VariantNames>::VARIANTS)
 }
 
 /// What to run and with which IP-Basic options.
@@ -183,10 +172,26 @@ pub struct PrefillStats {
 pub enum PrefillError {
     /// The image size is zero or beyond [`MAX_SIDE`].
     #[error("image size {width}x{height} is not supported (each side 1..={MAX_SIDE})")]
-    BadSize { width: usize, height: usize },
+    BadSize {
+        /// The width (px).
+        width: usize,
+        /// The height (px).
+        height: usize,
+    },
     /// A buffer does not hold `width * height` values.
     #[error("{what} holds {found} values, expected {expected} ({width}x{height})")]
-    BufferSize { what: &'static str, found: usize, expected: usize, width: usize, height: usize },
+    BufferSize {
+        /// Which buffer.
+        what: &'static str,
+        /// Values it holds.
+        found: usize,
+        /// Values it should hold.
+        expected: usize,
+        /// The frame's width (px).
+        width: usize,
+        /// The frame's height (px).
+        height: usize,
+    },
 }
 
 /// Runs pre-fills at one image size, owning every scratch buffer: after the first call at
@@ -407,11 +412,26 @@ mod tests {
     }
 
     #[test]
+    fn method_names_parse_and_match_serde() {
+        let names: Vec<&str> = PrefillMethod::ALL.iter().map(|m| m.name()).collect();
+        assert_eq!(names, ["fast", "multiscale", "nearest", "fast_nearest", "multiscale_nearest"]);
+        for &m in PrefillMethod::ALL {
+            assert_eq!(m.name().parse::<PrefillMethod>(), Ok(m));
+            assert_eq!(serde_json::to_string(&m).unwrap(), format!("\"{}\"", m.name()));
+        }
+        assert_eq!(
+            "bogus".parse::<PrefillMethod>(),
+            Err("pre-fill `bogus` is not one of fast, multiscale, nearest, fast_nearest, multiscale_nearest"
+                .into())
+        );
+    }
+
+    #[test]
     fn an_empty_map_stays_empty_for_every_method() {
         let mut p = Prefiller::new(40, 30).unwrap();
         let sparse = vec![0.0; 1200];
         let mut out = vec![1.0; 1200];
-        for method in PrefillMethod::ALL {
+        for &method in PrefillMethod::ALL {
             for extrapolate in [false, true] {
                 let config =
                     PrefillConfig { method, ip_basic: IpBasicOptions { extrapolate, ..Default::default() } };
@@ -434,7 +454,7 @@ mod tests {
         let mut sparse = vec![0.0; 1000];
         sparse[10 * 50 + 25] = 12.5;
         let mut out = vec![0.0; 1000];
-        for method in PrefillMethod::ALL {
+        for &method in PrefillMethod::ALL {
             let stats =
                 p.prefill(&PrefillConfig { method, ..Default::default() }, &sparse, &mut out).unwrap();
             assert_eq!(stats.input_points, 1);
