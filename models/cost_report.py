@@ -207,7 +207,7 @@ def write_report(results: dict, cfgs: dict, path: Path, threads: list[int], roun
         + ", ".join(f"{v:.1f} ms ({t}T)" for t, v in probe.items())
         + " here; the field notes measured 52.8 ms (1T) and 28.1 ms (2T) on a Sapphire Rapids (AVX-512/AMX) machine.",
         "",
-        f"Budget (issues 4/5): encoder <= {BUDGET_ENCODER_MS:.0f} ms and one step <= {BUDGET_STEP_MS:.0f} ms with 2 threads.",
+        f"Budget: encoder <= {BUDGET_ENCODER_MS:.0f} ms and one step <= {BUDGET_STEP_MS:.0f} ms with 2 threads.",
         "",
         "| config | params | encoder GMAC | step GMAC | upsample GMAC | "
         + " | ".join(f"encoder ms {t}T | step ms {t}T | upsample ms {t}T" for t in threads)

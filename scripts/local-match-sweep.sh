@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 16: the full-resolution local match (engine::local_match): off, its two methods with and
+# The full-resolution local match (engine::local_match): off, its two methods with and
 # without the LiDAR check, and the census method's settings, on the two shared KITTI frames (300 LiDAR points in, the rest of the scan as truth) and
 # the first 12 held-out sim frames (seed 90210), IP-Basic 300, t = 8. Prints one Markdown table
 # (also written to out/local-match/sweep.md); the model card's local-match table comes from it.

@@ -1,5 +1,5 @@
 //! `graft-eval` (run as `graftd eval`): accuracy of the engine over a dataset, swept over guidance, sparsity,
-//! iterations and time budgets (issue #8, accuracy).
+//! iterations and time budgets.
 //!
 //! For each frame and each (guidance, sparsity) run, the frame is loaded once through
 //! [`Engine::load_frame_sparse`] (the engine's own pre-fill) and refined once with
