@@ -390,22 +390,45 @@ pub fn lookup_transform(
     Err(CalibrationError::NoTransform { from, to, known })
 }
 
+/// What the LiDAR → camera transform on `/tf_static` reaches, and so what CameraInfo's `R`
+/// and the left `P`'s offset still have to do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum CameraFrame {
+    /// The ROS convention: tf gives the camera's optical frame, `R` rotates it into the
+    /// rectified frame and `P` projects that; the left camera's `Tx` is 0 (or the offset
+    /// from the reference camera the transform is given to, as in KITTI).
+    #[default]
+    Optical,
+    /// tf already gives the left camera's rectified frame (its rotation and its offset from a
+    /// reference camera included), as some KITTI converters write it: `R` and the left `P`'s
+    /// offset are not applied again (the right `P` keeps its offset from the left).
+    Rectified,
+}
+
 /// The stereo calibration from both CameraInfos (`P`, and the left `R` as the rectifying
-/// rotation) and the LiDAR → left camera transform.
+/// rotation) and the LiDAR → left camera transform, read in the `frame` convention.
 pub fn calibration_from_ros(
     left: &CameraInfo,
     right: &CameraInfo,
     lidar_to_camera: &Isometry3<f64>,
+    frame: CameraFrame,
 ) -> Result<StereoCalibration, CalibrationError> {
     let m: Matrix4<f64> = lidar_to_camera.to_homogeneous();
     let r =
         if left.r.iter().all(|&v| v == 0.0) { Matrix3::identity() } else { Matrix3::from_row_slice(&left.r) };
-    let calib = StereoCalibration {
+    let mut calib = StereoCalibration {
         p_left: Matrix3x4::from_row_slice(&left.p),
         p_right: Matrix3x4::from_row_slice(&right.p),
         r0_rect: r,
         velo_to_cam: m.fixed_view::<3, 4>(0, 0).into_owned(),
     };
+    if frame == CameraFrame::Rectified {
+        calib.r0_rect = Matrix3::identity();
+        let left_offset = calib.p_left.column(3).into_owned();
+        calib.p_left.set_column(3, &nalgebra::Vector3::zeros());
+        let right_offset = calib.p_right.column(3) - left_offset;
+        calib.p_right.set_column(3, &right_offset);
+    }
     calib.check().map_err(|e| {
         CalibrationError::Invalid(format!(
             "the calibration from camera_info (P, R) and the LiDAR transform: {e}"

@@ -150,6 +150,11 @@ struct ReplayArgs {
     /// Ignore /graft/calibration (graft's exact calibration) and build it from CameraInfo and /tf_static.
     #[arg(long)]
     ros_calibration: bool,
+    /// What /tf_static's LiDAR transform reaches: `optical` (the ROS convention: CameraInfo's
+    /// R and the left P's offset still apply) or `rectified` (some converters' tf already
+    /// includes both).
+    #[arg(long, value_enum, default_value_t = convert::CameraFrame::Optical)]
+    camera_frame: convert::CameraFrame,
     /// Playback speed: a factor of the recorded rate, or `max` (next frame once the result
     /// of the previous one came back).
     #[arg(long, default_value = "1.0", value_parser = parse_rate)]
@@ -442,6 +447,7 @@ fn replay(args: ReplayArgs) -> Result<()> {
         pair_tolerance_ns: (args.pair_tolerance_ms.max(0.0) * 1e6) as u64,
         lidar_tolerance_ns: (args.lidar_tolerance_ms.max(0.0) * 1e6) as u64,
         graft_calibration: !args.ros_calibration,
+        camera_frame: args.camera_frame,
         allow_truncated: args.allow_truncated,
     };
     let calib = args

@@ -53,6 +53,8 @@ pub struct ReadOptions {
     pub lidar_tolerance_ns: u64,
     /// Use `/graft/calibration` when the bag has it (else CameraInfo + `/tf_static`).
     pub graft_calibration: bool,
+    /// How CameraInfo and `/tf_static` are read (see [`convert::CameraFrame`]).
+    pub camera_frame: convert::CameraFrame,
     /// Replay what precedes the damage of a truncated file instead of refusing it.
     pub allow_truncated: bool,
 }
@@ -64,6 +66,7 @@ impl Default for ReadOptions {
             pair_tolerance_ns: 5_000_000,
             lidar_tolerance_ns: 50_000_000,
             graft_calibration: true,
+            camera_frame: convert::CameraFrame::Optical,
             allow_truncated: false,
         }
     }
@@ -460,10 +463,15 @@ fn assemble(
                 Some(left.header.frame_id.clone())
             };
             let camera_frame = camera_frame.unwrap_or_default();
-            let lidar_frame = c.scans.first().map(|s| s.frame_id.clone()).unwrap_or_default();
+            let Some(lidar_frame) = c.scans.first().map(|s| s.frame_id.clone()) else {
+                return Err(ReadError::Calibration(format!(
+                    "no usable scan on {} names the LiDAR's frame for {}",
+                    t.lidar, t.tf_static
+                )));
+            };
             let iso = convert::lookup_transform(&c.transforms, &lidar_frame, &camera_frame)
                 .map_err(|e| ReadError::Calibration(format!("{} (from {}): {e}", t.tf_static, t.lidar)))?;
-            let cal = convert::calibration_from_ros(left, right, &iso)
+            let cal = convert::calibration_from_ros(left, right, &iso, options.camera_frame)
                 .map_err(|e| ReadError::Calibration(format!("{} / {}: {e}", t.left_info, t.right_info)))?;
             (cal, CalibrationSource::Ros)
         }

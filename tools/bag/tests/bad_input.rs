@@ -194,3 +194,66 @@ fn a_truncated_bag_is_refused_naming_the_last_message_read_or_replayed_up_to_it(
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A bag whose /tf_static reaches the left camera's rectified frame (R0 and the offset from
+/// KITTI's reference camera already in it, as some converters write): read as the ROS
+/// convention its LiDAR lands pixels off; with `CameraFrame::Rectified` it projects as the rig.
+#[test]
+fn a_tf_to_the_rectified_frame_is_read_with_camera_frame_rectified() {
+    use graft_bag::convert::CameraFrame;
+    use nalgebra::{Matrix3x4, Vector3};
+    let dir = common::scratch("bad-rectified-tf");
+    let c = calib();
+    // [I | t2] R0 Tr: the LiDAR straight into the left camera's rectified frame.
+    let k = c.p_left.fixed_view::<3, 3>(0, 0).into_owned();
+    let t2 = k.try_inverse().unwrap() * c.p_left.column(3);
+    let mut rect = nalgebra::Matrix4::identity();
+    rect.fixed_view_mut::<3, 1>(0, 3).copy_from(&t2);
+    let to_rect = rect * c.velo_to_rect();
+    let tf_calib =
+        StereoCalibration { velo_to_cam: Matrix3x4::from(to_rect.fixed_view::<3, 4>(0, 0)), ..c.clone() };
+
+    let path = dir.join("rectified-tf.mcap");
+    let mut bag = BagWriter::create(&path).unwrap();
+    let (li, ri) = convert::camera_infos(header(0, "camera_left"), header(0, "camera_right"), &c, W, H);
+    bag.write("/camera/left/camera_info", &schema::CAMERA_INFO, 0, &li).unwrap();
+    bag.write("/camera/right/camera_info", &schema::CAMERA_INFO, 0, &ri).unwrap();
+    let tf = TfMessage {
+        transforms: vec![convert::lidar_transform(header(0, "camera_left"), "lidar", &tf_calib)],
+    };
+    bag.write("/tf_static", &schema::TF_MESSAGE, 0, &tf).unwrap();
+    for (topic, frame) in
+        [("/camera/left/image_rect", "camera_left"), ("/camera/right/image_rect", "camera_right")]
+    {
+        let img =
+            convert::ros_image(header(5, frame), PixelEncoding::Mono8, W, H, &vec![7; (W * H) as usize]);
+        bag.write(topic, &schema::IMAGE, 5, &img).unwrap();
+    }
+    let points = vec![LidarPoint { x: 10.0, y: 0.5, z: -1.0, intensity: 0.3 }; 4];
+    bag.write("/lidar/points", &schema::POINT_CLOUD2, 5, &convert::lidar_cloud(header(5, "lidar"), &points))
+        .unwrap();
+    bag.finish().unwrap();
+
+    let worst_px = |frame: CameraFrame| {
+        let options = ReadOptions { camera_frame: frame, ..Default::default() };
+        let read = read_bag(&path, &options, None).unwrap().calibration;
+        assert!(
+            (read.focal_px() - c.focal_px()).abs() < 1e-9
+                && (read.baseline_m() - c.baseline_m()).abs() < 1e-9
+        );
+        let mut worst = 0.0f64;
+        for p in [Vector3::new(10.0, 0.5, -1.0), Vector3::new(30.0, -4.0, 0.5), Vector3::new(6.0, 2.0, -1.5)]
+        {
+            let (u, v, _) = c.project_velo_to_left(p).unwrap();
+            let (ru, rv, _) = read.project_velo_to_left(p).unwrap();
+            worst = worst.max((u - ru).hypot(v - rv));
+        }
+        worst
+    };
+    let right = worst_px(CameraFrame::Rectified);
+    let wrong = worst_px(CameraFrame::Optical);
+    // The quaternion on /tf_static rounds KITTI's (not quite orthonormal) Tr: hundredths of a px.
+    assert!(right < 0.05, "read as rectified: {right} px off");
+    assert!(wrong > 0.5, "read as optical the points move (the silent misregistration): {wrong} px");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
