@@ -1,6 +1,7 @@
 //! `graftd`: the graft daemon and its tools.
 
 mod daemon;
+mod wire_layout;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -53,6 +54,9 @@ enum Command {
         #[arg(long)]
         config: Option<PathBuf>,
     },
+    /// Print the wire types' sizes, alignments, field offsets and iceoryx2 type names, the
+    /// limits and the transport settings as JSON (client/python's mirrors are tested on it).
+    PrintWireLayout,
     /// Load ONNX Runtime (and optionally one model) and report where it came from; with
     /// --fit, also load the engine as `graftd run` would, measure the network on this
     /// machine and say whether it fits the budget.
@@ -115,6 +119,10 @@ fn main() -> Result<()> {
         }
         Command::Infer(args) => infer(args),
         Command::Eval(args) => eval(*args),
+        Command::PrintWireLayout => {
+            print!("{}", wire_layout::json());
+            Ok(())
+        }
         Command::PrintConfig { config } => {
             print!("{}", toml::to_string(&load_config(config)?)?);
             Ok(())
