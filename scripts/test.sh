@@ -20,6 +20,10 @@ step "Rust tests (unit, integration, multi-process, doc)"
 cargo test --workspace --locked
 step "Python tests (models/)"
 models/.venv/bin/python -m pytest -q models
+step "Python client (client/python): pip install into the venv, tests against a real graftd"
+cargo build --locked -p graftd --bin graftd
+models/.venv/bin/python -m pip install --quiet ./client/python
+models/.venv/bin/python -m pytest -q client/python/tests
 step "micro benches, smoke run (2 samples each; timings are reported, not judged)"
 cargo bench --locked --bench micro -- --sample-count 2 --sample-size 1
 step "end-to-end bench, smoke run (release graftd, 20 frames; timings are reported, not judged)"
