@@ -504,6 +504,12 @@ class CalibrationPublisher(_Port):
                 self._unanswered = False
         return True
 
+    def update_connections(self) -> None:
+        """Connects subscribers that arrived since the last send (a graftd started later), so
+        they get the history sample without waiting for the next publish."""
+        if self._publisher is not None:
+            self._publisher.update_connections()
+
     def close(self) -> None:
         """Hands the last sample over (see the class) and closes the ports."""
         if self._publisher is not None and self._unanswered:

@@ -35,6 +35,15 @@ def graftd_bin() -> Path:
     pytest.fail(f"graftd not found at {', '.join(map(str, candidates))}: run `cargo build -p graftd`")
 
 
+def example_bin(name: str) -> Path:
+    """A Rust example of the root package (`cargo build --example NAME`; `cargo test` builds them)."""
+    target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
+    path = target / "debug/examples" / name
+    if not path.is_file():
+        pytest.fail(f"{path} missing: run `cargo build --example {name}`")
+    return path
+
+
 def graftd_env() -> dict:
     env = dict(os.environ)
     env.setdefault("ORT_DYLIB_PATH", str(REPO / ".ort/lib/libonnxruntime.so"))

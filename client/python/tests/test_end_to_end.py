@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+import time
 
 import cv2
 import numpy as np
@@ -113,17 +114,59 @@ def test_python_producer_and_subscriber_match_graftd_infer(kitti, domain, start_
         port.close()
 
 
-def test_a_thousand_receives_release_every_sample(kitti, domain, start_graftd, make_node):
-    """Ping-pong 1,000 small frames: each result is received and released; a leaked sample
-    would fail the second receive with ExceedsMaxBorrows (a subscriber may hold one)."""
+def small(kitti):
+    """A WIDTH x HEIGHT crop of the frame, the projections shifted to match, and its points."""
     root, calib, left, right, points = kitti
-    # A WIDTH x HEIGHT crop around the principal point; the projections shifted to match.
     x0, y0 = 450, 130
     crop = np.array([[1, 0, -x0], [0, 1, -y0], [0, 0, 1]], dtype=np.float64)
     cropped = graft.StereoCalibration(crop @ calib.p_left, crop @ calib.p_right, calib.r0_rect, calib.velo_to_cam)
     left = np.ascontiguousarray(left[y0:y0 + HEIGHT, x0:x0 + WIDTH])
     right = np.ascontiguousarray(right[y0:y0 + HEIGHT, x0:x0 + WIDTH])
-    pts = visible_points(points, cropped, WIDTH, HEIGHT, 300)
+    return cropped, left, right, visible_points(points, cropped, WIDTH, HEIGHT, 300)
+
+
+def test_services_python_created_first_are_opened_by_a_later_graftd(kitti, domain, start_graftd, make_node):
+    """Python opens every service before graftd exists (so with its own settings), and
+    publishes the calibration; a graftd started afterwards opens them, gets the calibration
+    from the publisher's history and answers frames."""
+    cropped, left, right, pts = small(kitti)
+    node = make_node()
+    results = graft.DisparitySubscriber(node)
+    calibration = graft.CalibrationPublisher(node)
+    assert calibration.publish(cropped) is False  # nobody to confirm it yet
+    lp = graft.LidarPublisher(node)
+    cl, cr = graft.CameraPublisher(node, "left", (WIDTH, HEIGHT)), graft.CameraPublisher(node, "right", (WIDTH, HEIGHT))
+    graftd = start_graftd(max_iters=1)
+    calibration.update_connections()  # hands the history sample to the new subscriber
+    assert calibration.wait_received(10), graftd.log()
+    stamp = graft.monotonic_ns()
+    lp.publish(1, stamp, pts)
+    cl.publish(1, stamp, left)
+    cr.publish(1, stamp, right)
+    result = results.wait(timeout=60)
+    assert result is not None, graftd.log()
+    with result as r:
+        assert r.frame_id == 1 and not r.status & graft.Status.MISSING_CALIBRATION, r.status
+        assert r.focal_px == np.float32(cropped.focal_px) and r.lidar_points_used > 0
+        # While this result is held, the next one cannot be taken (one borrow per subscriber):
+        # what the 1,000-receive test below guards against.
+        stamp = graft.monotonic_ns()
+        lp.publish(2, stamp, pts)
+        cl.publish(2, stamp, left)
+        cr.publish(2, stamp, right)
+        deadline = time.monotonic() + 60
+        while not results._subscriber.has_samples() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        with pytest.raises(graft.ReceiveError, match="release it first"):
+            results.try_receive()
+    with results.wait(timeout=10) as r:
+        assert r.frame_id == 2
+
+
+def test_a_thousand_receives_release_every_sample(kitti, domain, start_graftd, make_node):
+    """Ping-pong 1,000 small frames: each result is received and released; a leaked sample
+    would fail the second receive with ExceedsMaxBorrows (a subscriber may hold one)."""
+    cropped, left, right, pts = small(kitti)
 
     graftd = start_graftd(max_iters=1, budget_ms=2000.0)
     node = make_node()
