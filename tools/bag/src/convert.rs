@@ -36,6 +36,13 @@ pub struct CameraImage {
     pub pixels: Vec<u8>,
 }
 
+impl CameraImage {
+    /// The same encoding and size, no pixels.
+    pub fn clone_header(&self) -> Self {
+        Self { encoding: self.encoding, width: self.width, height: self.height, pixels: Vec::new() }
+    }
+}
+
 /// Why a message cannot be used (the caller adds the topic and message index).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum Unusable {

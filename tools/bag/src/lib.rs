@@ -18,6 +18,7 @@ pub mod convert;
 pub mod mcap_read;
 pub mod msg;
 pub mod read;
+pub mod rectify;
 pub mod schema;
 pub mod storage;
 pub mod write;

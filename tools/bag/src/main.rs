@@ -155,6 +155,10 @@ struct ReplayArgs {
     /// includes both).
     #[arg(long, value_enum, default_value_t = convert::CameraFrame::Optical)]
     camera_frame: convert::CameraFrame,
+    /// Rectify the images with their CameraInfo (D, K, R, P; plumb_bob, rational_polynomial,
+    /// equidistant) as stereo_image_proc does: `auto` when the left topic is an `image_raw`.
+    #[arg(long, value_enum, default_value_t = read::Rectification::Auto)]
+    rectify: read::Rectification,
     /// Playback speed: a factor of the recorded rate, or `max` (next frame once the result
     /// of the previous one came back).
     #[arg(long, default_value = "1.0", value_parser = parse_rate)]
@@ -448,6 +452,7 @@ fn replay(args: ReplayArgs) -> Result<()> {
         lidar_tolerance_ns: (args.lidar_tolerance_ms.max(0.0) * 1e6) as u64,
         graft_calibration: !args.ros_calibration,
         camera_frame: args.camera_frame,
+        rectification: args.rectify,
         allow_truncated: args.allow_truncated,
     };
     let calib = args

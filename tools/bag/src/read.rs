@@ -9,6 +9,7 @@
 
 use crate::convert::{self, CameraImage, Unusable};
 use crate::msg::{self, CameraInfo, CompressedImage, Image, PointCloud2, TfMessage, TransformStamped};
+use crate::rectify::RectifyMap;
 use crate::storage::{self, Storage};
 use crate::{mcap_read, schema};
 use graft_client::schemas::{LidarPoint, StereoCalibration};
@@ -55,6 +56,8 @@ pub struct ReadOptions {
     pub graft_calibration: bool,
     /// How CameraInfo and `/tf_static` are read (see [`convert::CameraFrame`]).
     pub camera_frame: convert::CameraFrame,
+    /// Whether the images are rectified here (from their CameraInfo) or already are.
+    pub rectification: Rectification,
     /// Replay what precedes the damage of a truncated file instead of refusing it.
     pub allow_truncated: bool,
 }
@@ -67,9 +70,24 @@ impl Default for ReadOptions {
             lidar_tolerance_ns: 50_000_000,
             graft_calibration: true,
             camera_frame: convert::CameraFrame::Optical,
+            rectification: Rectification::Auto,
             allow_truncated: false,
         }
     }
+}
+
+/// Whether replay rectifies the camera images (with maps from each camera's CameraInfo D, K,
+/// R and P, built once) or takes them as rectified.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Rectification {
+    /// When the left topic is an `image_raw` (stereo_image_proc's name for unrectified
+    /// images).
+    #[default]
+    Auto,
+    /// Always: the images are raw.
+    On,
+    /// Never: the images are rectified already (`image_rect`).
+    Off,
 }
 
 /// Why a bag cannot be replayed at all.
@@ -417,6 +435,42 @@ fn missing(
     ReadError::MissingTopic { topic: topic.into(), kind, flag, available }
 }
 
+/// Every camera image rectified with its CameraInfo's maps (one map per camera, built once);
+/// an image of another size than its CameraInfo is skipped by name.
+fn rectify_images(c: &mut Collected, t: &Topics) -> Result<(), ReadError> {
+    for (side, info_topic, image_topic, flag) in
+        [(0, &t.left_info, &t.left, "left-info-topic"), (1, &t.right_info, &t.right, "right-info-topic")]
+    {
+        let info = if side == 0 { &c.left_info } else { &c.right_info };
+        let Some(info) = info else {
+            return Err(missing(info_topic, "sensor_msgs/msg/CameraInfo", flag, &c.topics));
+        };
+        let map = RectifyMap::new(info)
+            .map_err(|e| ReadError::Calibration(format!("{info_topic} cannot rectify {image_topic}: {e}")))?;
+        let images = if side == 0 { &mut c.lefts } else { &mut c.rights };
+        let skipped = &mut c.skipped;
+        images.retain_mut(|img| {
+            if (img.image.width, img.image.height) != (map.width, map.height) {
+                skipped.push(Skipped {
+                    topic: image_topic.clone(),
+                    index: img.index,
+                    kind: "not its camera_info's size",
+                    reason: format!(
+                        "{}x{}, its camera_info ({info_topic}) {}x{}: cannot rectify",
+                        img.image.width, img.image.height, map.width, map.height
+                    ),
+                });
+                return false;
+            }
+            let mut rectified = CameraImage { pixels: Vec::new(), ..img.image.clone_header() };
+            map.remap(&img.image, &mut rectified);
+            img.image = rectified;
+            true
+        });
+    }
+    Ok(())
+}
+
 fn assemble(
     mut c: Collected,
     options: &ReadOptions,
@@ -424,6 +478,14 @@ fn assemble(
     truncated: Option<String>,
 ) -> Result<BagInputs, ReadError> {
     let t = &options.topics;
+    let rectify = match options.rectification {
+        Rectification::On => true,
+        Rectification::Off => false,
+        Rectification::Auto => t.left.rsplit('/').next() == Some("image_raw"),
+    };
+    if rectify {
+        rectify_images(&mut c, t)?;
+    }
     let present = |topic: &str| c.topics.get(topic).is_some_and(|(_, n)| *n > 0);
     for (topic, kind, flag) in [
         (&t.left, "sensor_msgs/msg/Image", "left-topic"),
