@@ -127,12 +127,15 @@ class Node:
     """An iceoryx2 node plus the names and limits of one graft deployment (``GraftNode``).
 
     ``prefix`` is graft's service prefix (graftd's ``service.prefix``), ``shm_prefix`` the
-    iceoryx2 domain (graftd's ``service.shm_prefix``; ``None``: iceoryx2's default). Peers
-    only see each other with the same two values.
+    iceoryx2 domain (graftd's ``service.shm_prefix``; ``None``: ``$GRAFT_SHM_PREFIX`` when
+    set, as ROS_DOMAIN_ID picks a ROS 2 domain, else iceoryx2's default). Peers only see each
+    other with the same two values.
     """
 
     def __init__(self, prefix: str = "graft", shm_prefix: Optional[str] = None,
                  name: Optional[str] = None, limits: Limits = Limits()):
+        if shm_prefix is None:
+            shm_prefix = os.environ.get("GRAFT_SHM_PREFIX") or None
         config = iox2.config.default()
         if shm_prefix is not None:
             try:

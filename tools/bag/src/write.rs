@@ -1,4 +1,6 @@
-//! Writing MCAP files of ROS 2 messages (CDR, `ros2msg` schemas embedded).
+//! Writing bags of ROS 2 messages (CDR, `ros2msg` schemas embedded): a single `.mcap` file,
+//! or a rosbag2 folder as `ros2 bag record` writes one (its MCAP storage file beside a
+//! metadata.yaml), so that the ROS 2 tools open it.
 
 use crate::msg::{self, CdrError};
 use crate::schema::MsgDef;
@@ -17,27 +19,63 @@ pub enum WriteError {
     Mcap { path: PathBuf, source: mcap::McapError },
     #[error("{topic}: {source}")]
     Encode { topic: String, source: CdrError },
+    #[error("{path} exists and is not empty: a rosbag2 folder is written into a new one")]
+    FolderNotEmpty { path: PathBuf },
+}
+
+/// What the output is: a path ending in `.mcap` is one file, anything else a rosbag2 folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Layout {
+    File,
+    /// The folder; the MCAP file inside it is `path`.
+    Folder(PathBuf),
 }
 
 /// An MCAP file being written: one channel per topic, created on first use.
 pub struct BagWriter {
     path: PathBuf,
+    layout: Layout,
     writer: mcap::Writer<BufWriter<File>>,
-    channels: HashMap<String, (u16, u32)>,
+    /// Per topic: channel id, messages written, type name.
+    channels: HashMap<String, (u16, u32, &'static str)>,
     schemas: HashMap<&'static str, u16>,
     messages: u64,
+    /// The first and last log time written (ns).
+    span: Option<(u64, u64)>,
 }
 
 impl BagWriter {
-    /// Creates (truncates) `path`; chunks are zstd-compressed, as `ros2 bag` writes them.
-    pub fn create(path: &Path) -> Result<Self, WriteError> {
-        let file = File::create(path).map_err(|source| WriteError::Create { path: path.into(), source })?;
+    /// Creates (truncates) `path` when it ends in `.mcap`, else the rosbag2 folder `path`
+    /// (new, or empty) with `<name>_0.mcap` inside; chunks are zstd-compressed, as `ros2 bag`
+    /// writes them.
+    pub fn create(out: &Path) -> Result<Self, WriteError> {
+        let create = |source| WriteError::Create { path: out.into(), source };
+        let (path, layout) = if out.extension().is_some_and(|e| e == "mcap") {
+            (out.to_path_buf(), Layout::File)
+        } else {
+            if std::fs::read_dir(out).is_ok_and(|mut entries| entries.next().is_some()) {
+                return Err(WriteError::FolderNotEmpty { path: out.into() });
+            }
+            std::fs::create_dir_all(out).map_err(create)?;
+            let name =
+                out.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "bag".into());
+            (out.join(format!("{name}_0.mcap")), Layout::Folder(out.to_path_buf()))
+        };
+        let file = File::create(&path).map_err(|source| WriteError::Create { path: path.clone(), source })?;
         let writer = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("graft-bag ", env!("CARGO_PKG_VERSION")))
             .create(BufWriter::with_capacity(1 << 20, file))
-            .map_err(|source| WriteError::Mcap { path: path.into(), source })?;
-        Ok(Self { path: path.into(), writer, channels: HashMap::new(), schemas: HashMap::new(), messages: 0 })
+            .map_err(|source| WriteError::Mcap { path: path.clone(), source })?;
+        Ok(Self {
+            path,
+            layout,
+            writer,
+            channels: HashMap::new(),
+            schemas: HashMap::new(),
+            messages: 0,
+            span: None,
+        })
     }
 
     fn mcap_error(&self, source: mcap::McapError) -> WriteError {
@@ -65,7 +103,7 @@ impl BagWriter {
         data: &[u8],
     ) -> Result<(), WriteError> {
         let channel_id = match self.channels.get(topic) {
-            Some(&(id, _)) => id,
+            Some(&(id, _, _)) => id,
             None => {
                 let schema_id = match self.schemas.get(def.name) {
                     Some(&id) => id,
@@ -85,7 +123,7 @@ impl BagWriter {
                     .writer
                     .add_channel(schema_id, topic, "cdr", &metadata)
                     .map_err(|e| self.mcap_error(e))?;
-                self.channels.insert(topic.to_string(), (id, 0));
+                self.channels.insert(topic.to_string(), (id, 0, def.name));
                 id
             }
         };
@@ -99,6 +137,9 @@ impl BagWriter {
         };
         self.writer.write_to_known_channel(&header, data).map_err(|e| self.mcap_error(e))?;
         self.messages += 1;
+        self.span = Some(
+            self.span.map_or((log_time_ns, log_time_ns), |(a, b)| (a.min(log_time_ns), b.max(log_time_ns))),
+        );
         Ok(())
     }
 
@@ -112,8 +153,51 @@ impl BagWriter {
         self.writer.finish().map_err(|e| self.mcap_error(e))?;
         let path = self.path.clone();
         let messages = self.messages;
+        let (layout, channels, span) = (self.layout.clone(), std::mem::take(&mut self.channels), self.span);
         std::io::Write::flush(&mut self.writer.into_inner())
-            .map_err(|source| WriteError::Create { path, source })?;
+            .map_err(|source| WriteError::Create { path: path.clone(), source })?;
+        if let Layout::Folder(folder) = layout {
+            let file = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let yaml = metadata_yaml(&file, &channels, span, messages);
+            let at = folder.join("metadata.yaml");
+            std::fs::write(&at, yaml).map_err(|source| WriteError::Create { path: at, source })?;
+        }
         Ok(messages)
     }
+}
+
+/// rosbag2's metadata.yaml (version 8, as Jazzy writes it) for one MCAP storage file.
+fn metadata_yaml(
+    file: &str,
+    channels: &HashMap<String, (u16, u32, &'static str)>,
+    span: Option<(u64, u64)>,
+    messages: u64,
+) -> String {
+    // Single-quoted YAML scalars: only a quote needs escaping (doubled).
+    let quote = |s: &str| format!("'{}'", s.replace('\'', "''"));
+    let (start, end) = span.unwrap_or((0, 0));
+    let duration = end - start;
+    let mut topics: Vec<_> = channels.iter().collect();
+    topics.sort_by_key(|(_, (id, _, _))| *id);
+    let mut out = String::from("rosbag2_bagfile_information:\n  version: 8\n  storage_identifier: mcap\n");
+    out += &format!("  duration:\n    nanoseconds: {duration}\n");
+    out += &format!("  starting_time:\n    nanoseconds_since_epoch: {start}\n");
+    out += &format!("  message_count: {messages}\n  topics_with_message_count:\n");
+    for (topic, (_, count, type_name)) in topics {
+        out += &format!(
+            "    - topic_metadata:\n        name: {}\n        type: {}\n        serialization_format: cdr\n        \
+             offered_qos_profiles: ''\n        type_description_hash: ''\n      message_count: {count}\n",
+            quote(topic),
+            quote(type_name)
+        );
+    }
+    out += "  compression_format: ''\n  compression_mode: ''\n";
+    out += &format!("  relative_file_paths:\n    - {}\n", quote(file));
+    out += &format!(
+        "  files:\n    - path: {}\n      starting_time:\n        nanoseconds_since_epoch: {start}\n      \
+         duration:\n        nanoseconds: {duration}\n      message_count: {messages}\n",
+        quote(file)
+    );
+    out += "  custom_data: ~\n  ros_distro: ''\n";
+    out
 }

@@ -244,9 +244,10 @@ fn a_decades_long_stamp_gap_plays_as_max_gap_and_the_configs_limits_admit_a_big_
 
 /// rosbag2 folders as Python `rosbags` writes them (sqlite3 and mcap storage), a lone `.db3`,
 /// and sensor_msgs/CompressedImage (png, jpeg) replay, calibrated from CameraInfo and
-/// /tf_static; png images (lossless) give the disparity that raw images give.
+/// /tf_static; png images (lossless) give the disparity that raw images give; `--out` a
+/// folder writes a rosbag2 folder that rosbags reads back.
 #[test]
-fn rosbag2_folders_db3_files_and_compressed_images_replay() {
+fn rosbag2_folders_db3_files_and_compressed_images_replay_and_a_folder_comes_out() {
     let dir = scratch("replay-rosbag2");
     let kitti = sim_dataset(&dir, 2);
     let write = |name: &str, storage: &str, images: &str| {
@@ -289,6 +290,25 @@ fn rosbag2_folders_db3_files_and_compressed_images_replay() {
             assert!(map.iter().filter(|&&v| v > 0.0).count() > map.len() / 2, "{name}: a dense map");
         }
         maps.push(frames);
+    }
+    // The output as a rosbag2 folder: Python rosbags opens it and decodes its disparity.
+    let folder = dir.join("results");
+    let summary = replay(&domain, &dir, &raw_sqlite, &folder, "max");
+    assert!(summary.contains("frames out: 2"), "{summary}");
+    assert!(folder.join("metadata.yaml").is_file() && folder.join("results_0.mcap").is_file());
+    let out = run_ok(Command::new(python()).arg(script("read_rosbag2.py")).arg(&folder));
+    let read: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(read["topics"]["/graft/disparity"]["type"], "stereo_msgs/msg/DisparityImage", "{read}");
+    for topic in ["/graft/disparity", "/graft/points", "/graft/status"] {
+        assert_eq!(read["topics"][topic]["count"], 2, "{topic}: {read}");
+    }
+    for d in read["disparity"].as_array().unwrap() {
+        assert_eq!(
+            (d["width"].as_u64(), d["height"].as_u64()),
+            (Some(WIDTH as u64), Some(HEIGHT as u64)),
+            "{d}"
+        );
+        assert!(d["f"].as_f64().unwrap() > 150.0 && d["t"].as_f64().unwrap() > 0.5, "{d}");
     }
     finish(domain);
     for (raw, png) in maps[0].iter().zip(&maps[1]) {
