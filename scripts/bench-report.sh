@@ -4,10 +4,11 @@
 #   1. micro benches of each hot-path stage (divan);
 #   2. per-stage cost of one KITTI frame (real sample 000001, 300 points, 8 iterations,
 #      30 repeats) with the IP-Basic and the neural pre-fill;
-#   3. the end-to-end bench, 1,000 frames at 10 Hz, idle and with a competing busy process,
+#   3. the Python client's receive path (try_receive + numpy view + release), p50 and p99;
+#   4. the end-to-end bench, 1,000 frames at 10 Hz, idle and with a competing busy process,
 #      each also with one pixel thread (`engine.pixel_threads = 1`, side by side with the
 #      default 2), and the full model (early + late fusion) idle;
-#   4. where it can start (root, for SCHED_FIFO), the end-to-end bench idle and with the busy
+#   5. where it can start (root, for SCHED_FIFO), the end-to-end bench idle and with the busy
 #      process on an emulated slower machine (`--slow-cpu 0.5`: half of each core's time left;
 #      about a 2-vCPU Xeon VM whose encoder took ~30 ms), and the KITTI budget run at 100 ms
 #      there.
@@ -38,6 +39,12 @@ stages() { # NAME MODEL GUIDANCE
 stages late-ipbasic models/default ipbasic
 [[ -f models/prefill/prefill.json ]] && stages late-neural models/default neural
 [[ -f models/full/model.json ]] && stages full models/full neural
+
+# The Python client's receive path (client/python), against the release graftd.
+models/setup-venv.sh >/dev/null
+models/.venv/bin/python -m pip install --quiet ./client/python
+models/.venv/bin/python client/python/bench/receive.py target/release/graftd "$root/models/default" \
+  "$root/$kitti" 200 | tee "$out/python-receive.txt"
 
 one_thread=$out/one-pixel-thread.toml
 printf '[engine]\npixel_threads = 1\n' >"$one_thread"

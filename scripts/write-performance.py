@@ -89,6 +89,8 @@ lines += block("Per stage, one real KITTI frame: IP-Basic pre-fill", text("stage
                "`graftd infer --repeat 30 --iters 8` on KITTI object 000001 (1242x375), 300 points.")
 lines += block("Per stage: the neural pre-fill", text("stages-late-neural.txt"))
 lines += block("Per stage: the full model", text("stages-full.txt"))
+lines += block("Python client: the receive path", text("python-receive.txt"),
+               "`client/python/bench/receive.py`: try_receive + numpy view + release of graftd's KITTI-size results (release graftd, a producer at 10 Hz).")
 lines += block("Micro benches", text("micro.txt"), "`cargo bench --bench micro` (divan; pixel stages on one core unless the argument says 2).")
 lines += block("Real frames on the emulated slower machine, 100 ms budget", text("kitti-slow.txt"),
                "`graft-slow-cpu --share-left 0.5 -- graftd eval --dataset ../shared/data/kitti-object-sample --budget-ms 100 ...`")

@@ -29,10 +29,13 @@ PRODUCER = textwrap.dedent("""
     rgb = lambda p: cv2.cvtColor(cv2.imread(p), cv2.COLOR_BGR2RGB)
     l, r = rgb("image_2/000001.png"), rgb("image_3/000001.png")
     scan = np.fromfile("velodyne/000001.bin", np.float32).reshape(-1, 4)
-    for i in range(int(sys.argv[1])):
-        stamp = graft.monotonic_ns()
-        lidar.publish(i, stamp, scan); left.publish(i, stamp, l); right.publish(i, stamp, r)
-        time.sleep(0.1)
+    try:
+        for i in range(int(sys.argv[1])):
+            stamp = graft.monotonic_ns()
+            lidar.publish(i, stamp, scan); left.publish(i, stamp, l); right.publish(i, stamp, r)
+            time.sleep(0.1)
+    except KeyboardInterrupt:  # the benchmark has its results
+        pass
 """)
 
 
