@@ -85,6 +85,10 @@ def main():
     finally:
         daemon.send_signal(signal.SIGINT)
         daemon.wait(30)
+        for folder in ("/dev/shm", "/tmp/iceoryx2"):  # the domain's management segment
+            for name in os.listdir(folder) if os.path.isdir(folder) else []:
+                if name.startswith(prefix):
+                    os.unlink(os.path.join(folder, name))
 
 
 if __name__ == "__main__":
