@@ -29,14 +29,38 @@ pub struct StereoCalibration {
 /// Why a KITTI calibration could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum KittiCalibError {
+    /// The file could not be read.
     #[error("cannot read {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        /// The file, as given.
+        path: String,
+        /// What the OS said.
+        source: std::io::Error,
+    },
+    /// An entry has the wrong number of values for its matrix.
     #[error("line {line}: `{key}` has {found} values, expected {expected}")]
-    WrongCount { line: usize, key: String, found: usize, expected: usize },
+    WrongCount {
+        /// 1-based line of the entry.
+        line: usize,
+        /// The entry's key (`P2`, `R0_rect`, ...).
+        key: String,
+        /// Values on the line.
+        found: usize,
+        /// Values the matrix needs (12 for 3x4, 9 for 3x3).
+        expected: usize,
+    },
+    /// An entry the parser needs holds a value that is not a number.
     #[error("line {line}: `{value}` is not a number")]
-    NotANumber { line: usize, value: String },
+    NotANumber {
+        /// 1-based line of the entry.
+        line: usize,
+        /// The first value that did not parse.
+        value: String,
+    },
+    /// A required entry (named) is not in the file.
     #[error("missing entry `{0}`")]
     Missing(&'static str),
+    /// Non-finite entries, or a focal length or baseline that is not positive (the reason).
     #[error("the calibration is degenerate: {0}")]
     Degenerate(&'static str),
     /// Finite, but not a rectified stereo rig (or one no camera has).
@@ -331,9 +355,13 @@ impl StereoCalibration {
 pub struct CalibrationWire {
     /// Monotonic ns at which this calibration was published.
     pub stamp_ns: u64,
+    /// [`StereoCalibration::p_left`] (KITTI `P2`), 3x4 row-major.
     pub p_left: [f64; 12],
+    /// [`StereoCalibration::p_right`] (KITTI `P3`), 3x4 row-major.
     pub p_right: [f64; 12],
+    /// [`StereoCalibration::r0_rect`] (KITTI `R0_rect`), 3x3 row-major.
     pub r0_rect: [f64; 9],
+    /// [`StereoCalibration::velo_to_cam`] (KITTI `Tr_velo_to_cam`), 3x4 row-major.
     pub velo_to_cam: [f64; 12],
 }
 
@@ -355,9 +383,13 @@ impl CalibrationWire {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CalibrationConfig {
+    /// Left rectified projection (KITTI `P2`), 3x4 row-major.
     pub p2: [f64; 12],
+    /// Right rectified projection (KITTI `P3`), 3x4 row-major.
     pub p3: [f64; 12],
+    /// Rectifying rotation of camera 0 (KITTI `R0_rect`), 3x3 row-major.
     pub r0_rect: [f64; 9],
+    /// LiDAR → camera 0 (KITTI `Tr_velo_to_cam`), 3x4 row-major.
     pub tr_velo_to_cam: [f64; 12],
 }
 

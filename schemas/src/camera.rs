@@ -87,10 +87,15 @@ pub struct CameraFrameHeader {
 /// A validated view of how a frame's payload is laid out.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct FrameLayout {
+    /// Which camera the frame comes from.
     pub camera: CameraId,
+    /// How its pixels are laid out.
     pub encoding: PixelEncoding,
+    /// Image width in pixels, 1..=[`Limits::max_width`].
     pub width: u32,
+    /// Image height in pixels, 1..=[`Limits::max_height`].
     pub height: u32,
+    /// Bytes from the start of one row to the start of the next (≥ width × bytes per pixel).
     pub row_stride: u32,
 }
 
@@ -110,18 +115,50 @@ impl FrameLayout {
 /// Why a camera frame was rejected.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum FrameError {
+    /// The header's `camera` is no [`CameraId`] (the raw value).
     #[error("unknown camera id {0} (expected 0 = left or 1 = right)")]
     UnknownCamera(u32),
+    /// The header's `encoding` is no [`PixelEncoding`] (the raw value).
     #[error("unknown pixel encoding {0} (expected 1 = RGB8, 2 = BGR8, 3 = MONO8)")]
     UnknownEncoding(u32),
+    /// Width or height is 0.
     #[error("empty image {width}x{height}")]
-    Empty { width: u32, height: u32 },
+    Empty {
+        /// Width from the header, in pixels.
+        width: u32,
+        /// Height from the header, in pixels.
+        height: u32,
+    },
+    /// Width or height is over the [`Limits`].
     #[error("image {width}x{height} exceeds the limit {max_width}x{max_height}")]
-    TooLarge { width: u32, height: u32, max_width: u32, max_height: u32 },
+    TooLarge {
+        /// Width from the header, in pixels.
+        width: u32,
+        /// Height from the header, in pixels.
+        height: u32,
+        /// [`Limits::max_width`].
+        max_width: u32,
+        /// [`Limits::max_height`].
+        max_height: u32,
+    },
+    /// The row stride is shorter than one row, or longer than twice a row (counted as at
+    /// least 64 bytes), which would let a header inflate the payload. The message says
+    /// "shorter" in both cases.
     #[error("row stride {row_stride} is shorter than a row of {row_bytes} bytes")]
-    StrideTooShort { row_stride: u32, row_bytes: u32 },
+    StrideTooShort {
+        /// Stride from the header, in bytes.
+        row_stride: u32,
+        /// Bytes one row of pixels takes (width × bytes per pixel).
+        row_bytes: u32,
+    },
+    /// The payload's length does not match `row_stride × height`.
     #[error("payload holds {actual} bytes but the header describes {expected}")]
-    PayloadSize { expected: usize, actual: usize },
+    PayloadSize {
+        /// Bytes the header describes.
+        expected: usize,
+        /// Bytes the payload holds.
+        actual: usize,
+    },
 }
 
 impl CameraFrameHeader {

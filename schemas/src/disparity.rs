@@ -74,6 +74,7 @@ impl From<&str> for UnknownGuidance {
 #[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ResultStatus.v1"))]
 #[repr(C)]
 pub struct ResultStatus {
+    /// The set flags, an OR of the constants below; unknown bits are kept, not rejected.
     pub bits: u32,
 }
 
@@ -97,14 +98,17 @@ impl ResultStatus {
     /// The engine produced non-finite values; they were published as 0 (no disparity).
     pub const NON_FINITE_OUTPUT: u32 = 1 << 8;
 
+    /// No flag set.
     pub const fn empty() -> Self {
         Self { bits: 0 }
     }
 
+    /// True when every bit of `flag` is set.
     pub const fn contains(self, flag: u32) -> bool {
         self.bits & flag == flag
     }
 
+    /// Sets the bits of `flag`.
     pub fn insert(&mut self, flag: u32) {
         self.bits |= flag;
     }
@@ -155,9 +159,13 @@ pub struct StageTimings {
 #[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ValidWindow.v1"))]
 #[repr(C)]
 pub struct ValidWindow {
+    /// Leftmost column of the region, in pixels.
     pub x_offset: u32,
+    /// Topmost row of the region, in pixels.
     pub y_offset: u32,
+    /// Region width in pixels.
     pub width: u32,
+    /// Region height in pixels.
     pub height: u32,
 }
 

@@ -14,6 +14,7 @@
 //! - [`limits`]: hard size limits both sides validate before touching a payload.
 //! - `transport` (feature `shm`): the iceoryx2 service settings and how ports are opened.
 
+#![warn(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod calib;

@@ -44,10 +44,22 @@ pub struct LidarScanHeader {
 /// Why a LiDAR scan was rejected.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ScanError {
+    /// The header's point count is over [`Limits::max_points`].
     #[error("scan of {count} points exceeds the limit of {max}")]
-    TooManyPoints { count: u32, max: u32 },
+    TooManyPoints {
+        /// Points the header claims.
+        count: u32,
+        /// [`Limits::max_points`].
+        max: u32,
+    },
+    /// The header's point count differs from the points in the payload.
     #[error("header says {header} points but the payload holds {payload}")]
-    CountMismatch { header: u32, payload: usize },
+    CountMismatch {
+        /// Points the header claims.
+        header: u32,
+        /// Points the payload holds.
+        payload: usize,
+    },
 }
 
 impl LidarScanHeader {

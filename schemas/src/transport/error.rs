@@ -29,35 +29,55 @@ impl std::fmt::Display for ErrorChain<'_> {
 /// A port could not be connected to its service.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum ConnectError {
+    /// The name is not a valid iceoryx2 service or node name.
     #[error("invalid name `{name}`")]
     InvalidName {
+        /// The name as given.
         name: String,
+        /// iceoryx2's reason.
         #[source]
         source: Cause,
     },
+    /// The iceoryx2 node could not be created.
     #[error("cannot create the iceoryx2 node")]
     Node(#[source] Cause),
+    /// The service exists with other payload or header types (iceoryx2's `IncompatibleTypes`).
     #[error(
         "service `{service}` exists with other wire types than this build's `{type_name}`: \
          the peer was built against another graft schema version"
     )]
-    SchemaMismatch { service: String, type_name: String },
+    SchemaMismatch {
+        /// The service's name.
+        service: String,
+        /// This build's iceoryx2 type name of the header (or payload), e.g. `graft.CameraFrameHeader.v1`.
+        type_name: String,
+    },
+    /// The service could not be opened or created for another reason (settings, permissions, ...).
     #[error("cannot open service `{service}`")]
     Service {
+        /// The service's name.
         service: String,
+        /// iceoryx2's reason.
         #[source]
         source: Cause,
     },
+    /// The service is open but a port on it could not be created (e.g. all publisher slots taken).
     #[error("cannot create a {port} on `{service}`")]
     Port {
+        /// The service's name.
         service: String,
+        /// The kind of port: `"publisher"`, `"subscriber"`, `"notifier"`, `"listener"`.
         port: &'static str,
+        /// iceoryx2's reason.
         #[source]
         source: Cause,
     },
     /// Another live graftd already publishes results on this prefix.
     #[error("graftd is already running on `{service}` (one result publisher per prefix): stop it, or use another prefix")]
-    AlreadyRunning { service: String },
+    AlreadyRunning {
+        /// The disparity service's name.
+        service: String,
+    },
 }
 
 #[cfg(test)]

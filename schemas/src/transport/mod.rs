@@ -56,10 +56,15 @@ pub const EVENT_SAMPLE: EventId = EventId::new(1);
 /// Event id iceoryx2 sends when a notifier's process died.
 pub const EVENT_NOTIFIER_DEAD: EventId = EventId::new(2);
 
+/// An open camera service: `[u8]` pixels with a [`CameraFrameHeader`].
 pub type CameraService = publish_subscribe::PortFactory<ipc::Service, [u8], CameraFrameHeader>;
+/// The open LiDAR service: `[LidarPoint]` with a [`LidarScanHeader`].
 pub type LidarService = publish_subscribe::PortFactory<ipc::Service, [LidarPoint], LidarScanHeader>;
+/// The open calibration service: one [`CalibrationWire`] per sample, no user header.
 pub type CalibrationService = publish_subscribe::PortFactory<ipc::Service, CalibrationWire, ()>;
+/// The open disparity service: `[f32]` disparities with a [`DisparityHeader`].
 pub type DisparityService = publish_subscribe::PortFactory<ipc::Service, [f32], DisparityHeader>;
+/// An open event service, the wake-up beside a publish-subscribe service of the same name.
 pub type EventService = event::PortFactory<ipc::Service>;
 
 fn service_name(name: &str) -> Result<ServiceName, ConnectError> {
