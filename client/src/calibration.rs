@@ -32,6 +32,8 @@ pub struct CalibrationPublisher {
 }
 
 impl CalibrationPublisher {
+    /// Opens the calibration service on `node`'s prefix with a publisher and notifier, and
+    /// listens for graftd's answers on `calibration/received`.
     pub fn create(node: &GraftNode) -> Result<Self, ConnectError> {
         let service = node.names.calibration();
         let pubsub = transport::open_calibration(&node.node, &service)?;

@@ -33,6 +33,7 @@ pub struct CameraFrameLoan<'a> {
 }
 
 impl CameraPublisher {
+    /// A builder for `camera`'s publisher (default maximum size 1242x375, KITTI's).
     pub fn builder(camera: CameraId) -> CameraPublisherBuilder {
         CameraPublisherBuilder { camera, max_width: 1242, max_height: 375 }
     }
@@ -107,6 +108,8 @@ impl CameraPublisherBuilder {
         self
     }
 
+    /// Opens the camera's service on `node` with a publisher (two loans at most, each sized
+    /// for the maximum frame at 3 bytes per pixel) and a notifier.
     pub fn create(self, node: &GraftNode) -> Result<CameraPublisher, ConnectError> {
         let service = node.names.camera(self.camera);
         let pubsub = transport::open_camera(&node.node, &service)?;
@@ -146,6 +149,8 @@ impl CameraFrameLoan<'_> {
         self.sample.user_header_mut()
     }
 
+    /// Frame counter shared with the other camera's frame and the LiDAR scan of the same
+    /// capture (default 0); graftd pairs inputs by it.
     pub fn set_frame_id(&mut self, frame_id: u64) {
         self.sample.user_header_mut().frame_id = frame_id;
     }

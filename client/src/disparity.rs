@@ -30,6 +30,7 @@ pub struct DisparityResult {
 }
 
 impl DisparitySubscriber {
+    /// A builder for a result subscriber.
     pub fn builder() -> DisparitySubscriberBuilder {
         DisparitySubscriberBuilder::default()
     }
@@ -98,6 +99,7 @@ impl DisparitySubscriber {
 }
 
 impl DisparitySubscriberBuilder {
+    /// Opens the disparity service on `node` with a subscriber and a listener on its event.
     pub fn create(self, node: &GraftNode) -> Result<DisparitySubscriber, ConnectError> {
         let service = node.names.disparity();
         let pubsub = transport::open_disparity(&node.node, &service)?;
@@ -130,6 +132,7 @@ impl DisparityResult {
         Ok(())
     }
 
+    /// The result's header, as graftd wrote it (checked against the payload's length).
     pub fn header(&self) -> &DisparityHeader {
         self.sample.user_header()
     }
@@ -146,10 +149,12 @@ impl DisparityResult {
         self.sample.payload()
     }
 
+    /// Map width in pixels.
     pub fn width(&self) -> u32 {
         self.header().width
     }
 
+    /// Map height in pixels.
     pub fn height(&self) -> u32 {
         self.header().height
     }

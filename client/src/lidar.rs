@@ -21,6 +21,7 @@ pub struct LidarPublisherBuilder {
 }
 
 impl LidarPublisher {
+    /// A builder for the LiDAR publisher (default 131072 typical points).
     pub fn builder() -> LidarPublisherBuilder {
         LidarPublisherBuilder { typical_points: 131_072 }
     }
@@ -81,6 +82,7 @@ impl LidarPublisherBuilder {
         self
     }
 
+    /// Opens the LiDAR service on `node` with a publisher (two loans at most) and a notifier.
     pub fn create(self, node: &GraftNode) -> Result<LidarPublisher, ConnectError> {
         let service = node.names.lidar();
         let pubsub = transport::open_lidar(&node.node, &service)?;

@@ -34,6 +34,8 @@ pub enum DeadNodeCleanup {
 }
 
 impl GraftNode {
+    /// A builder with the defaults: prefix `"graft"`, iceoryx2's own shm prefix,
+    /// [`Limits::DEFAULT`], dead-node cleanup on.
     pub fn builder() -> GraftNodeBuilder {
         GraftNodeBuilder {
             name: None,
@@ -98,6 +100,7 @@ impl GraftNodeBuilder {
         self
     }
 
+    /// Creates the iceoryx2 node (configured in code, no config file read).
     pub fn create(self) -> Result<GraftNode, ConnectError> {
         let mut config = iceoryx2_config(self.shm_prefix.as_deref())?;
         let cleanup = self.dead_node_cleanup == DeadNodeCleanup::OnCreationAndDrop;
