@@ -13,8 +13,10 @@ pub const GRAFTD_READY: &str = "graftd ready";
 /// graftd could not be started and made ready.
 #[derive(thiserror::Error)]
 pub enum StartError {
+    /// No graftd binary was given and none is built where [`workspace_bin`] looks.
     #[error(transparent)]
     Missing(#[from] MissingBinary),
+    /// The binary could not be started.
     #[error(transparent)]
     Spawn(#[from] SpawnError),
     /// It exited before it was ready, or was not ready in time (its log in the message).

@@ -8,6 +8,7 @@
 //! The errors' `Debug` is their `Display` (the child's log included), so that a test's
 //! `unwrap()` reads as a sentence.
 
+#![warn(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 mod domain;

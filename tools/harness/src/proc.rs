@@ -19,8 +19,11 @@ const DRAIN: Duration = Duration::from_secs(1);
 #[derive(thiserror::Error)]
 #[error("cannot start {name} ({}): {source}", .exe.display())]
 pub struct SpawnError {
+    /// The name the child was given (for messages).
     pub name: String,
+    /// The program that was to run.
     pub exe: PathBuf,
+    /// What the OS said.
     #[source]
     pub source: std::io::Error,
 }
@@ -28,15 +31,46 @@ pub struct SpawnError {
 /// A wait on the child ended without what it waited for.
 #[derive(thiserror::Error)]
 pub enum WaitError {
+    /// The child exited before a line contained the awaited text.
     #[error("{name} exited ({status}) before printing `{needle}`:\n{log}")]
-    ExitedEarly { name: String, needle: String, status: ExitStatus, log: String },
+    ExitedEarly {
+        /// The child's name.
+        name: String,
+        /// The text awaited.
+        needle: String,
+        /// How it exited.
+        status: ExitStatus,
+        /// Its output lines, joined by newlines.
+        log: String,
+    },
+    /// No line contained the awaited text within the timeout (the child still runs).
     #[error("{name} did not print `{needle}` within {timeout:?}:\n{log}")]
-    NotPrinted { name: String, needle: String, timeout: Duration, log: String },
+    NotPrinted {
+        /// The child's name.
+        name: String,
+        /// The text awaited.
+        needle: String,
+        /// How long the wait was.
+        timeout: Duration,
+        /// Its output lines so far, joined by newlines.
+        log: String,
+    },
+    /// The child had not exited within the timeout.
     #[error("{name} still running after {timeout:?}:\n{log}")]
-    StillRunning { name: String, timeout: Duration, log: String },
+    StillRunning {
+        /// The child's name.
+        name: String,
+        /// How long the wait was.
+        timeout: Duration,
+        /// Its output lines so far, joined by newlines.
+        log: String,
+    },
+    /// Asking the OS for the child's status failed.
     #[error("cannot wait for {name}: {source}")]
     Io {
+        /// The child's name.
         name: String,
+        /// What the OS said.
         #[source]
         source: std::io::Error,
     },
@@ -103,10 +137,12 @@ impl Proc {
         self
     }
 
+    /// The name given at spawn (used in messages).
     pub fn name(&self) -> &str {
         &self.name
     }
 
+    /// The child's process id.
     pub fn pid(&self) -> u32 {
         self.child.id()
     }
