@@ -44,9 +44,11 @@ pub struct Frame {
     pub left: RgbImage,
     /// Right rectified colour image (`image_3`).
     pub right: RgbImage,
+    /// The rectified rig (KITTI `P2`, `P3`, `R0_rect`, `Tr_velo_to_cam`).
     pub calib: StereoCalibration,
     /// The full scan in the LiDAR frame.
     pub scan: LidarScan,
+    /// Dense ground truth for the left camera; `None` when the dataset has none.
     pub truth: Option<GroundTruth>,
 }
 

@@ -12,6 +12,7 @@
 //! `graft-sim` renders into these types; `graftd` and `graft-eval` read real and synthetic
 //! data through them without linking the renderer.
 
+#![warn(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod error;

@@ -92,10 +92,12 @@ pub struct Rng {
 }
 
 impl Rng {
+    /// A generator for `seed`; different `stream`s give independent sequences from one seed.
     pub fn new(seed: u64, stream: u64) -> Self {
         Self { state: hash3(seed, stream, 0x5eed) }
     }
 
+    /// The next 64 uniformly distributed bits.
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(0x9e37_79b9_7f4a_7c15);
         mix64(self.state)
@@ -111,24 +113,28 @@ impl Rng {
         lo + (hi - lo) * self.f32()
     }
 
-    /// Uniform integer in [lo, hi) (hi > lo).
+    /// Uniform integer in [0, n) (n > 0).
     pub fn below(&mut self, n: u64) -> u64 {
         // Lemire's multiply-shift; the tiny bias is irrelevant here.
         ((self.next_u64() as u128 * n as u128) >> 64) as u64
     }
 
+    /// Uniform integer in [lo, hi); `lo` when `hi <= lo + 1`.
     pub fn int(&mut self, lo: i64, hi: i64) -> i64 {
         lo + self.below((hi - lo).max(1) as u64) as i64
     }
 
+    /// True with probability `p` (never for `p <= 0`, always for `p >= 1`).
     pub fn chance(&mut self, p: f32) -> bool {
         self.f32() < p
     }
 
+    /// A standard normal sample (mean 0, standard deviation 1).
     pub fn normal(&mut self) -> f32 {
         normal(self.next_u64())
     }
 
+    /// A uniformly chosen element of `items`, which must not be empty.
     pub fn pick<'a, T>(&mut self, items: &'a [T]) -> &'a T {
         &items[self.below(items.len() as u64) as usize]
     }

@@ -10,6 +10,7 @@ use std::f32::consts::{FRAC_PI_2, TAU};
 /// of KITTI's `velodyne/*.bin` files (see [`estimate_rings`]).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct LidarScan {
+    /// The points in the LiDAR frame, metres, with their reflectance.
     pub points: Vec<LidarPoint>,
     /// `rings[i]` is the ring of `points[i]`.
     pub rings: Vec<u8>,

@@ -24,7 +24,9 @@ use std::str::FromStr;
 /// One sparse disparity sample at pixel `(u, v)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SparsePoint {
+    /// Column in pixels, from the left (< the image width).
     pub u: u32,
+    /// Row in pixels, from the top (< the image height).
     pub v: u32,
     /// Disparity in pixels (> 0).
     pub disparity: f32,
@@ -34,8 +36,11 @@ pub struct SparsePoint {
 /// most one per pixel.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SparseDisparity {
+    /// Image width in pixels.
     pub width: u32,
+    /// Image height in pixels.
     pub height: u32,
+    /// The samples, sorted by `(v, u)`, at most one per pixel.
     pub points: Vec<SparsePoint>,
 }
 

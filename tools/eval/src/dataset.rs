@@ -33,10 +33,14 @@ use std::path::{Path, PathBuf};
 #[serde(rename_all = "kebab-case")]
 #[strum(serialize_all = "kebab-case", parse_err_ty = String, parse_err_fn = unknown_format)]
 pub enum Format {
+    /// graft-sim's output: KITTI object layout with dense ground truth.
     Sim,
+    /// KITTI object benchmark: images, scan and calibration, no dense ground truth.
     KittiObject,
+    /// KITTI stereo 2015: `_10` images with semi-dense `disp_occ_0` ground truth.
     #[strum(serialize = "kitti-2015")]
     Kitti2015,
+    /// KITTI depth completion: `velodyne_raw` and `groundtruth` depth maps.
     KittiDc,
 }
 
@@ -45,8 +49,10 @@ fn unknown_format(s: &str) -> String {
 }
 
 impl Format {
+    /// Every format, in declaration order.
     pub const ALL: &'static [Format] = <Self as strum::VariantArray>::VARIANTS;
 
+    /// The kebab-case name used on command lines and in reports (`kitti-2015`).
     pub fn name(self) -> &'static str {
         self.into()
     }
@@ -111,24 +117,58 @@ impl fmt::Display for Sparsity {
 /// Why a dataset or one of its frames could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
+    /// No format was given and the folders match none ([`Format::detect`]).
     #[error("cannot tell the format of {0} (use --format)")]
     Undetected(PathBuf),
+    /// The dataset root holds no usable frame.
     #[error("{0}: no frames")]
     Empty(PathBuf),
+    /// graft-dataset could not read a KITTI-layout frame (sim, kitti-object).
     #[error(transparent)]
     Sim(#[from] SimDatasetError),
+    /// A file or folder could not be read.
     #[error("cannot read {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// The operating system's error.
+        source: std::io::Error,
+    },
+    /// A calibration file could not be parsed.
     #[error("calibration {path}: {source}")]
-    Calibration { path: PathBuf, source: KittiCalibError },
+    Calibration {
+        /// The calibration file.
+        path: PathBuf,
+        /// What is wrong with it.
+        source: KittiCalibError,
+    },
+    /// A file was read but is not what the format expects.
     #[error("{path}: {reason}")]
-    Format { path: PathBuf, reason: String },
+    Format {
+        /// The offending file.
+        path: PathBuf,
+        /// What is wrong with it, for people.
+        reason: String,
+    },
+    /// A frame's files disagree or lack something (sizes, ground truth).
     #[error("frame {name}: {reason}")]
-    Frame { name: String, reason: String },
+    Frame {
+        /// The frame's name.
+        name: String,
+        /// What is wrong with it, for people.
+        reason: String,
+    },
+    /// The scan could not be projected into the image.
     #[error("projection: {0}")]
     Projection(#[from] ProjectionError),
+    /// Beam guidance was asked of a format without a LiDAR scan.
     #[error("{format} has no LiDAR scan: beams:{beams} guidance is not available")]
-    NoBeams { format: Format, beams: usize },
+    NoBeams {
+        /// The dataset's format (kitti-2015 or kitti-dc).
+        format: Format,
+        /// The beam count asked for.
+        beams: usize,
+    },
 }
 
 /// One guidance draw of a frame.
@@ -136,6 +176,8 @@ pub enum DatasetError {
 pub struct Sample {
     /// Sparse guidance at frame resolution (0 = no point), disparity (px) or depth (m).
     pub guide: Vec<f32>,
+    /// True when `guide` holds depth in metres (scan points, `velodyne_raw`), false when
+    /// disparity in pixels.
     pub guide_is_depth: bool,
     /// Ground-truth disparity to score against (0 = none).
     pub truth: Vec<f32>,
@@ -156,8 +198,11 @@ enum Source {
 
 /// One loaded frame.
 pub struct EvalFrame {
+    /// The frame's name in the dataset: the image file's stem (`000042`; `000042_10` in KITTI 2015).
     pub name: String,
+    /// Left rectified colour image (`image_2`).
     pub left: RgbImage,
+    /// Right rectified colour image (`image_3`), the left's size.
     pub right: RgbImage,
     /// `f·b`, px·m.
     pub focal_baseline: f32,
@@ -226,14 +271,17 @@ impl Dataset {
         Ok(Self { root, format, names })
     }
 
+    /// The dataset's layout.
     pub fn format(&self) -> Format {
         self.format
     }
 
+    /// The dataset's root folder.
     pub fn root(&self) -> &Path {
         &self.root
     }
 
+    /// The frame names, sorted; [`Dataset::load`]'s index points into them.
     pub fn names(&self) -> &[String] {
         &self.names
     }
@@ -358,10 +406,12 @@ fn shuffle_prefix<T>(items: &mut [T], n: usize, seed: u64) {
 }
 
 impl EvalFrame {
+    /// Image width in pixels.
     pub fn width(&self) -> u32 {
         self.left.width()
     }
 
+    /// Image height in pixels.
     pub fn height(&self) -> u32 {
         self.left.height()
     }

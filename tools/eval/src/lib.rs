@@ -16,6 +16,7 @@
 //! | [`report`] | the records, as Markdown and JSON |
 //! | [`plot`] | anytime curves as PNG |
 
+#![warn(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod dataset;
@@ -35,7 +36,9 @@ use std::time::{Duration, Instant};
 /// A guidance to evaluate, with one sparsity or (`None`) every sparsity of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct GuidanceSpec {
+    /// How the LiDAR samples become the initial disparity (none, naive, IP-Basic, neural).
     pub guidance: Guidance,
+    /// The one sparsity to run; `None`: every sparsity of the sweep.
     pub sparsity: Option<Sparsity>,
 }
 
@@ -70,9 +73,11 @@ impl std::str::FromStr for GuidanceSpec {
 /// What to evaluate.
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
+    /// Root folder of the dataset (any [`Format`]).
     pub dataset: PathBuf,
     /// Detected from the folders when `None`.
     pub format: Option<Format>,
+    /// Directory holding `model.json` and the graphs (the engine's `model_dir`).
     pub model_dir: PathBuf,
     /// The neural pre-fill (for `neural` guidance).
     pub prefill_model: PathBuf,
@@ -87,7 +92,9 @@ pub struct EvalConfig {
     /// Most iterations a budget run may take; `None`: the model's own cap (`anytime.max_iters`
     /// in model.json), as graftd runs it.
     pub budget_max_iters: Option<u32>,
+    /// The guidances to run, each with one or every sparsity.
     pub guidance: Vec<GuidanceSpec>,
+    /// Seed of the sparse sampling (with the frame name, it fixes each frame's samples).
     pub seed: u64,
     /// First N frames only.
     pub frames: Option<usize>,
@@ -136,17 +143,22 @@ impl Default for EvalConfig {
 /// Why an evaluation could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalError {
+    /// A guidance name that [`GuidanceSpec`]'s parser does not know.
     #[error(
         "`{0}` is not a guidance (none, naive, ipbasic, neural; optionally _N or _beamsN, e.g. naive_300)"
     )]
     BadGuidance(String),
+    /// The configuration asks for nothing to score (no guidance, no iterations or budgets).
     #[error("nothing to evaluate: {0}")]
     Empty(&'static str),
     // Transparent: the cause says what failed, once (anyhow prints the chain).
+    /// The dataset could not be opened or a frame read.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// The engine could not be built or failed on a frame.
     #[error(transparent)]
     Engine(#[from] EngineError),
+    /// A reference method's disparity PNG is missing, unreadable or of the wrong size.
     #[error("reference: {0}")]
     Reference(String),
 }

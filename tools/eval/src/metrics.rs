@@ -9,7 +9,7 @@
 //!   `<= 80 m` (KITTI depth completion's cap), predicted disparity clamped to `>= 0.5` px;
 //! - per frame, then the mean over frames.
 //!
-//! The depth-range split (0-30 m and 30-100 m of true depth) scores every metric over
+//! The depth-range split (0-30 m and 30-100 m of true depth) scores every metric over
 //! the valid pixels in that range only (depth metrics without the 80 m cap). Per-pixel
 //! arithmetic is `f32` like NumPy's on the `float32` maps; sums are `f64`.
 
@@ -21,7 +21,7 @@ pub const MAX_DISP: f32 = 192.0;
 pub const DEPTH_CAP_M: f32 = 80.0;
 /// Predicted disparities are clamped to at least this before turning into depth (px).
 pub const MIN_PRED_DISP: f32 = 0.5;
-/// The near range of true depth, `(lo, hi]` in metres (the split).
+/// The near range of true depth, `(lo, hi]` in metres.
 pub const NEAR_M: (f32, f32) = (0.0, 30.0);
 /// The far range of true depth, `(lo, hi]` in metres.
 pub const FAR_M: (f32, f32) = (30.0, 100.0);
@@ -50,8 +50,11 @@ pub struct Metrics {
 /// when it has no valid pixel.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Scores {
+    /// Every valid pixel (depth metrics up to [`DEPTH_CAP_M`]).
     pub all: Option<Metrics>,
+    /// Valid pixels whose true depth is in [`NEAR_M`].
     pub near: Option<Metrics>,
+    /// Valid pixels whose true depth is in [`FAR_M`].
     pub far: Option<Metrics>,
 }
 
@@ -179,6 +182,7 @@ impl Mean {
 }
 
 impl MeanScores {
+    /// Adds one frame's scores; each part is averaged over the frames where it is `Some`.
     pub fn add(&mut self, s: &Scores) {
         self.frames += 1;
         self.all.add(&s.all);
@@ -191,6 +195,7 @@ impl MeanScores {
         self.frames
     }
 
+    /// The mean over the frames added; a part is `None` when no frame had it.
     pub fn finish(&self) -> Scores {
         Scores { all: self.all.finish(), near: self.near.finish(), far: self.far.finish() }
     }

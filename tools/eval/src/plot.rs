@@ -9,16 +9,30 @@ use std::path::{Path, PathBuf};
 /// Why a plot could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum PlotError {
+    /// The PNG could not be encoded or written.
     #[error("cannot write {path}")]
-    Write { path: PathBuf, source: image::ImageError },
+    Write {
+        /// The PNG's path.
+        path: PathBuf,
+        /// The encoder's error.
+        source: image::ImageError,
+    },
+    /// `plotters` failed to lay out or draw the chart.
     #[error("drawing the chart `{title}`: {reason}")]
-    Draw { title: String, reason: String },
+    Draw {
+        /// The chart's title.
+        title: String,
+        /// The drawing backend's error, for people.
+        reason: String,
+    },
 }
 
 /// One line of a chart.
 #[derive(Debug, Clone)]
 pub struct Series {
+    /// Legend entry.
     pub name: String,
+    /// `(x, y)` points, joined in order.
     pub points: Vec<(f64, f64)>,
     /// A dashed horizontal reference line (the pre-fill alone).
     pub level: Option<f64>,
@@ -27,12 +41,17 @@ pub struct Series {
 /// A line chart.
 #[derive(Debug, Clone)]
 pub struct Chart {
+    /// Caption above the chart.
     pub title: String,
+    /// Name of the x axis.
     pub x_label: String,
+    /// Name of the y axis.
     pub y_label: String,
     /// x on a log2 axis, ticks at the data's x values.
     pub log2_x: bool,
+    /// The lines, each in its own colour.
     pub series: Vec<Series>,
+    /// A line of text under the chart (e.g. what the dashed lines mean).
     pub note: Option<String>,
 }
 

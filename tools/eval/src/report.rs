@@ -24,6 +24,7 @@ pub struct Record {
     pub reference: Option<String>,
     /// Mean iterations run (equal to `iters` in an iteration sweep).
     pub mean_iterations: f64,
+    /// Frames scored.
     pub frames: usize,
     /// All valid pixels (depth metrics: true depth <= 80 m).
     pub all: Option<Metrics>,
@@ -36,24 +37,36 @@ pub struct Record {
 /// A whole evaluation.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EvalReport {
+    /// The dataset's root folder.
     pub dataset: String,
+    /// The dataset format's name (`sim`, `kitti-2015`, ...).
     pub format: String,
+    /// The model directory evaluated.
     pub model: String,
+    /// Frames in the sweep.
     pub frames: usize,
+    /// Seed of the sparse sampling.
     pub seed: u64,
+    /// Valid ground truth is below this disparity, px ([`MAX_DISP`](super::metrics::MAX_DISP)).
     pub max_disp: f64,
+    /// Depth cap of the main depth metrics, m ([`DEPTH_CAP_M`](super::metrics::DEPTH_CAP_M)).
     pub depth_cap_m: f64,
+    /// Floor on predicted disparity before depth, px
+    /// ([`MIN_PRED_DISP`](super::metrics::MIN_PRED_DISP)).
     pub min_pred_disp: f64,
     /// Wall time of the sweep.
     pub seconds: f64,
+    /// One row per run, iteration count and budget.
     pub records: Vec<Record>,
 }
 
 impl EvalReport {
+    /// The report as pretty-printed JSON, newline-terminated.
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).expect("reports serialise") + "\n"
     }
 
+    /// Reads a report written by [`EvalReport::to_json`].
     pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
         serde_json::from_str(text)
     }

@@ -47,14 +47,19 @@ impl CameraConfig {
 /// ```
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneConfig {
+    /// Image width in pixels (16 ..= `Limits::DEFAULT.max_width`).
     pub width: u32,
+    /// Image height in pixels (16 ..= `Limits::DEFAULT.max_height`).
     pub height: u32,
+    /// Dataset seed: with the frame index, it determines the scene, the noise and the scan.
     pub seed: u64,
     /// The rig; its `P2`/`P3` must match `width`×`height` (see [`SceneConfig::with_size`]).
     pub calibration: StereoCalibration,
     /// Height of the LiDAR above the ground (KITTI: 1.73 m).
     pub lidar_height_m: f32,
+    /// Image formation effects of both cameras.
     pub camera: CameraConfig,
+    /// The LiDAR's beams, resolution and error model.
     pub lidar: LidarConfig,
 }
 
@@ -146,7 +151,9 @@ pub struct LidarConfig {
     pub elevations_deg: Vec<f32>,
     /// Azimuth steps per revolution.
     pub columns: u32,
+    /// Returns closer than this (metres) are dropped.
     pub min_range_m: f32,
+    /// Farthest return in metres (≤ 250); beams that hit nothing closer give no point.
     pub max_range_m: f32,
     /// σ of the Gaussian range noise, along the beam.
     pub range_noise_m: f32,

@@ -23,6 +23,7 @@
 //! live in `graft-dataset`, which graftd and the eval tool read data with, without the
 //! renderer.
 
+#![warn(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod config;
