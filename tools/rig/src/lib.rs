@@ -4,6 +4,7 @@
 //! `graft-rig`, `graft-demo` and `graft-slow-cpu` are thin CLIs over these; the end-to-end
 //! tests and bench link them.
 
+#![warn(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod rig;

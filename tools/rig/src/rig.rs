@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 /// One pre-rendered frame and the sparse scan the rig sends with it.
 pub struct RigFrame {
+    /// The rendered frame: the rectified pair, its calibration, the full scan and ground truth.
     pub frame: Frame,
     /// The LiDAR points sent (LiDAR frame): `points` random visible points of the full scan,
     /// or the whole scan.
@@ -42,8 +43,10 @@ pub fn sparse_visible_points(frame: &Frame, n: usize, seed: u64) -> Vec<LidarPoi
 /// Why the rig could not publish.
 #[derive(Debug, thiserror::Error)]
 pub enum RigError {
+    /// A publisher could not be created on the node.
     #[error(transparent)]
     Connect(#[from] ConnectError),
+    /// Loaning or sending a sample failed.
     #[error(transparent)]
     Publish(#[from] PublishError),
 }

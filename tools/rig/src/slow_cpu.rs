@@ -20,24 +20,33 @@ const PERIOD: Duration = Duration::from_micros(2500);
 /// Why the emulation could not start.
 #[derive(Debug, thiserror::Error)]
 pub enum SlowCpuError {
+    /// `share_left` was not strictly between 0 and 1 (or was NaN); carries the value given.
     #[error("share_left must be in (0, 1), got {0}")]
     Share(f64),
+    /// The duty-cycle thread for `cpu` could not be spawned, or ended before it was set up.
     #[error("spawning the duty-cycle thread for cpu {cpu}")]
     Spawn {
+        /// The core whose thread failed (0-based).
         cpu: usize,
+        /// The spawn error.
         #[source]
         source: std::io::Error,
     },
+    /// `sched_setaffinity` refused to pin the thread to `cpu`.
     #[error("pinning the duty-cycle thread to cpu {cpu} (sched_setaffinity)")]
     Affinity {
+        /// The core the thread was to be pinned to (0-based).
         cpu: usize,
+        /// The OS error.
         #[source]
         source: std::io::Error,
     },
+    /// `sched_setscheduler(SCHED_FIFO)` refused, typically for want of root or `CAP_SYS_NICE`.
     #[error(
         "making the duty-cycle thread real-time (sched_setscheduler SCHED_FIFO; needs root or CAP_SYS_NICE)"
     )]
     RealTime {
+        /// The OS error.
         #[source]
         source: std::io::Error,
     },
