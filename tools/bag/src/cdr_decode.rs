@@ -19,18 +19,43 @@ use serde::de::{self, DeserializeSeed, Deserializer, SeqAccess, Visitor};
 /// Why a payload could not be decoded.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum DecodeError {
+    /// The payload is under 4 bytes: no encapsulation header.
     #[error("shorter than its 4-byte encapsulation header")]
     NoHeader,
+    /// The encapsulation header is not CDR (`0x0000`..=`0x0003`); carries its value.
     #[error("unknown CDR encapsulation {0:#06x}")]
     Encapsulation(u16),
+    /// The payload ends before a field, its alignment padding or a declared length does.
     #[error("ends at byte {at} of {len}, {wanted} more expected")]
-    Truncated { at: usize, len: usize, wanted: u64 },
+    Truncated {
+        /// Offset of the read, in bytes from the payload's start (header included).
+        at: usize,
+        /// Length of the payload in bytes.
+        len: usize,
+        /// Bytes the read needed.
+        wanted: u64,
+    },
+    /// A string does not end in a NUL or is not valid UTF-8.
     #[error("a string at byte {at} is not NUL-terminated UTF-8")]
-    BadString { at: usize },
+    BadString {
+        /// Offset of the string's bytes (after its length), from the payload's start.
+        at: usize,
+    },
+    /// A string's length is 0, which cannot count its NUL terminator.
     #[error("a string at byte {at} declares length 0 (it must count its NUL)")]
-    EmptyString { at: usize },
+    EmptyString {
+        /// Offset of the string's bytes (after its length), from the payload's start.
+        at: usize,
+    },
+    /// A `bool` byte is neither 0 nor 1.
     #[error("bool at byte {at} is {value}, not 0 or 1")]
-    BadBool { at: usize, value: u8 },
+    BadBool {
+        /// Offset of the byte, from the payload's start.
+        at: usize,
+        /// The byte found.
+        value: u8,
+    },
+    /// Anything else: serde's own errors, or a type CDR cannot drive (an enum, a map).
     #[error("{0}")]
     Message(String),
 }

@@ -30,9 +30,13 @@ pub fn encoding_from_name(name: &str) -> Option<PixelEncoding> {
 /// A tightly packed camera image, ready for graftd.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct CameraImage {
+    /// Pixel encoding: rgb8, bgr8 or mono8.
     pub encoding: PixelEncoding,
+    /// Columns, in pixels.
     pub width: u32,
+    /// Rows, in pixels.
     pub height: u32,
+    /// The pixels, row after row with no padding: `width * height * channels` bytes.
     pub pixels: Vec<u8>,
 }
 
@@ -46,10 +50,15 @@ impl CameraImage {
 /// Why a message cannot be used (the caller adds the topic and message index).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum Unusable {
+    /// An Image encoding graftd does not take, or a compressed format that is not 8-bit JPEG
+    /// or PNG; carries the encoding or format.
     #[error("encoding `{0}` is not one graftd takes (rgb8, bgr8, mono8)")]
     Encoding(String),
+    /// Sizes, `step` or the data length do not fit together, or a compressed image does not
+    /// decode; carries why.
     #[error("{0}")]
     Layout(String),
+    /// A PointCloud2 has no float32 field of this name; carries the name and the fields it has.
     #[error("PointCloud2 without float32 `{0}` (fields: {1})")]
     MissingField(&'static str, String),
 }
@@ -94,6 +103,7 @@ pub fn camera_image(img: &Image) -> Result<CameraImage, Unusable> {
 /// The largest side and pixel memory a compressed image may decode to: far above graft's
 /// limits (2048 x 1024), so that a real camera always fits and a decompression bomb never does.
 pub const MAX_DECODED_SIDE: u32 = 16_384;
+/// The most memory, in bytes, one compressed image may decode into (512 MiB).
 pub const MAX_DECODED_BYTES: u64 = 512 << 20;
 
 /// Decodes a `sensor_msgs/CompressedImage` (jpeg or png, 8 bits per channel) into rgb8, or
@@ -319,10 +329,25 @@ pub fn lidar_transform(header: Header, lidar_frame: &str, calib: &StereoCalibrat
 /// Why the calibration cannot be built from the ROS messages.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum CalibrationError {
+    /// No chain of static transforms links the two frames.
     #[error("no chain of /tf_static transforms links `{from}` to `{to}` (transforms: {known})")]
-    NoTransform { from: String, to: String, known: String },
+    NoTransform {
+        /// The frame looked up from (leading `/` dropped).
+        from: String,
+        /// The frame looked up to (leading `/` dropped).
+        to: String,
+        /// The transforms there are, as `parent -> child` (the first 16, then a count).
+        known: String,
+    },
+    /// A transform on the chain has a non-finite entry or a zero quaternion.
     #[error("the /tf_static transform {parent} -> {child} is not a rigid transform (a non-finite entry or a zero quaternion)")]
-    BadTransform { parent: String, child: String },
+    BadTransform {
+        /// The transform's `header.frame_id`.
+        parent: String,
+        /// The transform's `child_frame_id`.
+        child: String,
+    },
+    /// The calibration built from CameraInfo and the transform fails graft's checks; carries why.
     #[error("{0}")]
     Invalid(String),
 }

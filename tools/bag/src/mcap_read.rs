@@ -19,9 +19,11 @@ pub const MAX_RECORD_BYTES: usize = 256 << 20;
 /// The channel a message was published on.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Channel {
+    /// The topic, e.g. `/camera/left/image_rect`.
     pub topic: String,
     /// The schema's name (`sensor_msgs/msg/Image`); empty without a schema.
     pub type_name: String,
+    /// How its messages are serialised: `cdr` for ROS 2 bags.
     pub message_encoding: String,
 }
 

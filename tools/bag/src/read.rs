@@ -20,11 +20,17 @@ use std::sync::Arc;
 /// The topics replay reads (each overridable on the command line).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Topics {
+    /// The left camera's images (`sensor_msgs/Image` or `CompressedImage`).
     pub left: String,
+    /// The right camera's images (`sensor_msgs/Image` or `CompressedImage`).
     pub right: String,
+    /// The left camera's `sensor_msgs/CameraInfo`.
     pub left_info: String,
+    /// The right camera's `sensor_msgs/CameraInfo`.
     pub right_info: String,
+    /// The LiDAR scans (`sensor_msgs/PointCloud2` with float32 x, y, z).
     pub lidar: String,
+    /// The static transforms (`tf2_msgs/TFMessage`) that link the LiDAR to the left camera.
     pub tf_static: String,
     /// graft's exact calibration (`graft_msgs/msg/Calibration`), written by graft-bag.
     pub calibration: String,
@@ -47,6 +53,7 @@ impl Default for Topics {
 /// How a bag is read.
 #[derive(Debug, Clone)]
 pub struct ReadOptions {
+    /// The topics to read.
     pub topics: Topics,
     /// Left and right images whose stamps differ by at most this form a pair.
     pub pair_tolerance_ns: u64,
@@ -93,23 +100,68 @@ pub enum Rectification {
 /// Why a bag cannot be replayed at all.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {
+    /// A storage file could not be read.
     #[error("cannot read {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A `.mcap` storage file does not start with MCAP's magic.
     #[error("{path} is not an MCAP file: {detail}")]
-    NotMcap { path: PathBuf, detail: String },
+    NotMcap {
+        /// The file.
+        path: PathBuf,
+        /// What it starts with instead (and what it looks like, when known).
+        detail: String,
+    },
+    /// An MCAP file is damaged or ends early, and `allow_truncated` is off.
     #[error(
         "{path} is truncated or damaged after {read} messages ({last}): {detail}; \
          pass --allow-truncated to replay the messages before it"
     )]
-    Truncated { path: PathBuf, read: usize, last: String, detail: String },
+    Truncated {
+        /// The file.
+        path: PathBuf,
+        /// Messages read before the damage.
+        read: usize,
+        /// The last message read, as `the last one #N on TOPIC`.
+        last: String,
+        /// The damage, as the MCAP reader saw it.
+        detail: String,
+    },
+    /// A topic replay needs has no message.
     #[error("no message on {topic} ({kind}); topics in the bag: {available} (choose others with --{flag})")]
-    MissingTopic { topic: String, kind: &'static str, flag: &'static str, available: String },
+    MissingTopic {
+        /// The topic.
+        topic: String,
+        /// The message type expected on it.
+        kind: &'static str,
+        /// The command-line flag (without `--`) that picks another topic.
+        flag: &'static str,
+        /// The bag's topics, each with its type and message count.
+        available: String,
+    },
+    /// A topic replay reads carries another message type, or is not CDR.
     #[error("{topic} carries `{found}` in `{encoding}`, expected {expected} in cdr")]
-    WrongType { topic: String, found: String, encoding: String, expected: String },
+    WrongType {
+        /// The topic.
+        topic: String,
+        /// The type name its channel declares.
+        found: String,
+        /// Its message encoding.
+        encoding: String,
+        /// The type (or types, joined by `or`) replay takes there.
+        expected: String,
+    },
+    /// The bag's storage files could not be found or told apart.
     #[error(transparent)]
     Open(#[from] storage::OpenError),
+    /// Reading an sqlite3 storage file failed.
     #[error(transparent)]
     Sqlite(Box<storage::SqliteError<ReadError>>),
+    /// No calibration could be had (none given, none in the bag, or it does not build); carries why.
     #[error("no calibration: {0}")]
     Calibration(String),
 }
@@ -117,11 +169,13 @@ pub enum ReadError {
 /// A message that was read but cannot be used, and why.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Skipped {
+    /// The topic it came on.
     pub topic: String,
     /// 0-based index of the message on its topic.
     pub index: usize,
     /// A short class of the reason (counted in the summary).
     pub kind: &'static str,
+    /// The full reason, for the log.
     pub reason: String,
 }
 
@@ -134,18 +188,26 @@ impl std::fmt::Display for Skipped {
 /// One camera image of the bag.
 #[derive(Debug, Clone)]
 pub struct StampedImage {
+    /// 0-based index of the message on its topic.
     pub index: usize,
+    /// Its header stamp, in nanoseconds.
     pub stamp_ns: u64,
+    /// Its header `frame_id`.
     pub frame_id: String,
+    /// The image, packed (and rectified, when replay rectifies).
     pub image: CameraImage,
 }
 
 /// One LiDAR scan of the bag.
 #[derive(Debug, Clone)]
 pub struct StampedScan {
+    /// 0-based index of the message on its topic.
     pub index: usize,
+    /// Its header stamp, in nanoseconds.
     pub stamp_ns: u64,
+    /// Its header `frame_id`: the LiDAR's frame.
     pub frame_id: String,
+    /// The finite points, in the LiDAR frame.
     pub points: Vec<LidarPoint>,
     /// Points left out for a non-finite coordinate.
     pub non_finite: usize,
@@ -154,8 +216,13 @@ pub struct StampedScan {
 /// A left/right pair with the scan nearest in time (if one is near enough).
 #[derive(Debug, Clone)]
 pub struct InputFrame {
+    /// The left image; its stamp orders the frames.
     pub left: StampedImage,
+    /// The right image nearest the left one in stamp, within `pair_tolerance_ns` (each right
+    /// image pairs once).
     pub right: StampedImage,
+    /// The scan nearest the left stamp, within `lidar_tolerance_ns` (shared: a scan can serve
+    /// several frames).
     pub lidar: Option<Arc<StampedScan>>,
 }
 
@@ -173,8 +240,11 @@ pub enum CalibrationSource {
 /// Everything replay takes from a bag.
 #[derive(Debug)]
 pub struct BagInputs {
+    /// The frames, in the order of their left stamps.
     pub frames: Vec<InputFrame>,
+    /// The rig's calibration.
     pub calibration: StereoCalibration,
+    /// Where [`Self::calibration`] came from.
     pub calibration_source: CalibrationSource,
     /// Messages read but not used, each with its reason.
     pub skipped: Vec<Skipped>,

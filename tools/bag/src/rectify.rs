@@ -16,21 +16,40 @@ use nalgebra::{Matrix3, Vector3};
 pub enum Distortion {
     /// Brown-Conrady: k1, k2, p1, p2, k3, and with 8 coefficients the rational k4, k5, k6
     /// (`plumb_bob`, `rational_polynomial`).
-    PlumbBob { k: [f64; 6], p: [f64; 2] },
+    PlumbBob {
+        /// Radial k1, k2, k3, then the rational denominator's k4, k5, k6 (0 when D has fewer).
+        k: [f64; 6],
+        /// Tangential p1, p2.
+        p: [f64; 2],
+    },
     /// Kannala-Brandt as OpenCV's fisheye model: θ_d = θ (1 + k1 θ² + k2 θ⁴ + k3 θ⁶ + k4 θ⁸)
     /// (`equidistant`).
-    Equidistant { k: [f64; 4] },
+    Equidistant {
+        /// k1, k2, k3, k4.
+        k: [f64; 4],
+    },
 }
 
 /// Why a CameraInfo cannot rectify its camera's images.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RectifyError {
+    /// `distortion_model` is none of the three graft rectifies; carries it.
     #[error(
         "distortion model `{0}` is not one graft rectifies (plumb_bob, rational_polynomial, equidistant)"
     )]
     UnknownModel(String),
+    /// D has a coefficient count its model does not take.
     #[error("{model} takes {expected} coefficients, D has {found}")]
-    Coefficients { model: String, expected: &'static str, found: usize },
+    Coefficients {
+        /// The `distortion_model` (empty: plumb_bob's rules).
+        model: String,
+        /// The counts the model takes, e.g. `4, 5 or 8`.
+        expected: &'static str,
+        /// The coefficients D has.
+        found: usize,
+    },
+    /// K, R or P cannot rectify (P·R singular, fx or fy not positive, an entry not finite);
+    /// carries which.
     #[error("{0}")]
     Degenerate(String),
 }
@@ -89,9 +108,15 @@ impl Distortion {
 /// width x height).
 #[derive(Debug, Clone, PartialEq)]
 pub struct RectifyMap {
+    /// Columns of the rectified image, in pixels (CameraInfo `width`).
     pub width: u32,
+    /// Rows of the rectified image, in pixels (CameraInfo `height`).
     pub height: u32,
+    /// Per rectified pixel, the raw image column it samples (sub-pixel; outside the image:
+    /// the border).
     pub map_x: Vec<f32>,
+    /// Per rectified pixel, the raw image row it samples (sub-pixel; outside the image: the
+    /// border).
     pub map_y: Vec<f32>,
 }
 

@@ -42,18 +42,21 @@ fn dep_text(name: &str) -> &'static str {
     }
 }
 
+/// `sensor_msgs/msg/Image`: the input images, and the disparity inside `DisparityImage`.
 pub const IMAGE: MsgDef = MsgDef {
     name: "sensor_msgs/msg/Image",
     text: IMAGE_TEXT,
     deps: &["std_msgs/Header", "builtin_interfaces/Time"],
 };
 
+/// `sensor_msgs/msg/CompressedImage`: image_transport's `compressed` images.
 pub const COMPRESSED_IMAGE: MsgDef = MsgDef {
     name: "sensor_msgs/msg/CompressedImage",
     text: "std_msgs/Header header\nstring format\nuint8[] data\n",
     deps: &["std_msgs/Header", "builtin_interfaces/Time"],
 };
 
+/// `sensor_msgs/msg/CameraInfo`: each camera's intrinsics, distortion and rectification.
 pub const CAMERA_INFO: MsgDef = MsgDef {
     name: "sensor_msgs/msg/CameraInfo",
     text: "std_msgs/Header header\nuint32 height\nuint32 width\nstring distortion_model\nfloat64[] d\n\
@@ -62,6 +65,7 @@ sensor_msgs/RegionOfInterest roi\n",
     deps: &["std_msgs/Header", "builtin_interfaces/Time", "sensor_msgs/RegionOfInterest"],
 };
 
+/// `sensor_msgs/msg/PointCloud2`: the LiDAR scans and the back-projected result cloud.
 pub const POINT_CLOUD2: MsgDef = MsgDef {
     name: "sensor_msgs/msg/PointCloud2",
     text: "std_msgs/Header header\nuint32 height\nuint32 width\nsensor_msgs/PointField[] fields\n\
@@ -69,6 +73,7 @@ bool is_bigendian\nuint32 point_step\nuint32 row_step\nuint8[] data\nbool is_den
     deps: &["std_msgs/Header", "builtin_interfaces/Time", "sensor_msgs/PointField"],
 };
 
+/// `tf2_msgs/msg/TFMessage`: `/tf_static`, the LiDAR-to-camera transform among others.
 pub const TF_MESSAGE: MsgDef = MsgDef {
     name: "tf2_msgs/msg/TFMessage",
     text: "geometry_msgs/TransformStamped[] transforms\n",
@@ -82,6 +87,7 @@ pub const TF_MESSAGE: MsgDef = MsgDef {
     ],
 };
 
+/// `stereo_msgs/msg/DisparityImage`: graftd's results on `/graft/disparity`.
 pub const DISPARITY_IMAGE: MsgDef = MsgDef {
     name: "stereo_msgs/msg/DisparityImage",
     text: "std_msgs/Header header\nsensor_msgs/Image image\nfloat32 f\nfloat32 t\n\
@@ -134,6 +140,7 @@ uint32 total_us
 uint32 latency_us
 ";
 
+/// `graft_msgs/msg/Status`, named, with [`GRAFT_STATUS`] as its text.
 pub const STATUS: MsgDef = MsgDef {
     name: "graft_msgs/msg/Status",
     text: GRAFT_STATUS,

@@ -17,28 +17,61 @@ pub enum Storage {
 /// One storage file of a bag.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct BagFile {
+    /// The file (inside the folder, for a rosbag2 folder).
     pub path: PathBuf,
+    /// Its format.
     pub storage: Storage,
 }
 
 /// Why a bag's files cannot be found.
 #[derive(Debug, thiserror::Error)]
 pub enum OpenError {
+    /// The path, its metadata.yaml or a single file's first bytes could not be read.
     #[error("cannot read {path}: {source}")]
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        /// What could not be read.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// A folder without metadata.yaml.
     #[error(
         "{path} is a folder without metadata.yaml, so not a rosbag2 folder (`ros2 bag record` writes one)"
     )]
-    NoMetadata { path: PathBuf },
+    NoMetadata {
+        /// The folder.
+        path: PathBuf,
+    },
+    /// metadata.yaml is too large, not YAML, not rosbag2's, or lists files the folder does not
+    /// have (or paths outside it).
     #[error("{path}: {detail}")]
-    BadMetadata { path: PathBuf, detail: String },
+    BadMetadata {
+        /// The metadata.yaml.
+        path: PathBuf,
+        /// What is wrong with it.
+        detail: String,
+    },
+    /// metadata.yaml names a storage other than `mcap` or `sqlite3`.
     #[error("{path}: storage `{found}` is not one graft-bag reads (mcap, sqlite3)")]
-    UnknownStorage { path: PathBuf, found: String },
+    UnknownStorage {
+        /// The folder.
+        path: PathBuf,
+        /// The `storage_identifier` it names.
+        found: String,
+    },
+    /// The bag is rosbag2-compressed (per file or per message), which graft-bag does not read.
     #[error(
         "{path}: compressed rosbag2 {mode}s ({format}) are not read; decompress with \
          `ros2 bag convert` first"
     )]
-    Compressed { path: PathBuf, mode: String, format: String },
+    Compressed {
+        /// The folder.
+        path: PathBuf,
+        /// `compression_mode`, lower case: `file` or `message`.
+        mode: String,
+        /// `compression_format`, e.g. `zstd`.
+        format: String,
+    },
 }
 
 /// The largest metadata.yaml read (rosbag2 writes a few KB, one entry per topic and file).
@@ -108,23 +141,40 @@ fn sniff(path: &Path) -> Result<Storage, OpenError> {
     Ok(if start[..n].starts_with(SQLITE_MAGIC) { Storage::Sqlite3 } else { Storage::Mcap })
 }
 
+/// The first 16 bytes of every SQLite 3 database file: how a `.db3` bag is told from MCAP.
 pub const SQLITE_MAGIC: &[u8] = b"SQLite format 3\0";
 
 /// A topic of an sqlite3 bag.
 #[derive(Debug, Clone)]
 pub struct SqliteTopic {
+    /// The topic, e.g. `/lidar/points`.
     pub name: String,
+    /// Its message type, e.g. `sensor_msgs/msg/PointCloud2`.
     pub type_name: String,
+    /// How its messages are serialised: `cdr` for ROS 2 bags.
     pub serialization_format: String,
 }
 
 /// Why an sqlite3 bag could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum SqliteError<E> {
+    /// SQLite could not open or query the file (not SQLite, not a rosbag2 schema, damaged).
     #[error("{path} is not a readable rosbag2 sqlite3 file: {source}")]
-    Sqlite { path: PathBuf, source: rusqlite::Error },
+    Sqlite {
+        /// The file.
+        path: PathBuf,
+        /// SQLite's error.
+        source: rusqlite::Error,
+    },
+    /// A message row names a topic id the `topics` table does not have.
     #[error("{path}: a message on topic id {topic_id}, which its topics table does not have")]
-    UnknownTopic { path: PathBuf, topic_id: i64 },
+    UnknownTopic {
+        /// The file.
+        path: PathBuf,
+        /// The message's `topic_id`.
+        topic_id: i64,
+    },
+    /// The message handler returned an error.
     #[error(transparent)]
     Handler(E),
 }

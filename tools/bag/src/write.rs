@@ -13,14 +13,36 @@ use std::path::{Path, PathBuf};
 /// Why a bag could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
+    /// A file or folder of the bag could not be created or written.
     #[error("cannot create {path}: {source}")]
-    Create { path: PathBuf, source: std::io::Error },
+    Create {
+        /// The file or folder.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The MCAP writer failed (writing a record, a schema or channel, or finishing the file).
     #[error("{path}: {source}")]
-    Mcap { path: PathBuf, source: mcap::McapError },
+    Mcap {
+        /// The MCAP file.
+        path: PathBuf,
+        /// The mcap crate's error.
+        source: mcap::McapError,
+    },
+    /// A message could not be serialised as CDR.
     #[error("{topic}: {source}")]
-    Encode { topic: String, source: CdrError },
+    Encode {
+        /// The topic it was for.
+        topic: String,
+        /// The serialisation error.
+        source: CdrError,
+    },
+    /// The output names a folder that already holds files.
     #[error("{path} exists and is not empty: a rosbag2 folder is written into a new one")]
-    FolderNotEmpty { path: PathBuf },
+    FolderNotEmpty {
+        /// The folder.
+        path: PathBuf,
+    },
 }
 
 /// What the output is: a path ending in `.mcap` is one file, anything else a rosbag2 folder.
