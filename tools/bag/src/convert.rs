@@ -104,7 +104,7 @@ pub fn camera_image(img: &Image) -> Result<CameraImage, Unusable> {
 /// limits (2048 x 1024), so that a real camera always fits and a decompression bomb never does.
 pub const MAX_DECODED_SIDE: u32 = 16_384;
 /// The most memory, in bytes, one compressed image may decode into (512 MiB).
-pub const MAX_DECODED_BYTES: u64 = 512 << 20;
+pub const MAX_DECODED_BYTES: u64 = 256 << 20;
 
 /// Decodes a `sensor_msgs/CompressedImage` (jpeg or png, 8 bits per channel) into rgb8, or
 /// mono8 for a grey image. The codec comes from `format`; colours come out as the file holds

@@ -7,7 +7,7 @@
 //! only the bytes the file has, so a record is bounded by both the cap and the file (and, in
 //! a compressed chunk, by what its data decompresses to).
 
-use mcap::records::Record;
+use mcap::records::op;
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use std::collections::HashMap;
 
@@ -15,6 +15,36 @@ use std::collections::HashMap;
 /// hold (graft's limits are 2048x1024 rgb8 = 6 MiB and 262,144 points; a configured limit
 /// of 2 M points of 32 bytes is 64 MiB), with room to spare.
 pub const MAX_RECORD_BYTES: usize = 256 << 20;
+
+/// The fields of one record, read front to back; every length is checked against the bytes
+/// left, so nothing is allocated for what a field merely declares. (mcap's own record parser
+/// reserves a string's declared length first: a 40-byte record could ask for gigabytes.)
+struct Fields<'a>(&'a [u8]);
+
+impl<'a> Fields<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        if n > self.0.len() {
+            return None;
+        }
+        let (head, rest) = self.0.split_at(n);
+        self.0 = rest;
+        Some(head)
+    }
+    fn u16(&mut self) -> Option<u16> {
+        self.take(2).map(|b| u16::from_le_bytes([b[0], b[1]]))
+    }
+    fn u32(&mut self) -> Option<u32> {
+        self.take(4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        self.take(8).map(|b| u64::from_le_bytes(b.try_into().expect("8 bytes")))
+    }
+    /// A string: u32 byte length, then UTF-8.
+    fn string(&mut self) -> Option<String> {
+        let n = self.u32()? as usize;
+        String::from_utf8(self.take(n)?.to_vec()).ok()
+    }
+}
 
 /// The channel a message was published on.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -68,36 +98,53 @@ pub fn for_each_message<E>(
                 fed += n;
             }
             LinearReadEvent::Record { opcode, data } => {
-                match mcap::parse_record(opcode, data).map_err(|e| Stop::Damaged(e.to_string()))? {
-                    Record::Schema { header, .. } => {
-                        schemas.insert(header.id, header.name);
+                let damaged = |what: &str| {
+                    Stop::Damaged(format!(
+                        "a {what} record is malformed: {data_len} bytes",
+                        data_len = data.len()
+                    ))
+                };
+                match opcode {
+                    op::SCHEMA => {
+                        let mut f = Fields(data);
+                        let (Some(id), Some(name)) = (f.u16(), f.string()) else {
+                            return Err(damaged("schema"));
+                        };
+                        schemas.insert(id, name);
                     }
-                    Record::Channel(channel) => {
-                        let type_name = schemas.get(&channel.schema_id).cloned().unwrap_or_default();
-                        if channel.schema_id != 0 && !schemas.contains_key(&channel.schema_id) {
-                            return Err(Stop::Damaged(format!(
-                                "channel {} ({}) refers to schema {}, which the file has not defined",
-                                channel.id, channel.topic, channel.schema_id
-                            )));
-                        }
-                        channels.insert(
-                            channel.id,
-                            Channel {
-                                topic: channel.topic,
-                                type_name,
-                                message_encoding: channel.message_encoding,
-                            },
-                        );
+                    op::CHANNEL => {
+                        let mut f = Fields(data);
+                        let (Some(id), Some(schema_id), Some(topic), Some(message_encoding)) =
+                            (f.u16(), f.u16(), f.string(), f.string())
+                        else {
+                            return Err(damaged("channel"));
+                        };
+                        let type_name = match schema_id {
+                            0 => String::new(),
+                            _ => schemas.get(&schema_id).cloned().ok_or_else(|| {
+                                Stop::Damaged(format!(
+                                    "channel {id} ({topic}) refers to schema {schema_id}, which the file has not defined"
+                                ))
+                            })?,
+                        };
+                        channels.insert(id, Channel { topic, type_name, message_encoding });
                     }
-                    Record::Message { header, data } => {
-                        let Some(channel) = channels.get(&header.channel_id) else {
+                    op::MESSAGE => {
+                        let mut f = Fields(data);
+                        // channel id, then sequence (u32), log and publish time (u64 each).
+                        let (Some(channel_id), Some(_), Some(_), Some(_)) =
+                            (f.u16(), f.u32(), f.u64(), f.u64())
+                        else {
+                            return Err(damaged("message"));
+                        };
+                        let Some(channel) = channels.get(&channel_id) else {
                             return Err(Stop::Damaged(format!(
-                                "a message on channel {}, which the file has not defined",
-                                header.channel_id
+                                "a message on channel {channel_id}, which the file has not defined"
                             )));
                         };
-                        on_message(channel, &data).map_err(Stop::Handler)?;
+                        on_message(channel, f.0).map_err(Stop::Handler)?;
                     }
+                    // Headers, indexes, statistics, attachments, metadata: not needed here.
                     _ => {}
                 }
             }

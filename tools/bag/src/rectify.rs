@@ -11,6 +11,10 @@ use crate::convert::CameraImage;
 use crate::msg::CameraInfo;
 use nalgebra::{Matrix3, Vector3};
 
+/// The largest image rectified, in pixels (a 16 MP camera; its two maps take 128 MiB): a
+/// CameraInfo beyond it is refused rather than allocated.
+pub const MAX_PIXELS: u64 = 1 << 24;
+
 /// A lens distortion model of `sensor_msgs/CameraInfo`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Distortion {
@@ -143,6 +147,12 @@ impl RectifyMap {
             return Err(RectifyError::Degenerate("K needs fx, fy > 0 and every entry finite".into()));
         }
         let (width, height) = (info.width, info.height);
+        // The size is the sender's: bounded before two maps of it are allocated.
+        if width == 0 || height == 0 || u64::from(width) * u64::from(height) > MAX_PIXELS {
+            return Err(RectifyError::Degenerate(format!(
+                "camera_info is {width}x{height}: 1 to {MAX_PIXELS} pixels can be rectified"
+            )));
+        }
         let n = width as usize * height as usize;
         let (mut map_x, mut map_y) = (Vec::with_capacity(n), Vec::with_capacity(n));
         for v in 0..height {

@@ -85,6 +85,19 @@ fn records_claiming_huge_lengths_are_damage_not_a_panic_an_abort_or_gigabytes() 
     let path = dir.join("top.mcap");
     std::fs::write(&path, &top).unwrap();
     refused_with(&path, &["truncated or damaged"]);
+    // A small schema record whose name claims 4 GiB (found by fuzzing: mcap's own record
+    // parser reserved the declared length).
+    let mut schema = 1u16.to_le_bytes().to_vec();
+    schema.extend_from_slice(&u32::MAX.to_le_bytes());
+    schema.extend_from_slice(b"sensor_msgs/msg/Image");
+    let mut file = mcap::MAGIC.to_vec();
+    let mut header = string("");
+    header.extend_from_slice(&string(""));
+    file.extend(record(mcap::records::op::HEADER, &header));
+    file.extend(record(mcap::records::op::SCHEMA, &schema));
+    let path = dir.join("schema-name-4gib.mcap");
+    std::fs::write(&path, &file).unwrap();
+    refused_with(&path, &["truncated or damaged", "schema record is malformed"]);
     for (name, claim) in [("max", u64::MAX), ("2p63", 1 << 63), ("1tib", 1 << 40), ("6gib", 6 << 30)] {
         let path = dir.join(format!("chunk-{name}.mcap"));
         std::fs::write(&path, chunk_claiming(claim)).unwrap();
