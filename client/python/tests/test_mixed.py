@@ -1,4 +1,5 @@
-"""A Rust producer (examples/producer.rs) → a real graftd → a Python subscriber."""
+"""Mixed peers through a real graftd: a Rust producer (examples/producer.rs) with a Python
+subscriber, and a Python producer with the Rust consumer (examples/consumer.rs)."""
 
 import subprocess
 
@@ -53,3 +54,48 @@ def test_rust_producer_to_python_subscriber(domain, start_graftd, make_node):
     finally:
         producer.kill()
         producer.wait()
+
+
+def test_python_producer_to_rust_subscriber(domain, start_graftd, make_node):
+    """README's Python producer's calls (numpy frames of a real KITTI frame, its calibration
+    file) → a real graftd → the Rust consumer (examples/consumer.rs): calibrated, guided,
+    street-scene depth."""
+    import time
+
+    import cv2
+
+    root = kitti_sample()
+    start_graftd(width=1242, height=375, max_iters=ITERS, budget_ms=600_000.0)
+    consumer = subprocess.Popen(
+        [str(example_bin("consumer")), "--frames", "2", "--timeout-s", "120", "--shm-prefix", domain.prefix],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=graftd_env(), text=True)
+    node = make_node()
+    assert graft.CalibrationPublisher(node).publish(str(root / f"calib/{FRAME}.txt")), "graftd answers"
+    left = graft.CameraPublisher(node, "left", max_size=(1242, 375))
+    right = graft.CameraPublisher(node, "right", max_size=(1242, 375))
+    lidar = graft.LidarPublisher(node)
+    rgb = lambda p: cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB)
+    images = rgb(root / f"image_2/{FRAME}.png"), rgb(root / f"image_3/{FRAME}.png")
+    scan = np.fromfile(root / f"velodyne/{FRAME}.bin", np.float32).reshape(-1, 4)
+    try:
+        frame_id = 0
+        while consumer.poll() is None and frame_id < 400:
+            stamp = graft.monotonic_ns()
+            lidar.publish(frame_id, stamp, scan)
+            left.publish(frame_id, stamp, images[0])
+            right.publish(frame_id, stamp, images[1])
+            frame_id += 1
+            time.sleep(0.5)
+        out, _ = consumer.communicate(timeout=60)
+    finally:
+        if consumer.poll() is None:
+            consumer.kill()
+            consumer.wait()
+    assert consumer.returncode == 0, out
+    lines = [line for line in out.splitlines() if line.startswith("frame ")]
+    assert len(lines) == 2, out
+    for line in lines:
+        assert "f 721.5 px, T 0.533 m" in line, line
+        assert "missing_calibration" not in line and "missing_lidar" not in line, line
+        median = float(line.split("median depth ")[1].split(" ")[0])
+        assert 3.0 < median < 60.0, line
