@@ -3,7 +3,7 @@
 use crate::error::{ConnectError, ReceiveError, SaveError};
 use crate::node::GraftNode;
 use graft_schemas::transport;
-use graft_schemas::DisparityHeader;
+use graft_schemas::{ConfidenceKind, DisparityHeader};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use std::path::Path;
@@ -120,16 +120,17 @@ impl DisparitySubscriberBuilder {
 impl DisparityResult {
     fn check(&self) -> Result<(), ReceiveError> {
         let h = self.header();
-        let expected = h.width as usize * h.height as usize;
-        if self.sample.payload().len() != expected {
-            return Err(ReceiveError::Malformed(format!(
-                "header says {}x{} but the map holds {} values",
+        let found = self.sample.payload().len();
+        match h.payload_len() {
+            Some(expected) if expected == found => Ok(()),
+            Some(_) => Err(ReceiveError::Malformed(format!(
+                "header says {}x{} with {} plane(s) but the payload holds {found} values",
                 h.width,
                 h.height,
-                self.sample.payload().len()
-            )));
+                h.confidence_kind().map_or(0, |k| k.planes())
+            ))),
+            None => Err(ReceiveError::Malformed(format!("unknown confidence kind {}", h.confidence))),
         }
-        Ok(())
     }
 
     /// The result's header, as graftd wrote it (checked against the payload's length).
@@ -146,7 +147,34 @@ impl DisparityResult {
 
     /// Disparity in pixels, row-major, `width × height`, 0 = invalid.
     pub fn disparity(&self) -> &[f32] {
-        self.sample.payload()
+        &self.sample.payload()[..self.plane_len()]
+    }
+
+    /// Per pixel, the estimated probability in [0, 1] that the disparity is within 1 px of the
+    /// truth (0 where it is invalid), row-major; `None` when graftd sends no confidence (its
+    /// model has none, or `engine.confidence = "off"`).
+    pub fn confidence(&self) -> Option<&[f32]> {
+        match self.header().confidence_kind() {
+            Some(ConfidenceKind::WithinOnePx) => Some(&self.sample.payload()[self.plane_len()..]),
+            _ => None,
+        }
+    }
+
+    /// Whether each pixel's disparity is valid (> 0) with a confidence of at least
+    /// `min_confidence` (0: validity alone; a result without a confidence has no pixel above
+    /// a positive threshold), into `out`, reusing its memory.
+    pub fn valid_into(&self, min_confidence: f32, out: &mut Vec<bool>) {
+        out.clear();
+        let confidence = self.confidence();
+        out.extend(self.disparity().iter().enumerate().map(|(i, &d)| {
+            d > 0.0 && (min_confidence <= 0.0 || confidence.is_some_and(|c| c[i] >= min_confidence))
+        }));
+    }
+
+    /// Values per plane: `width × height`.
+    fn plane_len(&self) -> usize {
+        let h = self.header();
+        h.width as usize * h.height as usize
     }
 
     /// Map width in pixels.
@@ -161,10 +189,24 @@ impl DisparityResult {
 
     /// Depth in metres (`f·T/d`, 0 where the disparity is invalid) into `out`, reusing its memory.
     pub fn depth_into(&self, out: &mut Vec<f32>) {
+        self.confident_depth_into(0.0, out);
+    }
+
+    /// [`Self::depth_into`], 0 also where the confidence is below `min_confidence` (see
+    /// [`Self::valid_into`]).
+    pub fn confident_depth_into(&self, min_confidence: f32, out: &mut Vec<f32>) {
         let h = self.header();
         let fb = h.focal_px * h.baseline_m;
+        let confidence = self.confidence();
         out.clear();
-        out.extend(self.disparity().iter().map(|&d| if d > 0.0 { fb / d } else { 0.0 }));
+        out.extend(self.disparity().iter().enumerate().map(|(i, &d)| {
+            let sure = min_confidence <= 0.0 || confidence.is_some_and(|c| c[i] >= min_confidence);
+            if d > 0.0 && sure {
+                fb / d
+            } else {
+                0.0
+            }
+        }));
     }
 
     /// Depth in metres as a new vector.

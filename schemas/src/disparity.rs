@@ -1,5 +1,7 @@
-//! Disparity results: an `[f32]` payload (disparity in pixels at the full input resolution,
-//! row-major, 0 = invalid) with a [`DisparityHeader`] as user header.
+//! Disparity results: an `[f32]` payload with a [`DisparityHeader`] as user header. The
+//! payload holds the disparity in pixels at the full input resolution (row-major, 0 =
+//! invalid), then, when the header's [`DisparityHeader::confidence`] says so, a confidence
+//! plane of the same size ([`ConfidenceKind`]): `width × height × planes` values.
 //!
 //! The fields mirror ROS 2 `stereo_msgs/DisparityImage` (`f`, `T`, `valid_window`,
 //! `min_disparity`, `max_disparity`, `delta_d`) so a ROS 2 bridge maps them 1:1, and add what
@@ -69,9 +71,40 @@ impl From<&str> for UnknownGuidance {
     }
 }
 
+/// What the payload's second plane holds, if any ([`DisparityHeader::confidence`], as a
+/// raw value).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum ConfidenceKind {
+    /// No second plane: the payload is the disparity alone.
+    None = 0,
+    /// Per pixel, the estimated probability in [0, 1] that its disparity is within 1 px of the
+    /// truth; 0 where the disparity is invalid.
+    WithinOnePx = 1,
+}
+
+impl ConfidenceKind {
+    /// Decodes a raw header value.
+    pub fn from_raw(raw: u32) -> Option<Self> {
+        match raw {
+            0 => Some(Self::None),
+            1 => Some(Self::WithinOnePx),
+            _ => None,
+        }
+    }
+
+    /// Planes of the payload with this kind: 1, or 2 with a confidence.
+    pub const fn planes(self) -> usize {
+        match self {
+            Self::None => 1,
+            Self::WithinOnePx => 2,
+        }
+    }
+}
+
 /// Status bits of a result. Several may be set at once.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ResultStatus.v1"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ResultStatus.v2"))]
 #[repr(C)]
 pub struct ResultStatus {
     /// The set flags, an OR of the constants below; unknown bits are kept, not rejected.
@@ -132,7 +165,7 @@ impl ResultStatus {
 
 /// Wall time of each stage of one frame, in microseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.StageTimings.v1"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.StageTimings.v2"))]
 #[repr(C)]
 pub struct StageTimings {
     /// Converting and padding the images.
@@ -145,8 +178,8 @@ pub struct StageTimings {
     pub encoder_us: u32,
     /// All update iterations together (lookup + update graph).
     pub iterations_us: u32,
-    /// Convex upsampling to full resolution, and the full-resolution local match after it
-    /// (when `engine.local_match` is on).
+    /// Convex upsampling to full resolution, the full-resolution local match after it (when
+    /// `engine.local_match` is on) and the confidence (when the result carries one).
     pub upsample_us: u32,
     /// Writing the result into shared memory and sending it.
     pub publish_us: u32,
@@ -156,7 +189,7 @@ pub struct StageTimings {
 
 /// A region of interest, as in ROS `sensor_msgs/RegionOfInterest`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ValidWindow.v1"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ValidWindow.v2"))]
 #[repr(C)]
 pub struct ValidWindow {
     /// Leftmost column of the region, in pixels.
@@ -171,7 +204,7 @@ pub struct ValidWindow {
 
 /// User header of a disparity result sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.DisparityHeader.v1"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.DisparityHeader.v2"))]
 #[repr(C)]
 pub struct DisparityHeader {
     /// Frame id of the input set.
@@ -212,8 +245,8 @@ pub struct DisparityHeader {
     pub lidar_points_used: u32,
     /// Status bits.
     pub status: ResultStatus,
-    /// Always 0.
-    pub reserved: u32,
+    /// [`ConfidenceKind`] as a raw value: whether a confidence plane follows the disparity.
+    pub confidence: u32,
     /// Per-stage wall time.
     pub timings: StageTimings,
 }
@@ -227,6 +260,18 @@ impl DisparityHeader {
     /// The guidance as an enum, `None` when the raw value is unknown.
     pub fn guidance(&self) -> Option<Guidance> {
         Guidance::from_raw(self.guidance)
+    }
+
+    /// The confidence plane's kind, `None` when the raw value is unknown.
+    pub fn confidence_kind(&self) -> Option<ConfidenceKind> {
+        ConfidenceKind::from_raw(self.confidence)
+    }
+
+    /// Values the payload must hold: `width × height` per plane (None for an unknown
+    /// confidence kind).
+    pub fn payload_len(&self) -> Option<usize> {
+        let plane = self.width as usize * self.height as usize;
+        self.confidence_kind().map(|k| plane * k.planes())
     }
 
     /// Whether the result was sent no later than its deadline.
@@ -267,6 +312,14 @@ mod tests {
         assert_eq!(Guidance::from_raw(2), Some(Guidance::IpBasic));
         assert_eq!(Guidance::from_raw(9), None);
         assert!(h.deadline_held());
+        let sized = DisparityHeader { width: 4, height: 3, ..Default::default() };
+        assert_eq!(sized.payload_len(), Some(12));
+        let with = DisparityHeader { confidence: ConfidenceKind::WithinOnePx as u32, ..sized };
+        assert_eq!(
+            (with.confidence_kind(), with.payload_len()),
+            (Some(ConfidenceKind::WithinOnePx), Some(24))
+        );
+        assert_eq!(DisparityHeader { confidence: 7, ..sized }.payload_len(), None);
     }
 
     #[test]

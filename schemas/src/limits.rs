@@ -21,9 +21,9 @@ impl Limits {
         self.max_width as usize * self.max_height as usize * 3
     }
 
-    /// Largest disparity payload in `f32` elements.
+    /// Largest disparity payload in `f32` elements: the disparity and its confidence plane.
     pub const fn max_disparity_len(&self) -> usize {
-        self.max_width as usize * self.max_height as usize
+        self.max_width as usize * self.max_height as usize * 2
     }
 }
 

@@ -524,6 +524,10 @@ class CalibrationPublisher(_Port):
 
 _HEADER_FIELDS = {name for name, *_ in wire.DisparityHeader._fields_}
 
+#: ``DisparityHeader.confidence``: no confidence plane / a plane of P(|error| <= 1 px).
+CONFIDENCE_NONE = 0
+CONFIDENCE_WITHIN_ONE_PX = 1
+
 
 class DisparityResult:
     """One result, viewed in shared memory. Use it in a ``with`` block: the sample is released
@@ -539,11 +543,16 @@ class DisparityResult:
         self._header = wire.DisparityHeader.from_address(sample.user_header_ptr)
         h = self._header
         self._len = sample.header.number_of_elements  # (payload().len() counts bytes)
-        if self._len != h.width * h.height:
+        planes = {CONFIDENCE_NONE: 1, CONFIDENCE_WITHIN_ONE_PX: 2}.get(h.confidence)
+        if planes is None or self._len != h.width * h.height * planes:
             sample.delete()
             self._sample = None
-            raise MalformedResult(f"header says {h.width}x{h.height} but the map holds {self._len} values")
+            what = f"confidence kind {h.confidence}" if planes is None else f"{planes} plane(s)"
+            raise MalformedResult(f"header says {h.width}x{h.height} with {what} but the payload holds "
+                                  f"{self._len} values")
+        self._planes = planes
         self._disparity = None
+        self._confidence = None
 
     def __enter__(self) -> "DisparityResult":
         return self
@@ -565,6 +574,7 @@ class DisparityResult:
         """Returns the sample to graftd (idempotent)."""
         if self._sample is not None:
             self._disparity = None
+            self._confidence = None
             self._header = None
             sample, self._sample = self._sample, None
             sample.delete()
@@ -609,11 +619,37 @@ class DisparityResult:
         sample = self._live()
         if self._disparity is None:
             h = self._header
-            buf = (ctypes.c_float * self._len).from_address(sample.payload_ptr)
+            buf = (ctypes.c_float * (h.width * h.height)).from_address(sample.payload_ptr)
             arr = np.frombuffer(buf, dtype=np.float32).reshape(h.height, h.width)
             arr.flags.writeable = False
             self._disparity = arr
         return self._disparity
+
+    @property
+    def confidence(self) -> Optional[np.ndarray]:
+        """Per pixel, the estimated probability in [0, 1] that the disparity is within 1 px of
+        the truth (0 where it is invalid), ``height x width`` float32: a read-only view into the
+        sample, or None when graftd sends no confidence (its model has none, or it is off)."""
+        sample = self._live()
+        if self._planes < 2:
+            return None
+        if self._confidence is None:
+            h = self._header
+            n = h.width * h.height
+            buf = (ctypes.c_float * n).from_address(sample.payload_ptr + 4 * n)
+            arr = np.frombuffer(buf, dtype=np.float32).reshape(h.height, h.width)
+            arr.flags.writeable = False
+            self._confidence = arr
+        return self._confidence
+
+    def valid(self, min_confidence: float = 0.0) -> np.ndarray:
+        """Where the disparity is valid (> 0) and, when ``min_confidence`` > 0, its confidence
+        at least that (a result without a confidence has no pixel above a positive threshold)."""
+        mask = self.disparity > 0
+        if min_confidence > 0:
+            c = self.confidence
+            mask &= (c >= np.float32(min_confidence)) if c is not None else False
+        return mask
 
     @property
     def depth(self) -> np.ndarray:
@@ -621,13 +657,16 @@ class DisparityResult:
         computed, so it cannot be a view); use :meth:`depth_into` to reuse one."""
         return self.depth_into(None)
 
-    def depth_into(self, out: Optional[np.ndarray]) -> np.ndarray:
+    def depth_into(self, out: Optional[np.ndarray], min_confidence: float = 0.0) -> np.ndarray:
+        """:attr:`depth` into ``out`` (a new array when None), 0 also where the confidence is
+        below ``min_confidence``."""
         d = self.disparity
         if out is None:
             out = np.empty_like(d)
         fb = np.float32(self._header.focal_px) * np.float32(self._header.baseline_m)
-        np.divide(fb, d, out=out, where=d > 0)
-        out[~(d > 0)] = 0.0
+        keep = self.valid(min_confidence)
+        np.divide(fb, d, out=out, where=keep)
+        out[~keep] = 0.0
         return out
 
 

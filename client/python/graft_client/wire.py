@@ -14,7 +14,7 @@ import ctypes
 import enum
 from dataclasses import dataclass
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 
 class _Wire(ctypes.Structure):
@@ -35,9 +35,9 @@ u32, u64, f32, f64 = ctypes.c_uint32, ctypes.c_uint64, ctypes.c_float, ctypes.c_
 
 
 class CameraFrameHeader(_Wire):
-    """User header of a camera frame sample (``graft.CameraFrameHeader.v1``)."""
+    """User header of a camera frame sample (``graft.CameraFrameHeader.v2``)."""
 
-    _type_name_ = "graft.CameraFrameHeader.v1"
+    _type_name_ = "graft.CameraFrameHeader.v2"
     _fields_ = [
         ("frame_id", u64),
         ("stamp_ns", u64),
@@ -52,23 +52,23 @@ class CameraFrameHeader(_Wire):
 
 
 class LidarPoint(_Wire):
-    """One LiDAR return, KITTI velodyne layout (``graft.LidarPoint.v1``)."""
+    """One LiDAR return, KITTI velodyne layout (``graft.LidarPoint.v2``)."""
 
-    _type_name_ = "graft.LidarPoint.v1"
+    _type_name_ = "graft.LidarPoint.v2"
     _fields_ = [("x", f32), ("y", f32), ("z", f32), ("intensity", f32)]
 
 
 class LidarScanHeader(_Wire):
-    """User header of a LiDAR scan sample (``graft.LidarScanHeader.v1``)."""
+    """User header of a LiDAR scan sample (``graft.LidarScanHeader.v2``)."""
 
-    _type_name_ = "graft.LidarScanHeader.v1"
+    _type_name_ = "graft.LidarScanHeader.v2"
     _fields_ = [("frame_id", u64), ("stamp_ns", u64), ("point_count", u32), ("reserved", u32)]
 
 
 class CalibrationWire(_Wire):
-    """The calibration sample, matrices row-major (``graft.CalibrationWire.v1``)."""
+    """The calibration sample, matrices row-major (``graft.CalibrationWire.v2``)."""
 
-    _type_name_ = "graft.CalibrationWire.v1"
+    _type_name_ = "graft.CalibrationWire.v2"
     _fields_ = [
         ("stamp_ns", u64),
         ("p_left", f64 * 12),
@@ -79,16 +79,16 @@ class CalibrationWire(_Wire):
 
 
 class ResultStatus(_Wire):
-    """Status bits of a result (``graft.ResultStatus.v1``); see :class:`Status`."""
+    """Status bits of a result (``graft.ResultStatus.v2``); see :class:`Status`."""
 
-    _type_name_ = "graft.ResultStatus.v1"
+    _type_name_ = "graft.ResultStatus.v2"
     _fields_ = [("bits", u32)]
 
 
 class StageTimings(_Wire):
-    """Wall time of each stage of one frame, microseconds (``graft.StageTimings.v1``)."""
+    """Wall time of each stage of one frame, microseconds (``graft.StageTimings.v2``)."""
 
-    _type_name_ = "graft.StageTimings.v1"
+    _type_name_ = "graft.StageTimings.v2"
     _fields_ = [
         ("preprocess_us", u32),
         ("projection_us", u32),
@@ -102,16 +102,16 @@ class StageTimings(_Wire):
 
 
 class ValidWindow(_Wire):
-    """Where the map is valid, as ROS ``RegionOfInterest`` (``graft.ValidWindow.v1``)."""
+    """Where the map is valid, as ROS ``RegionOfInterest`` (``graft.ValidWindow.v2``)."""
 
-    _type_name_ = "graft.ValidWindow.v1"
+    _type_name_ = "graft.ValidWindow.v2"
     _fields_ = [("x_offset", u32), ("y_offset", u32), ("width", u32), ("height", u32)]
 
 
 class DisparityHeader(_Wire):
-    """User header of a disparity result sample (``graft.DisparityHeader.v1``)."""
+    """User header of a disparity result sample (``graft.DisparityHeader.v2``)."""
 
-    _type_name_ = "graft.DisparityHeader.v1"
+    _type_name_ = "graft.DisparityHeader.v2"
     _fields_ = [
         ("frame_id", u64),
         ("left_stamp_ns", u64),
@@ -132,7 +132,7 @@ class DisparityHeader(_Wire):
         ("guidance", u32),
         ("lidar_points_used", u32),
         ("status", ResultStatus),
-        ("reserved", u32),
+        ("confidence", u32),
         ("timings", StageTimings),
     ]
 

@@ -140,11 +140,11 @@ class Graftd:
 
 
 def graftd_toml(domain: Domain, *, width: int = WIDTH, height: int = HEIGHT, max_iters: int = 4,
-                budget_ms: float = 2000.0, extra: str = "") -> str:
-    """The tests' graftd (as tests/common/mod.rs): the golden model on one thread."""
+                budget_ms: float = 2000.0, extra: str = "", model: str = "models/golden") -> str:
+    """The tests' graftd (as tests/common/mod.rs): the golden model (or ``model``) on one thread."""
     return (
         f'[service]\nshm_prefix = "{domain.prefix}"\n\n'
-        f'[engine]\nmodel_dir = "{REPO / "models/golden"}"\nintra_threads = 1\n'
+        f'[engine]\nmodel_dir = "{REPO / model}"\nintra_threads = 1\n'
         f"warm_up_size = [{width}, {height}]\n\n"
         f"[engine.policy]\nmax_iters = {max_iters}\n\n"
         f"[deadline]\nbudget_ms = {budget_ms}\n\n[stats]\ninterval_s = 1.0\n{extra}"

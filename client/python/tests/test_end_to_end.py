@@ -163,6 +163,42 @@ def test_services_python_created_first_are_opened_by_a_later_graftd(kitti, domai
         assert r.frame_id == 2
 
 
+def test_a_model_with_a_confidence_sends_one_beside_the_disparity(kitti, domain, start_graftd, make_node):
+    """The shipped model has a confidence.json: each result carries a second plane, P(|error|
+    <= 1 px) per pixel, viewed in place; the golden model has none (None, nothing confident)."""
+    cropped, left, right, pts = small(kitti)
+    for model, has_confidence in (("models/default", True), ("models/golden", False)):
+        node = make_node()
+        results = graft.DisparitySubscriber(node)
+        graftd = start_graftd(max_iters=2, model=model)
+        assert graft.CalibrationPublisher(node).publish(cropped), graftd.log()
+        lp = graft.LidarPublisher(node)
+        cl, cr = graft.CameraPublisher(node, "left", (WIDTH, HEIGHT)), graft.CameraPublisher(node, "right", (WIDTH, HEIGHT))
+        stamp = graft.monotonic_ns()
+        lp.publish(1, stamp, pts)
+        cl.publish(1, stamp, left)
+        cr.publish(1, stamp, right)
+        result = results.wait(timeout=120)
+        assert result is not None, graftd.log()
+        with result as r:
+            d, c = r.disparity, r.confidence
+            start, length = r.sample_address
+            if not has_confidence:
+                assert c is None and length == d.nbytes and not r.valid(0.5).any()
+                continue
+            assert c.shape == d.shape and c.dtype == np.float32 and not c.flags.writeable
+            assert c.ctypes.data == start + d.nbytes and length == 2 * d.nbytes  # the second plane
+            assert ((c >= 0) & (c <= 1)).all() and (c[~(d > 0)] == 0).all()
+            assert 0.2 < c[d > 0].mean() < 0.99, c[d > 0].mean()
+            sure = r.valid(min_confidence=0.9)
+            assert sure.sum() < (d > 0).sum() and (c[sure] >= 0.9).all() and (d[sure] > 0).all()
+            depth = r.depth_into(None, min_confidence=0.9)
+            assert (depth[~sure] == 0).all() and (depth[sure] > 0).all()
+        graftd.stop()
+        for port in (lp, cl, cr, results):
+            port.close()
+
+
 def test_a_thousand_receives_release_every_sample(kitti, domain, start_graftd, make_node):
     """Ping-pong 1,000 small frames: each result is received and released; a leaked sample
     would fail the second receive with ExceedsMaxBorrows (a subscriber may hold one)."""

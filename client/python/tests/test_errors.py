@@ -89,7 +89,7 @@ def test_a_service_of_another_schema_is_a_schema_mismatch(make_node):
              .publish_subscribe(iox2.Slice[ctypes.c_uint8]).user_header(OtherHeader)
              .max_publishers(2).max_subscribers(3).subscriber_max_buffer_size(2)
              .subscriber_max_borrowed_samples(3).history_size(0).enable_safe_overflow(True).create())
-    with pytest.raises(graft.SchemaMismatch, match="graft.CameraFrameHeader.v1") as e:
+    with pytest.raises(graft.SchemaMismatch, match=f"graft.CameraFrameHeader.v{graft.wire.SCHEMA_VERSION}") as e:
         graft.CameraPublisher(node, "left")
     assert isinstance(e.value, graft.ConnectError) and e.value.service == "graft/camera/left"
     del other

@@ -49,7 +49,7 @@ pub enum ConnectError {
     SchemaMismatch {
         /// The service's name.
         service: String,
-        /// This build's iceoryx2 type name of the header (or payload), e.g. `graft.CameraFrameHeader.v1`.
+        /// This build's iceoryx2 type name of the header (or payload), e.g. `graft.CameraFrameHeader.v2`.
         type_name: String,
     },
     /// The service could not be opened or created for another reason (settings, permissions, ...).

@@ -18,7 +18,9 @@
 //! publisher's data segment is 23.8 MB (17 slots of 1.4 MB), the LiDAR publisher's 1.1 MB
 //! (17 slots of 4096 points; it grows by powers of two for larger scans), graftd's disparity
 //! publisher's 46.6 MB (25 slots of 1.86 MB), plus a few KB of management segments: about
-//! 95 MB of shared memory in all, of which tmpfs backs only the slots actually written.
+//! 95 MB of shared memory in all, of which tmpfs backs only the slots actually written. A
+//! result with a confidence plane is twice the disparity's: 93 MB for graftd's segment, about
+//! 142 MB in all (computed from the slots, not measured).
 //!
 //! Two publishers per input service leave room for a restarted producer while its dead
 //! predecessor is not yet cleaned up. Every service overflows safely: a full subscriber

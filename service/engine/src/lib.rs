@@ -23,14 +23,15 @@ mod simd;
 // The front door: what a caller of the engine names. The modules stay public for the benches
 // and tools that drive one stage alone (the network, the lookup, the upsampling).
 pub use engine::anytime::{SkipReason, StopPolicy, StopReason};
+pub use engine::confidence::{ConfidenceModel, Weights as ConfidenceWeights};
 pub use engine::local_match::{
     Arbitration, LidarVerdict, LocalMatchConfig, LocalMatchMethod, LocalMatchStats, RestConfig,
     SemiGlobalConfig,
 };
 pub use engine::model::ModelSpec;
 pub use engine::{
-    Engine, EngineConfig, EngineConfigError, EngineError, FrameLoad, NetworkFit, NetworkInit, Refinement,
-    SparseGuidance,
+    Checkpoint, ConfidenceMode, Engine, EngineConfig, EngineConfigError, EngineError, FrameLoad, NetworkFit,
+    NetworkInit, Refinement, SparseGuidance,
 };
 pub use prefill::{PrefillConfig, PrefillMethod};
 pub use projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};

@@ -78,7 +78,7 @@ fn answers(model_dir: PathBuf, checkpoints: &[u32]) -> Vec<Vec<f32>> {
     let (mut engine, n) = loaded(model_dir, StopPolicy::default());
     let mut out = vec![0.0; n];
     let mut answers = Vec::new();
-    engine.refine_checkpoints(checkpoints, &mut out, |_, a| answers.push(a.to_vec())).unwrap();
+    engine.refine_checkpoints(checkpoints, &mut out, |c| answers.push(c.disparity.to_vec())).unwrap();
     answers
 }
 

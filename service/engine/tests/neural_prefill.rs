@@ -46,7 +46,7 @@ fn neural_guidance_fills_every_pixel_and_keeps_the_lidar_points() {
     );
 
     let initial = engine.prefill_disparity().expect("pre-fill").to_vec();
-    let confidence = engine.confidence().to_vec();
+    let confidence = engine.neural_confidence().to_vec();
     assert!(initial.iter().all(|d| d.is_finite() && *d > 0.0), "the neural pre-fill is dense and positive");
     assert!(confidence.iter().all(|c| *c > 0.0 && *c <= 1.0), "confidence in (0, 1]");
 

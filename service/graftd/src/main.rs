@@ -218,6 +218,11 @@ struct InferArgs {
     /// (the PNG keeps 1/256 px; tests compare other paths against this one).
     #[arg(long)]
     raw_out: Option<PathBuf>,
+    /// Also write the answer's confidence (P(|error| <= 1 px) per pixel, when the model has a
+    /// confidence.json): this 16-bit PNG (value = confidence × 65535) and the raw little-endian
+    /// float32 map beside it (the same name, extension `.f32`).
+    #[arg(long)]
+    confidence_out: Option<PathBuf>,
 }
 
 fn infer(args: InferArgs) -> Result<()> {
@@ -278,11 +283,21 @@ fn infer(args: InferArgs) -> Result<()> {
     let mut runs: Vec<[f64; 8]> = Vec::with_capacity(args.repeat.max(1));
     let mut iterations = Vec::with_capacity(args.repeat.max(1));
     let mut disparity = vec![0.0; w as usize * h as usize];
+    let mut confidence = vec![0.0; w as usize * h as usize];
+    let want_confidence = args.confidence_out.is_some();
+    if want_confidence && engine.confidence_model().is_none() {
+        anyhow::bail!(
+            "--confidence-out: the model in {} has no confidence.json (graftd eval --fit-confidence \
+             writes one)",
+            engine.config().model_dir.display()
+        );
+    }
     for run in 0..args.repeat.max(1) {
         let start = Instant::now();
         let load =
             engine.load_frame((&ll, left.as_raw()), (&rl, right.as_raw()), scan.as_deref(), args.guidance)?;
-        let refined = engine.refine(Instant::now() + budget, &mut disparity)?;
+        let conf = want_confidence.then_some(&mut confidence[..]);
+        let refined = engine.refine_with(Instant::now() + budget, &mut disparity, conf)?;
         let total = start.elapsed();
         let stages = [
             load.preprocess,
@@ -325,6 +340,16 @@ fn infer(args: InferArgs) -> Result<()> {
         let bytes: Vec<u8> = disparity.iter().flat_map(|d| d.to_le_bytes()).collect();
         std::fs::write(raw, bytes).with_context(|| format!("cannot write {}", raw.display()))?;
         println!("wrote {}", raw.display());
+    }
+    if let Some(png) = &args.confidence_out {
+        // The PNG encoder stores value × 256: scale so that 1.0 becomes 65535.
+        let scaled: Vec<f32> = confidence.iter().map(|c| c * (65535.0 / 256.0)).collect();
+        graft_dataset::write_png16_values(png, &scaled, w, h)?;
+        let raw = png.with_extension("f32");
+        let bytes: Vec<u8> = confidence.iter().flat_map(|c| c.to_le_bytes()).collect();
+        std::fs::write(&raw, bytes).with_context(|| format!("cannot write {}", raw.display()))?;
+        let mean = confidence.iter().map(|&c| c as f64).sum::<f64>() / confidence.len().max(1) as f64;
+        println!("wrote {} and {} (mean confidence {mean:.3})", png.display(), raw.display());
     }
     let color = args.out.with_extension("color.png");
     graft_dataset::viz::save_png(&color, &graft_dataset::viz::colorize_disparity(&disparity, w, h, 96.0))?;
@@ -447,6 +472,10 @@ struct EvalArgs {
     /// disparity PNG per frame (e.g. models/tools/sgbm_reference.py's); repeatable.
     #[arg(long, value_parser = parse_reference)]
     reference: Vec<(String, PathBuf)>,
+    /// Fit the confidence's weights on this sweep's answers and write them here (a model
+    /// folder's confidence.json); the sweep's confidence is then not scored.
+    #[arg(long)]
+    fit_confidence: Option<PathBuf>,
 }
 
 fn parse_reference(s: &str) -> Result<(String, PathBuf), String> {
@@ -490,6 +519,7 @@ fn eval(args: EvalArgs) -> Result<()> {
             }
         },
         references: args.reference,
+        fit_confidence: args.fit_confidence.is_some(),
         ..Default::default()
     };
     if let Some(model) = args.model {
@@ -499,6 +529,10 @@ fn eval(args: EvalArgs) -> Result<()> {
         config.prefill_model = dir;
     }
     let report = eval::run(&config).context("evaluation failed")?;
+    if let (Some(path), Some(fit)) = (&args.fit_confidence, &report.confidence_fit) {
+        std::fs::write(path, fit.to_json()).with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("wrote {} ({})", path.display(), fit.fitted_on);
+    }
     let md = report.markdown();
     print!("{md}");
     if let Some(path) = &args.markdown {

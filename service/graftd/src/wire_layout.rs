@@ -100,7 +100,7 @@ fn types() -> Vec<TypeLayout> {
             guidance,
             lidar_points_used,
             status,
-            reserved,
+            confidence,
             timings
         }),
     ]

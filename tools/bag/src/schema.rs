@@ -102,7 +102,7 @@ sensor_msgs/RegionOfInterest valid_window\nfloat32 min_disparity\nfloat32 max_di
 
 /// `graft_msgs/msg/Status`: one per result, beside `/graft/disparity` with the same header.
 pub const GRAFT_STATUS: &str = "\
-# graft's status of one disparity result (graftd's DisparityHeader, schema graft.DisparityHeader.v1).
+# graft's status of one disparity result (graftd's DisparityHeader, schema graft.DisparityHeader.v2).
 # header: the left image's stamp and frame_id, as on /graft/disparity.
 std_msgs/Header header
 # Bits of status_bits (graft_schemas::ResultStatus).

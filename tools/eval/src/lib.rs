@@ -14,17 +14,21 @@
 //! | [`dataset`] | formats → frames: images, guidance, ground truth |
 //! | [`metrics`] | Bad1, Bad2, EPE, depth MAE / RMSE, depth-range split |
 //! | [`report`] | the records, as Markdown and JSON |
+//! | [`confidence`] | the confidence map's calibration and ranking (ECE, AUSE), its fit |
 //! | [`plot`] | anytime curves as PNG |
 
 #![warn(missing_docs)]
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod confidence;
 pub mod dataset;
 pub mod metrics;
 pub mod plot;
 pub mod report;
 
+use confidence::{ConfidenceAccumulator, Fit, Pixel};
 use dataset::{Dataset, DatasetError, Format, Sparsity};
+use graft_engine::{ConfidenceModel, ConfidenceWeights};
 use graft_engine::{Engine, EngineConfig, EngineError, LocalMatchConfig, NetworkInit, SparseGuidance};
 use graft_schemas::{CameraId, FrameLayout, Guidance, PixelEncoding};
 use metrics::MeanScores;
@@ -112,6 +116,9 @@ pub struct EvalConfig {
     /// disparity PNG per frame (`<frame name>.png`), e.g. `models/tools/sgbm_reference.py`'s.
     /// Each is scored against the held-out truth of every guided run.
     pub references: Vec<(String, PathBuf)>,
+    /// Fit the confidence's weights on this sweep's answers (every guided run, iteration count
+    /// and budget) instead of scoring the model's: [`EvalReport::confidence_fit`].
+    pub fit_confidence: bool,
 }
 
 impl Default for EvalConfig {
@@ -136,6 +143,7 @@ impl Default for EvalConfig {
             network_init: NetworkInit::default(),
             local_match: LocalMatchConfig::default(),
             references: Vec::new(),
+            fit_confidence: false,
         }
     }
 }
@@ -271,6 +279,7 @@ struct Cell {
     reference: Option<String>,
     scores: MeanScores,
     iterations: u64,
+    confidence: ConfidenceAccumulator,
 }
 
 /// Runs the sweep.
@@ -298,6 +307,17 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
     engine_config.local_match = config.local_match;
     engine_config.policy.max_iters = config.budget_max_iters;
     let mut engine = Engine::new(engine_config)?;
+    let mut fit = Fit::default();
+    if config.fit_confidence {
+        // Zero weights: the features do not depend on them.
+        engine.set_confidence_model(ConfidenceModel {
+            version: 1,
+            network: ConfidenceWeights::ZERO,
+            prefill: ConfidenceWeights::ZERO,
+            fitted_on: String::new(),
+        });
+    }
+    let weights = engine.confidence_model().map(|m| (m.network, m.prefill));
 
     // Cells in the order of the report: per run, iterations then budgets.
     let mut cells = Vec::new();
@@ -312,6 +332,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                     reference: None,
                     scores: Default::default(),
                     iterations: 0,
+                    confidence: Default::default(),
                 });
             }
         }
@@ -323,6 +344,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                 reference: None,
                 scores: Default::default(),
                 iterations: 0,
+                confidence: Default::default(),
             });
         }
         if run.sparsity.is_some() {
@@ -334,6 +356,7 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                     reference: Some(name.clone()),
                     scores: Default::default(),
                     iterations: 0,
+                    confidence: Default::default(),
                 });
             }
         }
@@ -342,6 +365,9 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
     let progress = Progress::new(config.progress, frames);
     let started = Instant::now();
     let mut output = Vec::new(); // the answer buffer refine writes into, sized per frame
+    let mut confidence_out = Vec::new(); // and its confidence
+    let mut pixels = Vec::new();
+    let mut keys = Vec::new();
     for index in 0..frames {
         let frame = dataset.load(index)?;
         let references = config
@@ -386,11 +412,27 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                     cells.iter().filter(|c| mine(c)).filter_map(|c| c.iters).collect();
                 engine.load_frame_sparse(left, right, guide, fb, run.guidance)?;
                 output.resize(w as usize * h as usize, 0.0);
-                engine.refine_checkpoints(&checkpoints, &mut output, |t, disparity| {
-                    let scores = metrics::score(disparity, &sample.truth, fb);
+                engine.refine_checkpoints(&checkpoints, &mut output, |checkpoint| {
+                    let t = checkpoint.iterations;
+                    let scores = metrics::score(checkpoint.disparity, &sample.truth, fb);
                     if let Some(c) = cells.iter_mut().find(|c| mine(c) && c.iters == Some(t)) {
                         c.scores.add(&scores);
                         c.iterations += t as u64;
+                        if let Some(conf) = checkpoint.confidence {
+                            confidence_pixels(checkpoint.disparity, conf, &sample.truth, &mut pixels);
+                            if config.fit_confidence {
+                                gather(
+                                    &mut fit,
+                                    t > 0,
+                                    checkpoint.disparity,
+                                    &sample.truth,
+                                    w as usize,
+                                    |x, y| checkpoint.confidence_features(x, y),
+                                );
+                            } else {
+                                c.confidence.add_frame(&pixels, None);
+                            }
+                        }
                     }
                 })?;
             }
@@ -404,9 +446,29 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                 let budget = Duration::from_secs_f64(cell.budget_ms.unwrap_or(0.0).max(0.0) / 1e3);
                 engine.load_frame_sparse(left, right, guide, fb, run.guidance)?;
                 output.resize(w as usize * h as usize, 0.0);
-                let refined = engine.refine(Instant::now() + budget, &mut output)?;
+                confidence_out.resize(output.len(), 0.0);
+                let refined =
+                    engine.refine_with(Instant::now() + budget, &mut output, Some(&mut confidence_out))?;
                 cell.scores.add(&metrics::score(&output, &sample.truth, fb));
                 cell.iterations += refined.iterations as u64;
+                if refined.confidence.is_some() {
+                    let features = |x, y| engine.confidence_features(&output, &refined, x, y);
+                    if config.fit_confidence {
+                        gather(
+                            &mut fit,
+                            refined.iterations > 0,
+                            &output,
+                            &sample.truth,
+                            w as usize,
+                            features,
+                        );
+                    } else if let Some((network, prefill)) = weights {
+                        let weights = if refined.iterations > 0 { network } else { prefill };
+                        confidence_pixels(&output, &confidence_out, &sample.truth, &mut pixels);
+                        cue_keys(&output, &sample.truth, w as usize, &weights, features, &mut keys);
+                        cell.confidence.add_frame(&pixels, Some(&keys));
+                    }
+                }
             }
         }
         progress.frame_done(index + 1, &frame.name);
@@ -431,9 +493,25 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
                 all: s.all,
                 near: s.near,
                 far: s.far,
+                confidence: c.confidence.finish(),
             }
         })
         .collect();
+    let confidence_fit = config.fit_confidence.then(|| {
+        let (network, prefill) = fit.len();
+        fit.fit(format!(
+            "graftd eval --fit-confidence on {} ({} frames, format {}, sampling seed {}; guidance {}; \
+             iterations {:?}, budgets {:?} ms); {network} loop pixels and {prefill} pre-fill pixels \
+             (every {GATHER_EVERY}th with valid truth)",
+            config.dataset.display(),
+            frames,
+            format.name(),
+            config.seed,
+            runs.iter().map(Run::label).collect::<Vec<_>>().join(","),
+            iters,
+            config.budget_ms
+        ))
+    });
     Ok(EvalReport {
         dataset: config.dataset.display().to_string(),
         format: format.name().to_string(),
@@ -445,7 +523,60 @@ pub fn run(config: &EvalConfig) -> Result<EvalReport, EvalError> {
         min_pred_disp: metrics::MIN_PRED_DISP as f64,
         seconds: started.elapsed().as_secs_f64(),
         records,
+        confidence_fit,
     })
+}
+
+/// One pixel in this many with valid truth goes into a confidence fit.
+const GATHER_EVERY: usize = 16;
+
+/// The pixels with valid truth ([`metrics`]' mask), with their confidence and |error|.
+fn confidence_pixels(disparity: &[f32], confidence: &[f32], truth: &[f32], out: &mut Vec<Pixel>) {
+    out.clear();
+    for ((&d, &c), &g) in disparity.iter().zip(confidence).zip(truth) {
+        if g > 0.0 && g < metrics::MAX_DISP {
+            out.push(Pixel { confidence: c, error: (d - g).abs() });
+        }
+    }
+}
+
+/// Each cue's own term at every pixel with valid truth (in [`confidence_pixels`]' order;
+/// an invalid answer ranks last).
+fn cue_keys(
+    disparity: &[f32],
+    truth: &[f32],
+    width: usize,
+    weights: &ConfidenceWeights,
+    features: impl Fn(usize, usize) -> Option<[f32; graft_engine::engine::confidence::FEATURES]>,
+    out: &mut Vec<[f32; confidence::CUES.len()]>,
+) {
+    out.clear();
+    for (i, (_, &g)) in disparity.iter().zip(truth).enumerate() {
+        if g > 0.0 && g < metrics::MAX_DISP {
+            out.push(match features(i % width, i / width) {
+                Some(f) => confidence::cue_keys(weights, &f),
+                None => [f32::NEG_INFINITY; confidence::CUES.len()],
+            });
+        }
+    }
+}
+
+/// Every [`GATHER_EVERY`]th pixel with valid truth and a valid answer into `fit`.
+fn gather(
+    fit: &mut Fit,
+    network: bool,
+    disparity: &[f32],
+    truth: &[f32],
+    width: usize,
+    features: impl Fn(usize, usize) -> Option<[f32; graft_engine::engine::confidence::FEATURES]>,
+) {
+    let valid =
+        disparity.iter().zip(truth).enumerate().filter(|(_, (_, &g))| g > 0.0 && g < metrics::MAX_DISP);
+    for (i, (&d, &g)) in valid.step_by(GATHER_EVERY) {
+        if let Some(f) = features(i % width, i / width) {
+            fit.add(network, f, (d - g).abs() <= 1.0);
+        }
+    }
 }
 
 #[cfg(test)]

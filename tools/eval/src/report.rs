@@ -1,6 +1,7 @@
 //! The results of a sweep: one [`Record`] per dataset × guidance × sparsity × iterations (or
 //! budget), as JSON and as a Markdown table laid out like the model card's.
 
+use super::confidence::{ConfidenceScores, CUES};
 use super::metrics::Metrics;
 use serde::{Deserialize, Serialize};
 
@@ -32,6 +33,9 @@ pub struct Record {
     pub near: Option<Metrics>,
     /// True depth in (30, 100] m.
     pub far: Option<Metrics>,
+    /// The confidence map's scores (None without a confidence model, or in a fit).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<ConfidenceScores>,
 }
 
 /// A whole evaluation.
@@ -58,6 +62,9 @@ pub struct EvalReport {
     pub seconds: f64,
     /// One row per run, iteration count and budget.
     pub records: Vec<Record>,
+    /// The confidence weights fitted on this sweep (`--fit-confidence`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confidence_fit: Option<graft_engine::ConfidenceModel>,
 }
 
 impl EvalReport {
@@ -135,6 +142,42 @@ impl EvalReport {
                     r.mean_iterations,
                     main_cells(&r.all),
                     split_cells(r)
+                );
+            }
+        }
+        let scored: Vec<&Record> = self.records.iter().filter(|r| r.confidence.is_some()).collect();
+        if !scored.is_empty() {
+            out += "\nConfidence (P(|error| <= 1 px)): ECE over 10 bins; AUSE = mean over k = 10..100 % of \
+                    (curve - oracle); Bad1 of the 50 % most confident pixels vs all; each cue alone: AUSE (EPE) \
+                    of its own term (budget rows).\n\n";
+            let cue_head: String = CUES.iter().map(|(n, _)| format!(" {n} |")).collect();
+            let cue_rule: String = CUES.iter().map(|_| "---:|").collect();
+            out += &format!(
+                "| guidance | t / budget | mean conf | share within 1 px | ECE | AUSE EPE px | AUSE Bad1 | \
+                 Bad1 top 50 % | Bad1 all |{cue_head}\n|---|---|---:|---:|---:|---:|---:|---:|---:|{cue_rule}\n"
+            );
+            for r in scored {
+                let Some(c) = &r.confidence else { continue };
+                let when = match (r.iters, r.budget_ms) {
+                    (Some(t), _) => format!("t = {t}"),
+                    (None, Some(b)) => format!("{b} ms ({:.1} it)", r.mean_iterations),
+                    _ => "-".into(),
+                };
+                let cues: String = if c.cues.is_empty() {
+                    CUES.iter().map(|_| " - |").collect()
+                } else {
+                    c.cues.iter().map(|(_, a)| format!(" {a:.3} |")).collect()
+                };
+                out += &format!(
+                    "| {} | {when} | {:.3} | {:.3} | {:.3} | {:.3} | {:.2} | {:.2} | {:.2} |{cues}\n",
+                    r.label,
+                    c.mean_confidence,
+                    c.share_right,
+                    c.ece,
+                    c.ause_epe,
+                    c.ause_bad1,
+                    c.bad1_top50,
+                    c.bad1_all
                 );
             }
         }

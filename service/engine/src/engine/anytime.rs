@@ -503,12 +503,15 @@ mod tests {
         cost: Duration,
         update: f32,
         calls: u32,
+        /// The stop time the last step was given.
+        stop_at: Option<Instant>,
     }
 
     impl RefinementStep for Sleeper {
         type Error = ();
         fn step(&mut self, stop_at: Option<Instant>) -> Result<StepEnd, ()> {
             self.calls += 1;
+            self.stop_at = stop_at;
             let end = Instant::now() + self.cost;
             if let Some(stop) = stop_at.filter(|&stop| stop < end) {
                 std::thread::sleep(stop.saturating_duration_since(Instant::now()));
@@ -521,7 +524,7 @@ mod tests {
     }
 
     fn sleeper(ms: u64) -> Sleeper {
-        Sleeper { cost: Duration::from_millis(ms), update: 1.0, calls: 0 }
+        Sleeper { cost: Duration::from_millis(ms), update: 1.0, calls: 0, stop_at: None }
     }
 
     #[test]
@@ -628,15 +631,17 @@ mod tests {
             assert!(!policy.step_fits(Instant::now(), deadline, &spiked, &finish));
             let mut task = sleeper(cost_ms);
             let report = policy.run(&mut task, deadline, &mut spiked.clone(), &finish, &fallback).unwrap();
-            (report, task.calls, Instant::now() <= deadline)
+            // Where the step was told to stop, not when the sleep ended (a loaded machine
+            // oversleeps): the policy's decision, free of the scheduler.
+            (report, task.calls, task.stop_at.map(|s| deadline.saturating_duration_since(s)))
         };
-        // It runs long: stopped where the fallback (2 ms) still fits, well before the deadline.
-        let (report, calls, on_time) = run(100);
+        // It runs long: stopped where the fallback (2 ms) still fits, before the deadline.
+        let (report, calls, left) = run(100);
         assert_eq!(
             (report.iterations, report.stop, report.first_step_stopped, calls),
             (0, StopReason::Deadline, true, 1)
         );
-        assert!(on_time, "{report:?}");
+        assert!(left >= Some(Duration::from_millis(2)), "{report:?}, {left:?} left at the stop");
         // It takes its usual time: it counts; the second step is held to the full margin.
         let (report, calls, _) = run(3);
         assert_eq!(

@@ -50,6 +50,46 @@ fn unknown_network_init(s: &str) -> String {
     crate::not_one_of("network init", s, <NetworkInit as strum::VariantNames>::VARIANTS)
 }
 
+/// Whether the engine computes a confidence map beside each answer
+/// ([`super::confidence`]).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+)]
+#[serde(rename_all = "snake_case")]
+#[strum(serialize_all = "snake_case", parse_err_ty = String, parse_err_fn = unknown_confidence)]
+pub enum ConfidenceMode {
+    /// When the model folder has a `confidence.json` (the shipped models do).
+    #[default]
+    Auto,
+    /// Always: a model folder without `confidence.json` is refused at start.
+    On,
+    /// Never: results carry no confidence.
+    Off,
+}
+
+impl ConfidenceMode {
+    /// Its name in `graftd.toml` and on command lines.
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
+}
+
+/// `FromStr`'s error: the names it knows.
+fn unknown_confidence(s: &str) -> String {
+    crate::not_one_of("confidence", s, <ConfidenceMode as strum::VariantNames>::VARIANTS)
+}
+
 /// Engine settings (the `[engine]` table of `graftd.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -90,6 +130,8 @@ pub struct EngineConfig {
     pub finish_prior_ms: f64,
     /// Prior guess for the local match (milliseconds).
     pub local_match_prior_ms: f64,
+    /// The per-pixel confidence beside each answer (`auto`: when the model has one).
+    pub confidence: ConfidenceMode,
     /// Frame size to allocate and measure at start-up, so the first frame is not late;
     /// `[0, 0]` skips it (the first frame of each size warms up instead).
     pub warm_up_size: [u32; 2],
@@ -116,6 +158,7 @@ impl Default for EngineConfig {
             step_prior_ms: 7.0,
             finish_prior_ms: 8.0,
             local_match_prior_ms: 8.0,
+            confidence: ConfidenceMode::Auto,
             warm_up_size: [1242, 375],
         }
     }

@@ -24,6 +24,15 @@ pub enum EngineError {
         /// Where it was looked for.
         dir: PathBuf,
     },
+    #[error("engine.confidence = \"on\", but {dir} has no confidence.json")]
+    /// The confidence was asked for, but the model folder has no confidence model.
+    NoConfidenceModel {
+        /// The model folder.
+        dir: PathBuf,
+    },
+    #[error(transparent)]
+    /// The model's confidence.json could not be used.
+    ConfidenceModel(#[from] super::confidence::ConfidenceModelError),
     #[error(transparent)]
     /// The network could not be loaded or run.
     Network(#[from] NetworkError),

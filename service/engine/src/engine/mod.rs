@@ -17,6 +17,7 @@
 //! | [`census`] | the fixed census matching term: codes once per frame, lookup per step |
 //! | [`local_match`] | the full-resolution census match after upsampling: codes at load, one search per frame |
 //! | [`convex`] | RAFT-Stereo's convex upsampling in Rust, from `mask.onnx`'s logits |
+//! | [`confidence`] | the per-pixel probability of being within 1 px, from the cues at hand |
 //! | [`anytime`] | one bounded step vs. when to stop: the deadline policy and cost estimates |
 //! | [`helper`] | a second thread for the Rust pixel stages between the ONNX Runtime runs |
 //!
@@ -26,6 +27,7 @@
 
 pub mod anytime;
 pub mod census;
+pub mod confidence;
 pub mod convex;
 pub mod helper;
 pub mod image;
@@ -40,7 +42,7 @@ mod config;
 mod error;
 mod fit;
 
-pub use config::{EngineConfig, EngineConfigError, NetworkInit};
+pub use config::{ConfidenceMode, EngineConfig, EngineConfigError, NetworkInit};
 pub use error::EngineError;
 pub use fit::NetworkFit;
 
@@ -51,6 +53,7 @@ use crate::prefill::{
 use crate::projection::{ProjectionConfig, ProjectionError, ProjectionStats, Projector, SparseScan};
 use crate::runtime::SessionOptions;
 use anytime::{CostEstimate, NetworkPlan, RefinementStep, SkipReason, StepEnd, StopReason};
+use confidence::{ConfidenceMap, ConfidenceModel, FrameCues};
 use graft_schemas::{FrameLayout, Guidance, LidarPoint, StereoCalibration};
 use helper::PixelHelper;
 use image::Padding;
@@ -106,6 +109,25 @@ pub struct FrameLoad {
     pub prefill_time: Duration,
 }
 
+/// One answer of [`Engine::refine_checkpoints`].
+pub struct Checkpoint<'a> {
+    /// Steps run (0: the pre-fill).
+    pub iterations: u32,
+    /// The answer at frame resolution.
+    pub disparity: &'a [f32],
+    /// Its confidence (None without a confidence model).
+    pub confidence: Option<&'a [f32]>,
+    cues: Option<(&'a ConfidenceMap, FrameCues<'a>)>,
+}
+
+impl Checkpoint<'_> {
+    /// The confidence features of pixel `(x, y)` (see [`confidence::features`]).
+    pub fn confidence_features(&self, x: usize, y: usize) -> Option<[f32; confidence::FEATURES]> {
+        let (map, cues) = self.cues.as_ref()?;
+        map.features_at(cues, x, y)
+    }
+}
+
 /// What [`Engine::refine`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Refinement {
@@ -134,6 +156,8 @@ pub struct Refinement {
     pub deferred_prefill: Duration,
     /// Why the network did not run (None when it did, or when it failed).
     pub skipped: Option<SkipReason>,
+    /// The confidence's time, when it was written ([`Engine::refine_with`]).
+    pub confidence: Option<Duration>,
 }
 
 /// The engine, owning every buffer for the current frame size.
@@ -165,6 +189,12 @@ pub struct Engine {
     idle_costs: Option<IdleCosts>,
     /// The second thread of the pixel stages (`pixel_threads = 2`).
     helper: Option<Arc<PixelHelper>>,
+    /// The confidence stage (None: the model has none, or the config turns it off) and its
+    /// cost, planned like the upsampling's.
+    confidence: Option<ConfidenceMap>,
+    confidence_cost: CostEstimate,
+    /// Whether the frame being refined asked for a confidence (the plan includes it).
+    confidence_wanted: bool,
 }
 
 /// Each stage's least cost measured at warm-up (its uncontended cost, as an estimate with a
@@ -203,6 +233,15 @@ fn fallback_to_plan(deferred: bool, quick: &CostEstimate) -> CostEstimate {
     }
 }
 
+/// The confidence stage's cost as the plan sees it: zero when the frame does not want one.
+fn planned_confidence(wanted: bool, cost: &CostEstimate) -> CostEstimate {
+    if wanted {
+        *cost
+    } else {
+        CostEstimate::with_prior(Duration::ZERO)
+    }
+}
+
 /// Where a frame's sparse depth is: the projected scan, or a map given with the frame.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum SparseSource {
@@ -235,7 +274,7 @@ struct FrameBuffers {
     dense_depth: Vec<f32>,
     /// The neural pre-fill's depth and confidence at frame resolution (when it ran).
     neural_depth: Vec<f32>,
-    confidence: Vec<f32>,
+    neural_confidence: Vec<f32>,
     /// The t = 0 answer at frame resolution: the pre-filled (or sparse, or zero) disparity;
     /// stale while `deferred` says it is still to be computed.
     prefill_disparity: Vec<f32>,
@@ -246,6 +285,11 @@ struct FrameBuffers {
     /// The guiding points of a guided frame (where, and `f·b`): the local match's LiDAR check.
     guides: Option<(SparseSource, f32)>,
     padded_scratch: Vec<f32>,
+    /// The network's answer before the local match changed it (the confidence's `matched`
+    /// cue; sized at the first frame that needs it).
+    before_match: Vec<f32>,
+    /// [`Engine::refine_checkpoints`]' confidence buffer (evaluation).
+    checkpoint_confidence: Vec<f32>,
     /// The full-resolution census match (None when the config turns it off).
     local_match: Option<LocalMatcher>,
     /// The LiDAR check's recent verdicts (reset with the frame size and the rig).
@@ -263,6 +307,7 @@ impl FrameBuffers {
         out: &mut [f32],
         local: Option<LocalMatchMethod>,
         stop_at: Option<Instant>,
+        keep_before: bool,
     ) -> Result<(Duration, Option<(Duration, LocalMatchStats)>), NetworkError> {
         let t = Instant::now();
         network.upsample_into(&mut self.net, &self.padding, out)?;
@@ -271,9 +316,34 @@ impl FrameBuffers {
             return Ok((upsample, None));
         };
         let t = Instant::now();
+        Self::keep_before_match(&mut self.before_match, keep_before, out);
         let mut stats = matcher.refine_until_with(method, out, stop_at);
         stats.lidar = Self::check_match(matcher, self.guides, &self.scan, &self.sparse_depth, out);
         Ok((upsample, Some((t.elapsed(), stats))))
+    }
+
+    /// The confidence's cues of `answer`, made after `iterations` steps (0: a pre-fill), with
+    /// the local match `matched` or not.
+    fn cues<'a>(&'a self, answer: &'a [f32], iterations: u32, matched: bool) -> FrameCues<'a> {
+        FrameCues {
+            disparity: answer,
+            width: self.padding.width,
+            height: self.padding.height,
+            motion: (iterations > 0).then(|| self.net.motion()),
+            padding: self.padding,
+            before_match: (matched && self.before_match.len() == answer.len())
+                .then_some(&self.before_match[..]),
+            textured: self.local_match.as_ref().map(|m| m.textured()),
+            iterations,
+        }
+    }
+
+    /// Copies `out` into `before` when `keep` says the confidence will need it.
+    fn keep_before_match(before: &mut Vec<f32>, keep: bool, out: &[f32]) {
+        if keep {
+            before.resize(out.len(), 0.0);
+            before.copy_from_slice(out);
+        }
     }
 
     /// The LiDAR check of the match just made into `out` ([`Arbitration::Lidar`]), from the
@@ -337,9 +407,22 @@ impl Engine {
             }
             _ => None,
         };
+        let confidence = match config.confidence {
+            ConfidenceMode::Off => None,
+            mode => match ConfidenceModel::load(&config.model_dir)? {
+                Some(model) => Some(ConfidenceMap::new(model)),
+                None if mode == ConfidenceMode::On => {
+                    return Err(EngineError::NoConfidenceModel { dir: config.model_dir.clone() })
+                }
+                None => None,
+            },
+        };
         Ok(Self {
             guidance,
             neural,
+            confidence,
+            confidence_cost: CostEstimate::with_prior(ms(1.0)),
+            confidence_wanted: false,
             prefill_config: PrefillConfig { method: config.prefill, ..Default::default() },
             encoder_cost: CostEstimate::with_prior(ms(config.encoder_prior_ms)),
             step_cost: CostEstimate::with_prior(ms(config.step_prior_ms)),
@@ -665,7 +748,7 @@ impl Engine {
                 xyz.clear();
                 xyz.add_sparse_depth(sparse)?;
                 if self.neural.is_some() {
-                    xyz.add_top_k(&frame.neural_depth, &frame.confidence, sparse, self.config.top_k)?;
+                    xyz.add_top_k(&frame.neural_depth, &frame.neural_confidence, sparse, self.config.top_k)?;
                 }
                 Some(xyz.stats())
             }
@@ -702,12 +785,61 @@ impl Engine {
     /// pre-fill when no step fitted (with the local match when that still fits) or the
     /// network failed (the error is still returned).
     pub fn refine(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
+        self.refine_with(deadline, out, None)
+    }
+
+    /// [`Self::refine`], and the answer's confidence ([`confidence`]) into `confidence`
+    /// (frame size) when it is given: planned with the answer's last stages, it never changes
+    /// the disparity. Without a confidence model (see [`EngineConfig::confidence`]) it is
+    /// filled with 0 and [`Refinement::confidence`] is `None`.
+    pub fn refine_with(
+        &mut self,
+        deadline: Instant,
+        out: &mut [f32],
+        confidence: Option<&mut [f32]>,
+    ) -> Result<Refinement, EngineError> {
         let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
         let (width, height) = (frame.padding.width, frame.padding.height);
         if out.len() != width * height {
             return Err(EngineError::OutputSize { found: out.len(), width, height });
         }
+        if let Some(c) = confidence.as_deref() {
+            if c.len() != width * height {
+                return Err(EngineError::OutputSize { found: c.len(), width, height });
+            }
+        }
         frame.loaded = false;
+        self.confidence_wanted = confidence.is_some() && self.confidence.is_some();
+        let result = self.refine_answer(deadline, out);
+        if let Some(c) = confidence {
+            match &result {
+                Ok(report) => {
+                    let mut report = *report;
+                    report.confidence = self.write_confidence(&report, out, c);
+                    return Ok(report);
+                }
+                Err(_) => c.fill(0.0),
+            }
+        }
+        result
+    }
+
+    /// The confidence of the answer `report` describes, into `out`; its time (None without a
+    /// confidence model: `out` is zeroed).
+    fn write_confidence(&mut self, report: &Refinement, answer: &[f32], out: &mut [f32]) -> Option<Duration> {
+        let (Some(map), Some(frame)) = (self.confidence.as_mut(), self.frame.as_ref()) else {
+            out.fill(0.0);
+            return None;
+        };
+        let t = Instant::now();
+        map.compute(&frame.cues(answer, report.iterations, report.local_match_stats.is_some()), out);
+        let time = t.elapsed();
+        self.confidence_cost.observe(time);
+        Some(time)
+    }
+
+    /// [`Self::refine_with`]'s answer.
+    fn refine_answer(&mut self, deadline: Instant, out: &mut [f32]) -> Result<Refinement, EngineError> {
         let result = self.refine_into(deadline, out);
         if matches!(&result, Ok(r) if r.iterations > 0) {
             return result;
@@ -734,11 +866,13 @@ impl Engine {
         let (method, fallback) = local_methods(self.config.local_match.method);
         let now = Instant::now();
         let policy = &self.config.policy;
+        let confidence = planned_confidence(self.confidence_wanted, &self.confidence_cost);
         let method = method
-            .filter(|_| policy.fits(now, deadline, &[&self.local_cost]))
-            .or_else(|| fallback.filter(|_| policy.fits(now, deadline, &[&self.census_cost])));
+            .filter(|_| policy.fits(now, deadline, &[&self.local_cost, &confidence]))
+            .or_else(|| fallback.filter(|_| policy.fits(now, deadline, &[&self.census_cost, &confidence])));
         if let (Some(matcher), Some(method)) = (frame.local_match.as_mut(), method) {
             let t = Instant::now();
+            FrameBuffers::keep_before_match(&mut frame.before_match, self.confidence_wanted, out);
             // No LiDAR check here: the pre-fill holds the guiding points themselves, so it
             // would always win it.
             let stats = matcher.refine_until_with(method, out, deadline.checked_sub(policy.reserve()));
@@ -791,6 +925,9 @@ impl Engine {
         // instead, and one step and the upsampling likely fit after it; the local match is
         // planned in when it fits too (StopPolicy::plan_network). Skipped stages relax to
         // their idle cost.
+        // The answer's last stages: the upsampling, and the confidence when it is wanted.
+        let finish_cost =
+            self.finish_cost.then(&planned_confidence(self.confidence_wanted, &self.confidence_cost));
         let policy = &self.config.policy;
         let fallback = &fallback_to_plan(frame.deferred.is_some(), &self.quick_fallback_cost);
         let plan = policy.plan_network(
@@ -798,7 +935,7 @@ impl Engine {
             deadline,
             &self.encoder_cost,
             &self.step_cost,
-            &self.finish_cost,
+            &finish_cost,
             local_on.then_some(&self.local_cost),
             fallback,
         );
@@ -809,7 +946,7 @@ impl Engine {
             NetworkPlan::Run { local_match: true } => method,
             // The configured match does not fit: its census fallback may (a semi-global one).
             NetworkPlan::Run { local_match: false } => fallback_method.filter(|_| {
-                let with_census = self.finish_cost.then(&self.census_cost);
+                let with_census = finish_cost.then(&self.census_cost);
                 policy.fits(start, deadline, &[&self.encoder_cost, &self.step_cost, &with_census])
             }),
             NetworkPlan::Skip(reason) => {
@@ -867,8 +1004,8 @@ impl Engine {
         // a loaded machine) can hit whichever stage runs last; the step decisions already
         // plan for the step's and the upsampling's recent worst, add the encoder's.
         let finish = match local {
-            Some(m) => self.finish_cost.then(local_cost(m)),
-            None => self.finish_cost,
+            Some(m) => finish_cost.then(local_cost(m)),
+            None => finish_cost,
         };
         let finish = finish.with_excess_at_least(self.encoder_cost.excess());
         let run = self.config.policy.run(
@@ -895,10 +1032,10 @@ impl Engine {
         let local = match local {
             Some(m)
                 if Some(m) != fallback_method
-                    && !policy.fits(Instant::now(), deadline, &[&self.finish_cost.then(local_cost(m))]) =>
+                    && !policy.fits(Instant::now(), deadline, &[&finish_cost.then(local_cost(m))]) =>
             {
                 fallback_method.filter(|_| {
-                    policy.fits(Instant::now(), deadline, &[&self.finish_cost.then(&self.census_cost)])
+                    policy.fits(Instant::now(), deadline, &[&finish_cost.then(&self.census_cost)])
                 })
             }
             other => other,
@@ -906,7 +1043,8 @@ impl Engine {
         // The local match stops at the deadline less the reserve (a hiccup before it would
         // otherwise make the frame late): the rows it did not reach keep the network's answer.
         let stop_at = deadline.checked_sub(self.config.policy.reserve());
-        let (upsample, matched) = frame.finish_into(&mut self.network, out, local, stop_at)?;
+        let keep = self.confidence_wanted;
+        let (upsample, matched) = frame.finish_into(&mut self.network, out, local, stop_at, keep)?;
         report.upsample = upsample;
         self.finish_cost.observe(upsample);
         if let Some((time, stats)) = matched {
@@ -949,7 +1087,7 @@ impl Engine {
         &mut self,
         checkpoints: &[u32],
         out: &mut [f32],
-        mut report: impl FnMut(u32, &[f32]),
+        mut report: impl FnMut(&Checkpoint<'_>),
     ) -> Result<(), EngineError> {
         let (method, _) = self.local_methods();
         let frame = self.frame.as_mut().filter(|f| f.loaded).ok_or(EngineError::NoFrame)?;
@@ -964,30 +1102,79 @@ impl Engine {
             let frame = self.frame.as_ref().ok_or(EngineError::NoFrame)?;
             out.copy_from_slice(&frame.prefill_disparity);
             if checkpoints.contains(&0) {
-                report(0, out);
+                report(&self.checkpoint(out, 0, false));
             }
         }
         if last == 0 {
             return Ok(());
         }
-        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         let t = Instant::now();
+        let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
         self.network.encode(&mut frame.net)?;
         self.encoder_cost.observe(t.elapsed());
+        let keep = self.confidence.is_some();
         for i in 1..=last {
+            let frame = self.frame.as_mut().ok_or(EngineError::NoFrame)?;
             let t = Instant::now();
             self.network.step(&mut frame.net)?;
             self.step_cost.observe(t.elapsed());
             if checkpoints.contains(&i) {
-                let (upsample, matched) = frame.finish_into(&mut self.network, out, method, None)?;
+                let (upsample, matched) = frame.finish_into(&mut self.network, out, method, None, keep)?;
                 self.finish_cost.observe(upsample);
                 if let Some((time, _)) = matched {
                     self.local_cost.observe(time);
                 }
-                report(i, out);
+                report(&self.checkpoint(out, i, matched.is_some()));
             }
         }
         Ok(())
+    }
+
+    /// A checkpoint of [`Self::refine_checkpoints`], its confidence computed (in the frame's
+    /// own buffer) when the engine has a confidence model.
+    fn checkpoint<'a>(&'a mut self, answer: &'a [f32], iterations: u32, matched: bool) -> Checkpoint<'a> {
+        if let (Some(map), Some(frame)) = (self.confidence.as_mut(), self.frame.as_mut()) {
+            let mut out = std::mem::take(&mut frame.checkpoint_confidence);
+            out.resize(answer.len(), 0.0);
+            map.compute(&frame.cues(answer, iterations, matched), &mut out);
+            frame.checkpoint_confidence = out;
+        }
+        let confidence = match (self.confidence.as_ref(), self.frame.as_ref()) {
+            (Some(map), Some(frame)) => Some((map, frame.cues(answer, iterations, matched))),
+            _ => None,
+        };
+        Checkpoint {
+            iterations,
+            disparity: answer,
+            confidence: confidence.as_ref().and(self.frame.as_ref()).map(|f| &f.checkpoint_confidence[..]),
+            cues: confidence,
+        }
+    }
+
+    /// The confidence model in use (None: the engine writes no confidence).
+    pub fn confidence_model(&self) -> Option<&ConfidenceModel> {
+        self.confidence.as_ref().map(|m| m.model())
+    }
+
+    /// Uses `model` for the confidence from the next answer on (evaluation: a fit starts from
+    /// zero weights; its features do not depend on them).
+    pub fn set_confidence_model(&mut self, model: ConfidenceModel) {
+        self.confidence = Some(ConfidenceMap::new(model));
+    }
+
+    /// The confidence features of pixel `(x, y)` of the answer [`Self::refine_with`] just
+    /// wrote (`answer`, described by `report`): what the map was computed from, for fitting
+    /// and for scoring each cue alone. None without a confidence model or where the answer
+    /// is invalid.
+    pub fn confidence_features(
+        &self,
+        answer: &[f32],
+        report: &Refinement,
+        x: usize,
+        y: usize,
+    ) -> Option<[f32; confidence::FEATURES]> {
+        let (map, frame) = (self.confidence.as_ref()?, self.frame.as_ref()?);
+        map.features_at(&frame.cues(answer, report.iterations, report.local_match_stats.is_some()), x, y)
     }
 
     /// Loads the neural pre-fill the first time a frame asks for neural guidance without the
@@ -1013,8 +1200,8 @@ impl Engine {
 
     /// The neural pre-fill's confidence for the loaded frame (frame resolution; zeros unless
     /// the guidance is neural).
-    pub fn confidence(&self) -> &[f32] {
-        self.frame.as_ref().map(|f| f.confidence.as_slice()).unwrap_or(&[])
+    pub fn neural_confidence(&self) -> &[f32] {
+        self.frame.as_ref().map(|f| f.neural_confidence.as_slice()).unwrap_or(&[])
     }
 
     /// Values of an answer for the loaded frame (`width × height`; 0 before any frame): the
@@ -1063,7 +1250,9 @@ impl Engine {
             sparse_depth: vec![0.0; n],
             dense_depth: vec![0.0; n],
             neural_depth: vec![0.0; n],
-            confidence: vec![0.0; n],
+            neural_confidence: vec![0.0; n],
+            before_match: Vec::new(),
+            checkpoint_confidence: Vec::new(),
             prefill_disparity: vec![0.0; n],
             grid: GridPrefill::new(
                 padding.padded_width(),
@@ -1111,7 +1300,8 @@ impl Engine {
         let (method, fallback) = self.local_methods();
         self.network.encode(&mut frame.net)?;
         self.network.step(&mut frame.net)?;
-        frame.finish_into(&mut self.network, out, method, None)?;
+        let keep = self.confidence.is_some();
+        frame.finish_into(&mut self.network, out, method, None, keep)?;
         let net = &mut frame.net;
         if let Some(neural) = &mut self.neural {
             neural.run()?;
@@ -1133,7 +1323,7 @@ impl Engine {
             self.step_cost.observe(t.elapsed());
         }
         for _ in 0..3 {
-            let (upsample, matched) = frame.finish_into(&mut self.network, out, method, None)?;
+            let (upsample, matched) = frame.finish_into(&mut self.network, out, method, None, keep)?;
             least[2] = least[2].min(upsample);
             self.finish_cost.observe(upsample);
             if let Some((time, _)) = matched {
@@ -1141,11 +1331,24 @@ impl Engine {
                 self.local_cost.observe(time);
             }
             if fallback.is_some() {
-                if let (_, Some((time, _))) = frame.finish_into(&mut self.network, out, fallback, None)? {
+                if let (_, Some((time, _))) =
+                    frame.finish_into(&mut self.network, out, fallback, None, keep)?
+                {
                     least[4] = least[4].min(time);
                     self.census_cost.observe(time);
                 }
             }
+        }
+        if let Some(map) = &mut self.confidence {
+            // Its buffers at this size now (the warm-up's answer as the frame); the loan is
+            // the output on real frames.
+            let mut confidence = vec![0.0; out.len()];
+            for _ in 0..3 {
+                let t = Instant::now();
+                map.compute(&frame.cues(out, 1, method.is_some()), &mut confidence);
+                self.confidence_cost.observe(t.elapsed());
+            }
+            frame.checkpoint_confidence = confidence;
         }
         frame.net.disparity_mut().fill(0.0);
         // The full-resolution pre-fill a frame falls back to, on a synthetic scan of ~300
@@ -1205,7 +1408,7 @@ fn local_methods(method: LocalMatchMethod) -> (Option<LocalMatchMethod>, Option<
 }
 
 /// Runs the neural pre-fill on the loaded frame: the left image (converted into its input by
-/// `Engine::load_images`) and the sparse depth in, `neural_depth` and `confidence` out at
+/// `Engine::load_images`) and the sparse depth in, `neural_depth` and `neural_confidence` out at
 /// frame resolution. The measured points are better than any prediction of them: they are kept, fully confident
 /// (the graph leaves that to the caller, see prefill.json). Predictions stay within what the
 /// stereo network can start from: no nearer than a disparity of NEURAL_MAX_DISPARITY px, no
@@ -1222,9 +1425,9 @@ fn run_neural(
     frame.padding.pad_plane_with_zeros(depth, sparse);
     let (dense, confidence) = neural.run()?;
     frame.padding.unpad_plane(dense, &mut frame.neural_depth);
-    frame.padding.unpad_plane(confidence, &mut frame.confidence);
+    frame.padding.unpad_plane(confidence, &mut frame.neural_confidence);
     let near = focal_baseline / NEURAL_MAX_DISPARITY;
-    for ((d, c), &z) in frame.neural_depth.iter_mut().zip(frame.confidence.iter_mut()).zip(depth) {
+    for ((d, c), &z) in frame.neural_depth.iter_mut().zip(frame.neural_confidence.iter_mut()).zip(depth) {
         if z > crate::prefill::VALID_DEPTH {
             (*d, *c) = (z, 1.0);
         } else {

@@ -85,6 +85,25 @@ pub struct Network {
     helper: Option<Arc<PixelHelper>>,
 }
 
+/// The loop's disparity at feature resolution and how it moved ([`Bound::motion`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Motion<'a> {
+    /// The disparity now (feature pixels).
+    pub current: &'a [f32],
+    /// The disparity the loop started from.
+    pub start: &'a [f32],
+    /// The last update's increment, before its damping ...
+    pub last_delta: &'a [f32],
+    /// ... and the share of it that was added.
+    pub last_scale: f32,
+    /// Steps run since the encoder.
+    pub steps: u32,
+    /// Feature grid columns.
+    pub feature_width: usize,
+    /// Feature grid rows.
+    pub feature_height: usize,
+}
+
 /// All tensors and bindings of one [`Network`] for one padded frame size (from
 /// [`Network::prepare`]): the network's inputs are written here, its state lives here.
 pub struct Bound {
@@ -111,6 +130,10 @@ pub struct Bound {
     disp: Tensor<f32>,
     /// Increment from the last update (update output).
     delta: Tensor<f32>,
+    /// The disparity the encoder's run started the loop from, and the share of the last
+    /// increment that was added (its damping): the confidence's cues of motion.
+    start: Vec<f32>,
+    last_scale: f32,
     /// Full-resolution padded disparity (upsample output).
     disp_full: Tensor<f32>,
     encoder_binding: IoBinding,
@@ -252,6 +275,7 @@ impl Network {
         }
         b.current = 0;
         b.steps = 0;
+        b.start.copy_from_slice(b.disp.extract_tensor().1);
         Ok(RunEnd::Completed)
     }
 
@@ -298,6 +322,7 @@ impl Network {
         }
         let scale = self.spec.anytime.damping.map_or(1.0, |d| d.scale(b.steps));
         b.steps = b.steps.saturating_add(1);
+        b.last_scale = scale;
         if scale < 1.0 {
             // The damped step changes the hidden states by the same share (they make the
             // upsampling mask): h += s (h_out - h), as graft_models does it.
@@ -397,6 +422,20 @@ impl Bound {
     /// The taps the last step looked up (for tests).
     pub fn taps(&self) -> &[f32] {
         self.taps.extract_tensor().1
+    }
+
+    /// How the loop's disparity moved since the encoder ran, at feature resolution (the
+    /// confidence's anytime cues): valid after a step.
+    pub fn motion(&self) -> Motion<'_> {
+        Motion {
+            current: self.disp.extract_tensor().1,
+            start: &self.start,
+            last_delta: self.delta.extract_tensor().1,
+            last_scale: self.last_scale,
+            steps: self.steps,
+            feature_width: self.feature_width,
+            feature_height: self.feature_height,
+        }
     }
 }
 
@@ -557,6 +596,8 @@ impl Bound {
             hidden,
             current: 0,
             steps: 0,
+            start: vec![0.0; feature_height * feature_width],
+            last_scale: 1.0,
             taps,
             census: spec
                 .network

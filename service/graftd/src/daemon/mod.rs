@@ -19,7 +19,8 @@ use graft_schemas::time::monotonic_ns;
 use graft_schemas::transport::ConnectError;
 use graft_schemas::transport::ErrorChain;
 use graft_schemas::{
-    DisparityHeader, Guidance, ResultStatus, ServiceNames, StageTimings, StereoCalibration, ValidWindow,
+    ConfidenceKind, DisparityHeader, Guidance, ResultStatus, ServiceNames, StageTimings, StereoCalibration,
+    ValidWindow,
 };
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
@@ -67,6 +68,8 @@ struct Core {
     node: Node<ipc::Service>,
     publisher: ResultPublisher,
     engine: Engine,
+    /// What each result carries beside the disparity (the engine's confidence model's).
+    confidence: ConfidenceKind,
     sync: FrameSync<Input>,
     calibration: Option<StereoCalibration>,
     /// Who may set the calibration.
@@ -146,9 +149,14 @@ impl Daemon {
         let limits = config.limits.limits();
         let future_tolerance = Duration::from_secs_f64(config.sync.future_tolerance_ms / 1e3);
         let ingest = Ingest::open(&node, &names, limits, future_tolerance)?;
-        let [w, h] = warm_up_or_kitti(config.engine.warm_up_size);
-        let publisher = ResultPublisher::open(&node, &names, &limits, w as usize * h as usize)?;
         let mut engine = Engine::new(config.engine.clone())?;
+        let confidence = match engine.confidence_model() {
+            Some(_) => ConfidenceKind::WithinOnePx,
+            None => ConfidenceKind::None,
+        };
+        let [w, h] = warm_up_or_kitti(config.engine.warm_up_size);
+        let initial_len = w as usize * h as usize * confidence.planes();
+        let publisher = ResultPublisher::open(&node, &names, &limits, initial_len)?;
         let [w, h] = config.engine.warm_up_size;
         engine.warm_up_for(w, h)?;
         let network_fits = report_network_fit(&engine, config.deadline.budget_ms);
@@ -165,6 +173,7 @@ impl Daemon {
             guidance = engine.guidance().name(),
             max_iters = engine.config().policy.max_iters(),
             budget_ms = config.deadline.budget_ms,
+            confidence = confidence != ConfidenceKind::None,
             calibration = if calibration.is_some() { "config" } else { "service" },
             "graftd ready"
         );
@@ -173,6 +182,7 @@ impl Daemon {
             node,
             publisher,
             engine,
+            confidence,
             sync,
             calibration_owner: if calibration.is_some() {
                 CalibrationOwner::Config
@@ -495,7 +505,7 @@ impl Core {
             }
         }
         // The engine writes its answer straight into the loaned result sample.
-        let mut loan = match self.publisher.loan(width, height) {
+        let mut loan = match self.publisher.loan(width, height, self.confidence) {
             Ok(loan) => loan,
             Err(e) => {
                 tracing::warn!(error = %ErrorChain(&e), "no result sample to write into; frame dropped");
@@ -503,7 +513,8 @@ impl Core {
                 return;
             }
         };
-        let refined = match self.engine.refine(deadline, loan.disparity_mut()) {
+        let (disparity, confidence) = loan.planes_mut();
+        let refined = match self.engine.refine_with(deadline, disparity, confidence) {
             Ok(r) => r,
             Err(e) => {
                 // The loan holds this frame's pre-fill (Engine::refine's contract).
@@ -557,7 +568,9 @@ impl Core {
             prefill_us: micros(load.prefill_time + refined.deferred_prefill),
             encoder_us: micros(refined.encoder),
             iterations_us: micros(refined.iterations_time),
-            upsample_us: micros(refined.upsample + refined.local_match),
+            upsample_us: micros(
+                refined.upsample + refined.local_match + refined.confidence.unwrap_or_default(),
+            ),
             publish_us: 0,
             total_us: 0,
         };
@@ -624,7 +637,11 @@ pub fn warm_up_or_kitti(size: [u32; 2]) -> [u32; 2] {
 /// size when that is 0x0); warns when it cannot hold the producers' frames as well.
 fn check_shared_memory(config: &GraftdConfig) -> Result<(), shm::ShmTooSmall> {
     let [w, h] = warm_up_or_kitti(config.engine.warm_up_size);
-    let plan = shm::ShmPlan::new(w, h, config.limits.max_points);
+    // The confidence plane doubles the results when the model has one (checked before the
+    // engine loads: a missing segment would be a SIGBUS, not an error).
+    let confidence = config.engine.confidence != graft_engine::ConfidenceMode::Off
+        && config.engine.model_dir.join(graft_engine::engine::confidence::FILE_NAME).exists();
+    let plan = shm::ShmPlan::new(w, h, config.limits.max_points, if confidence { 2 } else { 1 });
     let mount = std::path::Path::new(shm::SHM_MOUNT);
     match shm::check(plan, shm::free_bytes(mount), mount, w, h)? {
         shm::ShmVerdict::Fits => {}

@@ -7,7 +7,7 @@
 use graft_schemas::time::monotonic_ns;
 use graft_schemas::transport::ConnectError;
 use graft_schemas::transport::{self, EVENT_SAMPLE};
-use graft_schemas::{DisparityHeader, Limits, ServiceNames};
+use graft_schemas::{ConfidenceKind, DisparityHeader, Limits, ServiceNames};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::{LoanError, SendError};
@@ -17,27 +17,39 @@ use iceoryx2::sample_mut::SampleMut;
 /// Why a result could not be published.
 #[derive(Debug, Clone, thiserror::Error)]
 pub enum PublishError {
-    #[error("result of {len} values does not match {width}x{height}")]
-    Size { len: usize, width: u32, height: u32 },
+    #[error("result of {len} values does not match {width}x{height} with confidence kind {confidence}")]
+    Size { len: usize, width: u32, height: u32, confidence: u32 },
     #[error("cannot loan a result sample")]
     Loan(#[source] LoanError),
     #[error("cannot send the result")]
     Send(#[source] SendError),
 }
 
-/// A result sample on loan: the engine writes the disparity into [`Self::disparity_mut`].
-pub struct ResultLoan(SampleMut<ipc::Service, [f32], DisparityHeader>);
+/// A result sample on loan: the engine writes the disparity and its confidence into
+/// [`Self::planes_mut`].
+pub struct ResultLoan {
+    sample: SampleMut<ipc::Service, [f32], DisparityHeader>,
+    confidence: ConfidenceKind,
+}
 
 impl ResultLoan {
-    /// The disparity, row-major, in shared memory.
-    pub fn disparity_mut(&mut self) -> &mut [f32] {
-        self.0.payload_mut()
+    /// The disparity, row-major, in shared memory, and the confidence plane after it (when the
+    /// loan has one).
+    pub fn planes_mut(&mut self) -> (&mut [f32], Option<&mut [f32]>) {
+        let payload = self.sample.payload_mut();
+        match self.confidence {
+            ConfidenceKind::None => (payload, None),
+            ConfidenceKind::WithinOnePx => {
+                let (disparity, confidence) = payload.split_at_mut(payload.len() / 2);
+                (disparity, Some(confidence))
+            }
+        }
     }
 
     /// Replaces every non-finite value by 0 (no disparity) and says how many there were:
     /// a NaN or infinity is never published as a valid disparity.
     pub fn zero_non_finite(&mut self) -> usize {
-        zero_non_finite(self.0.payload_mut())
+        zero_non_finite(self.sample.payload_mut())
     }
 }
 
@@ -88,11 +100,18 @@ impl ResultPublisher {
         Ok(Self { publisher, notifier })
     }
 
-    /// Loans a zeroed result of `width × height` values in shared memory (iceoryx2's
-    /// `loan_slice` initialises it: no `unsafe` here, and no copy later).
-    pub fn loan(&self, width: u32, height: u32) -> Result<ResultLoan, PublishError> {
-        let len = width as usize * height as usize;
-        self.publisher.loan_slice(len).map(ResultLoan).map_err(PublishError::Loan)
+    /// Loans a zeroed result of `width × height` values per plane (the disparity, and a
+    /// confidence plane of `confidence`'s kind) in shared memory (iceoryx2's `loan_slice`
+    /// initialises it: no `unsafe` here, and no copy later).
+    pub fn loan(
+        &self,
+        width: u32,
+        height: u32,
+        confidence: ConfidenceKind,
+    ) -> Result<ResultLoan, PublishError> {
+        let len = width as usize * height as usize * confidence.planes();
+        let sample = self.publisher.loan_slice(len).map_err(PublishError::Loan)?;
+        Ok(ResultLoan { sample, confidence })
     }
 
     /// Sends a loaned result. `stamp` runs last, right before the send, with the one clock
@@ -103,14 +122,16 @@ impl ResultPublisher {
         mut header: DisparityHeader,
         stamp: impl FnOnce(&mut DisparityHeader, u64),
     ) -> Result<u64, PublishError> {
-        let len = loan.0.payload().len();
-        if len != header.width as usize * header.height as usize {
-            return Err(PublishError::Size { len, width: header.width, height: header.height });
+        header.confidence = loan.confidence as u32;
+        let len = loan.sample.payload().len();
+        if Some(len) != header.payload_len() {
+            let (width, height, confidence) = (header.width, header.height, header.confidence);
+            return Err(PublishError::Size { len, width, height, confidence });
         }
         let sent_ns = monotonic_ns();
         stamp(&mut header, sent_ns);
-        *loan.0.user_header_mut() = header;
-        loan.0.send().map_err(PublishError::Send)?;
+        *loan.sample.user_header_mut() = header;
+        loan.sample.send().map_err(PublishError::Send)?;
         // A lost wake-up only delays subscribers to their next timeout; the result is sent.
         let _ = self.notifier.notify_with_custom_event_id(EVENT_SAMPLE);
         Ok(sent_ns)

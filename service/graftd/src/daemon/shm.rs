@@ -24,8 +24,9 @@ pub struct ShmPlan {
 }
 
 impl ShmPlan {
-    /// For `width` x `height` RGB frames and scans of `points` points.
-    pub fn new(width: u32, height: u32, points: u32) -> Self {
+    /// For `width` x `height` RGB frames, scans of `points` points and results of `planes`
+    /// planes (the disparity, and the confidence when the model has one).
+    pub fn new(width: u32, height: u32, points: u32, planes: u64) -> Self {
         let pixels = u64::from(width) * u64::from(height);
         // One sample per slot a subscriber can hold, per subscriber, and one on loan; plus
         // iceoryx2's header per sample (rounded up generously).
@@ -34,7 +35,8 @@ impl ShmPlan {
         let header = 4096;
         let camera = pixels * 3 + header;
         let lidar = u64::from(points) * std::mem::size_of::<LidarPoint>() as u64 + header;
-        Self { results: result_samples * (pixels * 4 + header), inputs: input_samples * (2 * camera + lidar) }
+        let result = pixels * 4 * planes + header;
+        Self { results: result_samples * result, inputs: input_samples * (2 * camera + lidar) }
     }
 }
 
@@ -114,7 +116,7 @@ mod tests {
 
     #[test]
     fn a_kitti_system_needs_about_a_hundred_megabytes() {
-        let plan = ShmPlan::new(1242, 375, 120_000);
+        let plan = ShmPlan::new(1242, 375, 120_000, 2);
         let total_mb = (plan.results + plan.inputs) as f64 / 1e6;
         assert!((40.0..250.0).contains(&total_mb), "{plan:?}");
         assert!(plan.results > 30_000_000, "{plan:?}");
@@ -122,7 +124,7 @@ mod tests {
 
     #[test]
     fn too_little_space_refuses_with_the_numbers_and_the_fix() {
-        let plan = ShmPlan::new(1242, 375, 120_000);
+        let plan = ShmPlan::new(1242, 375, 120_000, 2);
         let mount = Path::new("/dev/shm");
         let err = check(plan, Some(16 << 20), mount, 1242, 375).unwrap_err();
         let text = err.to_string();

@@ -158,6 +158,11 @@ impl LocalMatcher {
         );
     }
 
+    /// Whether each left pixel's window has `min_texture` (the loaded frame's mask).
+    pub fn textured(&self) -> &[bool] {
+        &self.textured
+    }
+
     /// Whether [`Self::arbitrate`] is to run after each refine (the config's).
     pub fn arbitration(&self) -> Arbitration {
         self.config.arbitration
