@@ -167,7 +167,8 @@ fn a_peer_with_another_schema_version_gets_a_clear_error() {
             CameraPublisher::builder(CameraId::Left).max_size(8, 8).create(&node).err().expect("refused");
         assert!(
             matches!(&err, ConnectError::SchemaMismatch { service, type_name }
-                if *service == node.names().left_camera() && type_name == "graft.CameraFrameHeader.v1"),
+                if *service == node.names().left_camera()
+                    && *type_name == format!("graft.CameraFrameHeader.v{}", graft_client::schemas::SCHEMA_VERSION)),
             "{err:?}"
         );
         assert!(err.to_string().contains("another graft schema version"), "{err}");

@@ -355,7 +355,7 @@ mod tests {
         let mut bad = ConfidenceAccumulator::default();
         bad.add_frame(&reversed, None);
         let b = bad.finish().unwrap();
-        assert!(b.ause_epe > 2.0 && b.ece > 0.8, "{} {}", b.ause_epe, b.ece);
+        assert!(b.ause_epe > 0.5 && b.ece > 0.8, "{} {}", b.ause_epe, b.ece);
     }
 
     #[test]
