@@ -223,6 +223,49 @@ fn local_match_semi_global(bencher: divan::Bencher, threads: usize) {
     });
 }
 
+/// The confidence map (`engine::confidence`, the shipped model's confidence.json) of a KITTI-size
+/// answer with every cue present: motion at a 1/8 feature grid, the local match's change, the
+/// texture mask. Issue 32's budget is 2 ms per frame.
+#[divan::bench(args = PIXEL_THREADS)]
+fn confidence_map(bencher: divan::Bencher, threads: usize) {
+    use graft_engine::engine::confidence::{ConfidenceMap, FrameCues};
+    use graft_engine::engine::network::Motion;
+    let model = graft_engine::ConfidenceModel::load(&graft_engine::models::find("default"))
+        .expect("a readable confidence.json")
+        .expect("the shipped model has a confidence.json");
+    let (matcher, answer) = matcher_and_answer(census_match(), 1);
+    let (w, h) = size();
+    let padding = Padding::new(w, h, 32);
+    let (fw, fh) = (padding.padded_width() / 8, padding.padded_height() / 8);
+    let cells: Vec<f32> = (0..fw * fh).map(|i| (i % 7) as f32 * 0.1).collect();
+    let start: Vec<f32> = cells.iter().map(|c| c * 0.5).collect();
+    let before: Vec<f32> = answer.iter().map(|d| d + 0.25).collect();
+    let motion = Motion {
+        current: &cells,
+        start: &start,
+        last_delta: &cells,
+        last_scale: 1.0,
+        steps: 4,
+        feature_width: fw,
+        feature_height: fh,
+    };
+    let cues = FrameCues {
+        disparity: &answer,
+        width: w,
+        height: h,
+        motion: Some(motion),
+        padding,
+        before_match: Some(&before),
+        textured: Some(matcher.textured()),
+        codes: Some(matcher.codes()),
+        iterations: 4,
+    };
+    let mut map = ConfidenceMap::new(model);
+    let mut out = vec![0.0; w * h];
+    let helper = pixel_helper(threads);
+    bencher.bench_local(|| map.compute_on(black_box(&cues), black_box(&mut out), helper.as_deref()));
+}
+
 /// The network's start at the feature grid from the same 300 points, as graftd's default
 /// `network_init` runs it before the encoder instead of the full-resolution pre-fill: the
 /// projected points into the cell map, nearest fill, block means.

@@ -6,6 +6,7 @@
 # failed (tools/fuzz/regressions/TARGET), which are replayed first; a new failure lands in
 # tools/fuzz/artifacts/TARGET and fails the script. Prints one summary line per target.
 #   scripts/fuzz.sh [MINUTES] [TARGET...]
+# FUZZ_SEED=N fixes libFuzzer's random seed (-seed=N), so that a run can be repeated.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root/tools/fuzz"
@@ -15,6 +16,8 @@ command -v cargo-fuzz >/dev/null || cargo install --locked cargo-fuzz@0.13.2
 targets=("$@")
 [[ ${#targets[@]} -gt 0 ]] || targets=(bag_file ros_messages wire_headers kitti_calibration)
 seconds=$(python3 -c "print(max(1, int(float('$minutes') * 60)))")
+seed=()
+[[ -z ${FUZZ_SEED:-} ]] || seed=("-seed=$FUZZ_SEED")
 fuzz() { cargo +nightly fuzz "$1" -O --fuzz-dir . "${@:2}"; }
 fuzz build
 status=0
@@ -26,7 +29,7 @@ for t in "${targets[@]}"; do
     fuzz run "$t" regressions/$t/* -- -rss_limit_mb=1024 -timeout=10 >"$log" 2>&1 ||
       { echo "fuzz $t: a regression input fails again"; tail -20 "$log"; status=1; continue; }
   fi
-  if fuzz run "$t" "corpus/$t" "seeds/$t" -- -max_total_time="$seconds" \
+  if fuzz run "$t" "corpus/$t" "seeds/$t" -- -max_total_time="$seconds" "${seed[@]}" \
       -rss_limit_mb=1024 -timeout=10 -print_final_stats=1 >"$log" 2>&1; then
     runs=$(grep -m1 -o 'stat::number_of_executed_units: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo "?")
     peak=$(grep -m1 -o 'stat::peak_rss_mb: *[0-9]*' "$log" | grep -o '[0-9]*$' || echo "?")

@@ -12,7 +12,7 @@
 //! - **ECE**: 10 equal-width bins of confidence, `Σ share_b · |mean confidence_b − share
 //!   right_b|`, over every pixel of every frame;
 //! - **each cue alone**: the AUSE (EPE) of ranking by one cue's own term of the fitted model
-//!   (`step`, `moved`, `matched`, `rough`, `textured`, `disparity`), the comparison the
+//!   (`step`, `moved`, `matched`, `rough`, `textured`, `disparity`, `census`), the comparison the
 //!   combined map has to win.
 //!
 //! [`Fit`] gathers features and labels from answers and fits both weight sets by Newton's
@@ -33,13 +33,14 @@ const BINS: usize = 10;
 
 /// The per-pixel cues scored alone, with their features' indexes in
 /// [`graft_engine::engine::confidence::features`].
-pub const CUES: [(&str, &[usize]); 6] = [
+pub const CUES: [(&str, &[usize]); 7] = [
     ("step", &[0, 1]),
     ("moved", &[2, 3]),
     ("matched", &[4, 5]),
     ("rough", &[6, 7]),
     ("textured", &[8]),
     ("disparity", &[9]),
+    ("census", &[11, 12, 13]),
 ];
 
 /// One pixel with valid truth: its confidence, |error| and (for the cue table) its features.

@@ -13,6 +13,7 @@
 //! | `textured` | whether the local match found texture in the pixel's window |
 //! | `disparity` | the answer itself (near objects have the larger errors in px) |
 //! | `iterations` | the steps that ran, once per frame |
+//! | `cost`, `margin` | the census (5x5) Hamming cost of the left pixel against the right one the answer points at, and how much worse the neighbouring disparities (±1 px) match, each averaged over 3x3 pixels: whether the images agree with the answer |
 //!
 //! Each difference cue enters through two saturations `x / (x + k)` (one sharp, one wide), so
 //! one logistic fit bends to each cue's own curve. Two weight sets: `network` for answers the
@@ -20,15 +21,25 @@
 //! model folder's `confidence.json`, fitted on held-out sim frames by `graftd eval
 //! --fit-confidence` (models/MODEL_CARD.md says with which command and how well it holds).
 //!
-//! Cost: one pass over the frame, ten divisions and an `exp2` per pixel in a loop the compiler
-//! vectorises ([`crate::simd`]); it never changes the disparity.
+//! Cost: the model runs once per 2x2 block (see [`ConfidenceMap`]): about ten divisions and
+//! an `exp2` per block in loops the compiler vectorises ([`crate::simd`]), in bands of block
+//! rows shared with the engine's pixel helper thread; it never changes the disparity.
 
+use crate::engine::helper::{lock, share_on, PixelHelper};
 use crate::engine::image::Padding;
 use crate::engine::network::Motion;
 use std::path::Path;
+use std::sync::Mutex;
 
 /// Features per pixel (see [`features`]).
-pub const FEATURES: usize = 11;
+pub const FEATURES: usize = 14;
+
+/// Bits of a census code (5x5 window less its centre), the largest Hamming cost.
+const CENSUS_BITS: f32 = 24.0;
+
+/// Chunks of block rows the map is shared in ([`PixelHelper::share`]): more than two, so
+/// that a helper that starts late still takes some.
+const BANDS: usize = 4;
 
 /// The file in a model folder that holds a [`ConfidenceModel`].
 pub const FILE_NAME: &str = "confidence.json";
@@ -134,6 +145,10 @@ pub struct Cues {
     pub textured: f32,
     /// The answer, px (> 0).
     pub disparity: f32,
+    /// The 3x3 mean census cost at the answer, 0..24 bits (24 without the census codes).
+    pub cost: f32,
+    /// The 3x3 mean of (the better of the costs at ±1 px − the cost at the answer), −24..24.
+    pub margin: f32,
 }
 
 /// The frame-level feature: `1 / (1 + iterations)`.
@@ -144,20 +159,36 @@ pub fn iterations_feature(iterations: u32) -> f32 {
 /// The model's features of one pixel, from its cues and the frame's [`iterations_feature`].
 #[inline(always)]
 pub fn features(c: &Cues, iterations: f32) -> [f32; FEATURES] {
-    let sat = |x: f32, k: f32| x / (x + k);
+    let (step_sharp, step_wide) = saturations(c.step, 0.25, 2.0);
+    let (moved_sharp, moved_wide) = saturations(c.moved, 1.0, 8.0);
+    let (matched_sharp, matched_wide) = saturations(c.matched, 0.5, 4.0);
+    let (rough_sharp, rough_wide) = saturations(c.rough, 0.5, 4.0);
+    let (disparity, cost) = (c.disparity / (c.disparity + 16.0), c.cost / (c.cost + 3.0));
     [
-        sat(c.step, 0.25),
-        sat(c.step, 2.0),
-        sat(c.moved, 1.0),
-        sat(c.moved, 8.0),
-        sat(c.matched, 0.5),
-        sat(c.matched, 4.0),
-        sat(c.rough, 0.5),
-        sat(c.rough, 4.0),
+        step_sharp,
+        step_wide,
+        moved_sharp,
+        moved_wide,
+        matched_sharp,
+        matched_wide,
+        rough_sharp,
+        rough_wide,
         c.textured,
-        sat(c.disparity, 16.0),
+        disparity,
         iterations,
+        c.cost * (1.0 / CENSUS_BITS),
+        cost,
+        c.margin * (1.0 / CENSUS_BITS),
     ]
+}
+
+/// `x / (x + a)` and `x / (x + b)` (`x >= 0`) with one division: divisions are the map's
+/// costliest operation.
+#[inline(always)]
+fn saturations(x: f32, a: f32, b: f32) -> (f32, f32) {
+    let (xa, xb) = (x + a, x + b);
+    let inverse = 1.0 / (xa * xb);
+    (x * xb * inverse, x * xa * inverse)
 }
 
 /// `σ(z)` with an `exp2` the compiler vectorises (within 5e-6 of the exact value; the clamp
@@ -204,27 +235,114 @@ pub struct FrameCues<'a> {
     pub before_match: Option<&'a [f32]>,
     /// The local match's texture mask (None: the match is off).
     pub textured: Option<&'a [bool]>,
+    /// Both images' census codes at frame resolution, the local match's (None: it is off).
+    pub codes: Option<(&'a [u32], &'a [u32])>,
     /// Steps that ran.
     pub iterations: u32,
 }
 
 /// The confidence stage: its model and the scratch it owns at one frame size (no allocation
 /// per frame after the first of a size).
+///
+/// The map is evaluated once per 2x2 block, at its first pixel with a valid answer (the
+/// block's representative; the top-left one when none is), and each valid pixel of the block
+/// takes that value (an invalid one, 0): a quarter of the per-pixel work, toward issue 32's
+/// budget of 2 ms per KITTI frame on 2 cores (benches/micro.rs `confidence_map` measures it).
+/// [`Self::features_at`] gives a pixel its block's features, so the
+/// fit sees what the map computes.
 #[derive(Debug, Clone)]
 pub struct ConfidenceMap {
     model: ConfidenceModel,
-    /// Per frame column, its feature column (for the frame size below).
+    /// Per frame column and row, its feature column and row.
     columns: Vec<u32>,
+    cell_rows: Vec<u32>,
     /// Per feature cell, |s Δ| and |D − D₀| in frame pixels.
     step: Vec<f32>,
     moved: Vec<f32>,
+    /// Per block, the census cost and margin at the representative's answer, then their 3x3
+    /// means over blocks, and the means' horizontal sums.
+    cost: Vec<f32>,
+    margin: Vec<f32>,
+    cost_mean: Vec<f32>,
+    margin_mean: Vec<f32>,
+    sums: Vec<f32>,
+    /// Per block, its representative's offset: bit 0 the column, bit 1 the row.
+    reps: Vec<u8>,
+    /// Per thread, one row of blocks: the representatives' cues, and the map's values.
+    rows: [BlockRow; 2],
     size: (usize, usize),
+}
+
+/// One row of blocks' representative cues, structure of arrays (what the vector loops read
+/// and write).
+#[derive(Debug, Clone, Default)]
+struct BlockRow {
+    centre: Vec<f32>,
+    left: Vec<f32>,
+    right: Vec<f32>,
+    up: Vec<f32>,
+    down: Vec<f32>,
+    before: Vec<f32>,
+    textured: Vec<f32>,
+    step: Vec<f32>,
+    moved: Vec<f32>,
+    out: Vec<f32>,
+}
+
+impl BlockRow {
+    fn resize(&mut self, blocks: usize) {
+        for v in [
+            &mut self.centre,
+            &mut self.left,
+            &mut self.right,
+            &mut self.up,
+            &mut self.down,
+            &mut self.before,
+            &mut self.textured,
+            &mut self.step,
+            &mut self.moved,
+            &mut self.out,
+        ] {
+            v.resize(blocks, 0.0);
+        }
+    }
+
+    /// Block `i`'s cues from a [`Representative`] (the frame's edge blocks).
+    fn set(&mut self, i: usize, r: &Representative) {
+        (self.centre[i], self.left[i], self.right[i], self.up[i], self.down[i], self.before[i]) =
+            (r.centre, r.left, r.right, r.up, r.down, r.before);
+        (self.textured[i], self.step[i], self.moved[i]) = (r.mapped.textured, r.mapped.step, r.mapped.moved);
+    }
+}
+
+/// A representative's cues that come from maps.
+#[derive(Debug, Clone, Copy, Default)]
+struct Mapped {
+    step: f32,
+    moved: f32,
+    textured: f32,
+    cost: f32,
+    margin: f32,
 }
 
 impl ConfidenceMap {
     /// The stage for `model`.
     pub fn new(model: ConfidenceModel) -> Self {
-        Self { model, columns: Vec::new(), step: Vec::new(), moved: Vec::new(), size: (0, 0) }
+        Self {
+            model,
+            columns: Vec::new(),
+            cell_rows: Vec::new(),
+            step: Vec::new(),
+            moved: Vec::new(),
+            cost: Vec::new(),
+            margin: Vec::new(),
+            cost_mean: Vec::new(),
+            margin_mean: Vec::new(),
+            sums: Vec::new(),
+            reps: Vec::new(),
+            rows: Default::default(),
+            size: (0, 0),
+        }
     }
 
     /// The model it evaluates.
@@ -232,63 +350,116 @@ impl ConfidenceMap {
         &self.model
     }
 
-    /// Writes the confidence of `cues`' answer into `out` (frame size).
+    /// Writes the confidence of `cues`' answer into `out` (frame size), on this thread.
     pub fn compute(&mut self, cues: &FrameCues<'_>, out: &mut [f32]) {
+        self.compute_on(cues, out, None);
+    }
+
+    /// [`Self::compute`], its bands of block rows shared with `helper`'s thread (the same bits).
+    pub fn compute_on(&mut self, cues: &FrameCues<'_>, out: &mut [f32], helper: Option<&PixelHelper>) {
         let (w, h) = (cues.width, cues.height);
         assert_eq!(out.len(), w * h, "confidence buffer of the frame's size");
         assert_eq!(cues.disparity.len(), w * h, "answer of the frame's size");
+        if w == 0 || h == 0 {
+            return;
+        }
         let weights = if cues.motion.is_some() { self.model.network } else { self.model.prefill };
         let iterations = iterations_feature(cues.iterations);
         let scale = self.prepare(cues);
-        let (step, moved) = (&self.step[..], &self.moved[..]);
-        let fw = cues.motion.map_or(0, |m| m.feature_width);
-        for y in 0..h {
-            let row = RowCues {
-                disparity: cues.disparity,
-                width: w,
-                height: h,
-                y,
-                before_match: cues.before_match.map(|b| &b[y * w..(y + 1) * w]),
-                textured: cues.textured.map(|t| &t[y * w..(y + 1) * w]),
-                cells: scale.map(|s| {
-                    let fy = (y + cues.padding.top) / s;
-                    (&step[fy * fw..(fy + 1) * fw], &moved[fy * fw..(fy + 1) * fw], &self.columns[..])
-                }),
-            };
-            confidence_row(&row, &weights, iterations, &mut out[y * w..(y + 1) * w]);
+        let (bw, bh) = (w.div_ceil(2), h.div_ceil(2));
+        let blocks = bw * bh;
+        self.reps.resize(blocks, 0);
+        for v in
+            [&mut self.cost, &mut self.margin, &mut self.cost_mean, &mut self.margin_mean, &mut self.sums]
+        {
+            v.resize(blocks, 0.0);
         }
-    }
-
-    /// The features of pixel `(x, y)` (for the fit: the same values [`Self::compute`] uses;
-    /// `None` where the answer is invalid). Call [`Self::compute`] on the frame first.
-    pub fn features_at(&self, cues: &FrameCues<'_>, x: usize, y: usize) -> Option<[f32; FEATURES]> {
-        let w = cues.width;
-        let cells = cues.motion.map(|m| {
-            let s = cues.padding.padded_width() / m.feature_width;
-            let fy = (y + cues.padding.top) / s;
-            let fw = m.feature_width;
-            (&self.step[fy * fw..(fy + 1) * fw], &self.moved[fy * fw..(fy + 1) * fw], &self.columns[..])
-        });
-        let row = RowCues {
-            disparity: cues.disparity,
-            width: w,
-            height: cues.height,
-            y,
-            before_match: cues.before_match.map(|b| &b[y * w..(y + 1) * w]),
-            textured: cues.textured.map(|t| &t[y * w..(y + 1) * w]),
-            cells,
+        let band = bh.div_ceil(BANDS);
+        // Each block's representative and census cues, a band of block rows per chunk.
+        {
+            let mut reps = self.reps.chunks_mut(band * bw);
+            let (mut costs, mut margins) =
+                (self.cost.chunks_mut(band * bw), self.margin.chunks_mut(band * bw));
+            let parts: [Mutex<Option<BlockBand<'_>>>; BANDS] = std::array::from_fn(|_| {
+                Mutex::new(reps.next().zip(costs.next()).zip(margins.next()).map(|((r, c), m)| (r, c, m)))
+            });
+            share_on(helper, BANDS, |_, k| {
+                let Some((reps, cost, margin)) = lock(&parts[k]).take() else { return };
+                choose_representatives(cues.disparity, w, h, k * band, reps);
+                if let Some((left, right)) = cues.codes {
+                    census_costs(cues.disparity, left, right, w, k * band, reps, cost, margin);
+                }
+            });
+        }
+        if cues.codes.is_some() {
+            box3(&self.cost, bw, bh, &mut self.sums, &mut self.cost_mean);
+            box3(&self.margin, bw, bh, &mut self.sums, &mut self.margin_mean);
+        } else {
+            // Without the census codes, every block has the largest cost and no margin.
+            self.cost_mean.fill(CENSUS_BITS);
+            self.margin_mean.fill(0.0);
+        }
+        // The map, a band of block rows (two frame rows each) per chunk.
+        let maps = Maps {
+            columns: &self.columns,
+            cell_rows: &self.cell_rows,
+            step: &self.step,
+            moved: &self.moved,
+            cost: &self.cost_mean,
+            margin: &self.margin_mean,
         };
-        row.cues(x).map(|c| features(&c, iterations_feature(cues.iterations)))
+        let scratch: [Mutex<&mut BlockRow>; 2] = {
+            let [a, b] = &mut self.rows;
+            [Mutex::new(a), Mutex::new(b)]
+        };
+        let mut bands = out.chunks_mut(2 * band * w);
+        let outs: [Mutex<Option<&mut [f32]>>; BANDS] = std::array::from_fn(|_| Mutex::new(bands.next()));
+        let (reps, scale) = (&self.reps[..], scale);
+        share_on(helper, BANDS, |worker, k| {
+            let Some(out) = lock(&outs[k]).take() else { return };
+            let row = &mut **lock(&scratch[worker.index()]);
+            row.resize(bw);
+            for j in k * band..((k + 1) * band).min(bh) {
+                let at = 2 * (j - k * band) * w;
+                let end = (at + 2 * w).min(out.len());
+                map_block_row(cues, &maps, scale, reps, j, row, &weights, iterations, &mut out[at..end]);
+            }
+        });
     }
 
-    /// Fills the per-cell motion cues and the column map; returns the feature scale (None for
-    /// a pre-fill).
+    /// The features pixel `(x, y)` is scored with: its block's (for the fit: the values
+    /// [`Self::compute`] uses; `None` where the pixel's or its block's answer is invalid).
+    /// Call [`Self::compute`] on the frame first.
+    pub fn features_at(&self, cues: &FrameCues<'_>, x: usize, y: usize) -> Option<[f32; FEATURES]> {
+        if !valid(cues.disparity[y * cues.width + x]) {
+            return None;
+        }
+        let scale = cues.motion.map(|m| (cues.padding.padded_width() / m.feature_width.max(1)).max(1));
+        let maps = Maps {
+            columns: &self.columns,
+            cell_rows: &self.cell_rows,
+            step: &self.step,
+            moved: &self.moved,
+            cost: &self.cost_mean,
+            margin: &self.margin_mean,
+        };
+        let (i, j) = (x / 2, y / 2);
+        let at = self.reps[j * cues.width.div_ceil(2) + i];
+        let c = representative(cues, scale, &maps, at, i, j);
+        valid(c.centre).then(|| features(&c.cues(), iterations_feature(cues.iterations)))
+    }
+
+    /// Fills the per-cell motion cues and the block columns' cells; returns the feature scale
+    /// (None for a pre-fill).
     fn prepare(&mut self, cues: &FrameCues<'_>) -> Option<usize> {
         let m = cues.motion?;
         let s = (cues.padding.padded_width() / m.feature_width.max(1)).max(1);
         if self.size != (cues.width, cues.height) || self.columns.len() != cues.width {
             self.columns = (0..cues.width)
                 .map(|x| (((x + cues.padding.left) / s).min(m.feature_width - 1)) as u32)
+                .collect();
+            self.cell_rows = (0..cues.height)
+                .map(|y| (((y + cues.padding.top) / s).min(m.feature_height - 1)) as u32)
                 .collect();
             self.size = (cues.width, cues.height);
         }
@@ -306,62 +477,421 @@ impl ConfidenceMap {
     }
 }
 
-/// One row's inputs.
-struct RowCues<'a> {
-    disparity: &'a [f32],
-    width: usize,
-    height: usize,
-    y: usize,
-    before_match: Option<&'a [f32]>,
-    textured: Option<&'a [bool]>,
-    /// This row's feature cells' step and motion, and each column's cell.
-    cells: Option<(&'a [f32], &'a [f32], &'a [u32])>,
+/// A band of block rows' representatives, census costs and margins.
+type BlockBand<'a> = (&'a mut [u8], &'a mut [f32], &'a mut [f32]);
+
+/// Block row `j`'s map into `out` (its one or two frame rows), with `row` as scratch.
+#[allow(clippy::too_many_arguments)]
+fn map_block_row(
+    cues: &FrameCues<'_>,
+    maps: &Maps<'_>,
+    scale: Option<usize>,
+    reps: &[u8],
+    j: usize,
+    row: &mut BlockRow,
+    weights: &Weights,
+    iterations: f32,
+    out: &mut [f32],
+) {
+    let (w, h) = (cues.width, cues.height);
+    let bw = w.div_ceil(2);
+    let (y0, y1) = (2 * j, (2 * j + 1).min(h - 1));
+    let d = cues.disparity;
+    let rows = FrameRows {
+        above: frame_row(d, w, y0.saturating_sub(1)),
+        top: frame_row(d, w, y0),
+        bottom: frame_row(d, w, y1),
+        below: frame_row(d, w, (y1 + 1).min(h - 1)),
+        before: cues.before_match.map(|b| (frame_row(b, w, y0), frame_row(b, w, y1))),
+        textured: cues.textured.map(|t| (frame_row(t, w, y0), frame_row(t, w, y1))),
+    };
+    let reps = &reps[j * bw..(j + 1) * bw];
+    // Blocks whose neighbours are all inside the frame take the vector path, the edge blocks
+    // `representative` (the same values).
+    let interior = 1..if w >= 5 { (w - 3) / 2 + 1 } else { 1 };
+    gather_interior(&rows, reps, interior.clone(), row);
+    for i in (0..bw).filter(|i| !interior.contains(i)) {
+        row.set(i, &representative(cues, scale, maps, reps[i], i, j));
+    }
+    if let (Some(_), Some(m)) = (scale, cues.motion) {
+        for (i, &at) in reps.iter().enumerate() {
+            let x = (2 * i + (at & 1) as usize).min(w - 1);
+            let y = if at >> 1 == 1 { y1 } else { y0 };
+            let cell = maps.cell_rows[y] as usize * m.feature_width + maps.columns[x] as usize;
+            (row.step[i], row.moved[i]) = (maps.step[cell], maps.moved[cell]);
+        }
+    } else {
+        row.step.fill(0.0);
+        row.moved.fill(0.0);
+    }
+    let (cost, margin) = (&maps.cost[j * bw..(j + 1) * bw], &maps.margin[j * bw..(j + 1) * bw]);
+    confidence_row(row, cost, margin, weights, iterations);
+    for (d, o) in d[y0 * w..].chunks_exact(w).zip(out.chunks_exact_mut(w)) {
+        spread_row(d, &row.out, o);
+    }
 }
 
-impl RowCues<'_> {
+/// A block's representative: its answer, its four neighbours', the answer before the local
+/// match and the mapped cues.
+struct Representative {
+    centre: f32,
+    left: f32,
+    right: f32,
+    up: f32,
+    down: f32,
+    before: f32,
+    mapped: Mapped,
+}
+
+impl Representative {
+    /// Its [`Cues`] (the same arithmetic as [`pixel_confidence`]).
     #[inline(always)]
-    fn cues(&self, x: usize) -> Option<Cues> {
-        let (w, h, y) = (self.width, self.height, self.y);
-        let d = self.disparity[y * w + x];
-        if !(d > 0.0 && d.is_finite()) {
-            return None;
+    fn cues(&self) -> Cues {
+        cues_of(self.centre, self.left, self.right, self.up, self.down, self.before, self.mapped)
+    }
+}
+
+/// The maps [`ConfidenceMap::prepare`] and [`ConfidenceMap::prepare_costs`] made.
+struct Maps<'a> {
+    columns: &'a [u32],
+    cell_rows: &'a [u32],
+    step: &'a [f32],
+    moved: &'a [f32],
+    cost: &'a [f32],
+    margin: &'a [f32],
+}
+
+/// The representative of block `(i, j)` (at offset `at`, [`choose_representatives`]'), from
+/// the frame and the maps.
+#[inline(always)]
+fn representative(
+    cues: &FrameCues<'_>,
+    scale: Option<usize>,
+    maps: &Maps<'_>,
+    at: u8,
+    i: usize,
+    j: usize,
+) -> Representative {
+    let (w, h) = (cues.width, cues.height);
+    let (x, y) = ((2 * i + (at & 1) as usize).min(w - 1), (2 * j + (at >> 1) as usize).min(h - 1));
+    let (columns, step, moved, cost_mean, margin_mean) =
+        (maps.columns, maps.step, maps.moved, maps.cost, maps.margin);
+    let d = cues.disparity;
+    let at = |x: usize, y: usize| d[y * w + x];
+    let (step, moved) = match (scale, cues.motion) {
+        (Some(_), Some(m)) => {
+            let cell = maps.cell_rows[y] as usize * m.feature_width + columns[x] as usize;
+            (step[cell], moved[cell])
         }
-        let at = |x: usize, y: usize| {
-            let v = self.disparity[y * w + x];
-            if v > 0.0 && v.is_finite() {
-                v
-            } else {
-                d
-            }
-        };
-        let horizontal = (at((x + 1).min(w - 1), y) - at(x.saturating_sub(1), y)).abs();
-        let vertical = (at(x, (y + 1).min(h - 1)) - at(x, y.saturating_sub(1))).abs();
-        let (step, moved) = match self.cells {
-            Some((step, moved, columns)) => {
-                let c = columns[x] as usize;
-                (step[c], moved[c])
-            }
-            None => (0.0, 0.0),
-        };
-        Some(Cues {
+        _ => (0.0, 0.0),
+    };
+    let bw = w.div_ceil(2);
+    let (cost, margin) = match cues.codes {
+        Some(_) => (cost_mean[j * bw + i], margin_mean[j * bw + i]),
+        None => (CENSUS_BITS, 0.0),
+    };
+    Representative {
+        centre: at(x, y),
+        left: at(x.saturating_sub(1), y),
+        right: at((x + 1).min(w - 1), y),
+        up: at(x, y.saturating_sub(1)),
+        down: at(x, (y + 1).min(h - 1)),
+        // Without the match, the answer is its own "before": no change.
+        before: cues.before_match.map_or(at(x, y), |b| b[y * w + x]),
+        mapped: Mapped {
             step,
             moved,
-            matched: self.before_match.map_or(0.0, |b| if b[x].is_finite() { (d - b[x]).abs() } else { 0.0 }),
-            rough: 0.5 * horizontal.max(vertical),
-            textured: self.textured.map_or(1.0, |t| if t[x] { 1.0 } else { 0.0 }),
-            disparity: d,
-        })
+            textured: cues.textured.map_or(1.0, |t| if t[y * w + x] { 1.0 } else { 0.0 }),
+            cost,
+            margin,
+        },
+    }
+}
+
+/// The Hamming cost of `code` against `right[xr]` of the top or the bottom row, the largest
+/// off the row (branch-free: both loads are clamped into the row, the results selected).
+#[inline(always)]
+fn hamming_at(code: u32, top: &[u32], bottom: &[u32], use_bottom: bool, xr: isize) -> f32 {
+    let n = top.len().min(bottom.len());
+    let inside = xr >= 0 && xr < n as isize;
+    let at = xr.clamp(0, n as isize - 1) as usize;
+    let other = if use_bottom { bottom[at] } else { top[at] };
+    let cost = (code ^ other).count_ones() as f32;
+    if inside {
+        cost
+    } else {
+        CENSUS_BITS
+    }
+}
+
+/// A block's representative from its four pixels' answers (top-left, top-right, bottom-left,
+/// bottom-right) as an offset (bit 0 the column, bit 1 the row): the first valid one in row
+/// order; the top-left one when none is. Branch-free (the vector loops inline it).
+#[inline(always)]
+fn representative_offset(a: f32, b: f32, c: f32, d: f32) -> u8 {
+    let (va, vb, vc, vd) = (valid(a), valid(b), valid(c), valid(d));
+    let bottom = !va & !vb & (vc | vd);
+    let right = (!va & vb) | (bottom & !vc & vd);
+    right as u8 | (bottom as u8) << 1
+}
+
+crate::simd::multiversioned! {
+/// Each block's [`representative_offset`], for the block rows from `first` on.
+fn choose_representatives(d: &[f32], w: usize, h: usize, first: usize, reps: &mut [u8]) {
+    let bw = w.div_ceil(2);
+    for (j, reps) in (first..).zip(reps.chunks_exact_mut(bw)) {
+        let top = &d[2 * j * w..(2 * j + 1) * w];
+        let bottom = if 2 * j + 1 < h { &d[(2 * j + 1) * w..(2 * j + 2) * w] } else { top };
+        let pairs = w / 2;
+        for (r, (t, b)) in reps[..pairs].iter_mut().zip(top.chunks_exact(2).zip(bottom.chunks_exact(2))) {
+            *r = representative_offset(t[0], t[1], b[0], b[1]);
+        }
+        if pairs < bw {
+            // An odd width: the last block is one column wide.
+            let x = w - 1;
+            reps[pairs] = representative_offset(top[x], top[x], bottom[x], bottom[x]);
+        }
+    }
+}
+}
+
+/// Row `y` of a `w`-wide frame.
+#[inline(always)]
+fn frame_row<T>(frame: &[T], w: usize, y: usize) -> &[T] {
+    &frame[y * w..(y + 1) * w]
+}
+
+/// The frame rows a row of blocks reads: the answer's rows above, at and below its two, and
+/// the optional maps' two.
+struct FrameRows<'a> {
+    above: &'a [f32],
+    top: &'a [f32],
+    bottom: &'a [f32],
+    below: &'a [f32],
+    before: Option<(&'a [f32], &'a [f32])>,
+    textured: Option<(&'a [bool], &'a [bool])>,
+}
+
+/// Of a block's four pixels' values, the representative's (`at`, [`representative_offset`]).
+#[inline(always)]
+fn pick(at: u8, top_left: f32, top_right: f32, bottom_left: f32, bottom_right: f32) -> f32 {
+    let top = if at & 1 == 1 { top_right } else { top_left };
+    let bottom = if at & 1 == 1 { bottom_right } else { bottom_left };
+    if at >> 1 == 1 {
+        bottom
+    } else {
+        top
+    }
+}
+
+/// The representatives' answers and pixel cues of the blocks in `blocks` (each with its
+/// neighbours inside the frame: `1 <= i` and `2 i + 2 < w`) into `out` (the same values as
+/// [`representative`]).
+fn gather_interior(rows: &FrameRows<'_>, reps: &[u8], blocks: std::ops::Range<usize>, out: &mut BlockRow) {
+    if blocks.is_empty() {
+        return;
+    }
+    gather_answers(rows.above, rows.top, rows.bottom, rows.below, reps, blocks.clone(), out);
+    let (centre, before) = (&out.centre[blocks.clone()], &mut out.before[blocks.clone()]);
+    match rows.before {
+        Some((top, bottom)) => gather_map(top, bottom, &reps[blocks.clone()], blocks.start, before),
+        // Without the match, the answer is its own "before": no change.
+        None => before.copy_from_slice(centre),
+    }
+    let textured = &mut out.textured[blocks.clone()];
+    match rows.textured {
+        Some((top, bottom)) => {
+            for ((t, &at), i) in textured.iter_mut().zip(&reps[blocks.clone()]).zip(blocks) {
+                let x = 2 * i + (at & 1) as usize;
+                *t = if at >> 1 == 1 { bottom[x] } else { top[x] } as u8 as f32;
+            }
+        }
+        None => textured.fill(1.0),
     }
 }
 
 crate::simd::multiversioned! {
-/// One row of the map (`simd::multiversioned!`: the same bits on every tier).
-fn confidence_row(row: &RowCues<'_>, weights: &Weights, iterations: f32, out: &mut [f32]) {
-    for (x, o) in out.iter_mut().enumerate() {
-        *o = match row.cues(x) {
-            Some(c) => probability(weights, &features(&c, iterations)),
-            None => 0.0,
-        };
+/// [`gather_interior`]'s answers: each representative's and its four neighbours'.
+#[allow(clippy::too_many_arguments)]
+fn gather_answers(above: &[f32], top: &[f32], bottom: &[f32], below: &[f32], reps: &[u8], blocks: std::ops::Range<usize>, out: &mut BlockRow) {
+    for i in blocks {
+        let (x, at) = (2 * i, reps[i]);
+        let (a, b, c, d) = (top[x], top[x + 1], bottom[x], bottom[x + 1]);
+        out.centre[i] = pick(at, a, b, c, d);
+        out.left[i] = pick(at, top[x - 1], a, bottom[x - 1], c);
+        out.right[i] = pick(at, b, top[x + 2], d, bottom[x + 2]);
+        out.up[i] = pick(at, above[x], above[x + 1], a, b);
+        out.down[i] = pick(at, c, d, below[x], below[x + 1]);
+    }
+}
+}
+
+crate::simd::multiversioned! {
+/// A map's value at each representative (`reps[k]` the offset of block `first + k`).
+fn gather_map(top: &[f32], bottom: &[f32], reps: &[u8], first: usize, out: &mut [f32]) {
+    for (k, (o, &at)) in out.iter_mut().zip(reps).enumerate() {
+        let x = 2 * (first + k);
+        *o = pick(at, top[x], top[x + 1], bottom[x], bottom[x + 1]);
+    }
+}
+}
+
+crate::simd::multiversioned! {
+/// At each block's representative (`reps`, offsets into the `w`-wide frame), the census
+/// Hamming cost of the left code against the right one at the rounded answer, and the better
+/// of the costs at ±1 px less it (an answer off the frame, or invalid: the largest cost, no
+/// margin), for the block rows from `first` on. Branch-free per block: both of the block's rows are read and one is selected.
+#[allow(clippy::too_many_arguments)]
+fn census_costs(d: &[f32], left: &[u32], right: &[u32], w: usize, first: usize, reps: &[u8], cost: &mut [f32], margin: &mut [f32]) {
+    let (bw, h) = (w.div_ceil(2), d.len() / w);
+    let blocks = cost.chunks_exact_mut(bw).zip(margin.chunks_exact_mut(bw)).zip(reps.chunks_exact(bw));
+    for (j, ((cost, margin), reps)) in (first..).zip(blocks) {
+        let (y0, y1) = (2 * j, (2 * j + 1).min(h - 1));
+        let (d0, d1) = (frame_row(d, w, y0), frame_row(d, w, y1));
+        let (l0, l1) = (frame_row(left, w, y0), frame_row(left, w, y1));
+        let (r0, r1) = (frame_row(right, w, y0), frame_row(right, w, y1));
+        for (i, ((c, m), &at)) in cost.iter_mut().zip(margin.iter_mut()).zip(reps).enumerate() {
+            let (x0, x1) = (2 * i, (2 * i + 1).min(w - 1));
+            let dx = pick(at, d0[x0], d0[x1], d1[x0], d1[x1]);
+            let code = pick_code(at, l0[x0], l0[x1], l1[x0], l1[x1]);
+            let x = if at & 1 == 1 { x1 } else { x0 };
+            // Clamped into 0..=w + 1 so the casts cannot wrap; out of the frame is "no match".
+            let shift = if valid(dx) { (dx + 0.5).min(w as f32 + 1.0) as usize } else { w + 1 };
+            let xr = x as isize - shift as isize;
+            let bottom = at >> 1 == 1;
+            let here = hamming_at(code, r0, r1, bottom, xr);
+            let beside = hamming_at(code, r0, r1, bottom, xr - 1).min(hamming_at(code, r0, r1, bottom, xr + 1));
+            *c = here;
+            *m = if shift <= w { beside - here } else { 0.0 };
+        }
+    }
+}
+}
+
+/// [`pick`] for census codes.
+#[inline(always)]
+fn pick_code(at: u8, top_left: u32, top_right: u32, bottom_left: u32, bottom_right: u32) -> u32 {
+    let top = if at & 1 == 1 { top_right } else { top_left };
+    let bottom = if at & 1 == 1 { bottom_right } else { bottom_left };
+    if at >> 1 == 1 {
+        bottom
+    } else {
+        top
+    }
+}
+
+crate::simd::multiversioned! {
+/// The 3x3 mean of `v` (`w × h`) into `out`, the edge values repeated beyond it; `sums` is
+/// scratch of the same size (the horizontal sums).
+fn box3(v: &[f32], w: usize, h: usize, sums: &mut [f32], out: &mut [f32]) {
+    for y in 0..h {
+        let (src, dst) = (&v[y * w..(y + 1) * w], &mut sums[y * w..(y + 1) * w]);
+        if w < 2 {
+            for (o, v) in dst.iter_mut().zip(src) {
+                *o = 3.0 * v;
+            }
+            continue;
+        }
+        dst[0] = src[0] + src[0] + src[1];
+        for x in 1..w - 1 {
+            dst[x] = src[x - 1] + src[x] + src[x + 1];
+        }
+        dst[w - 1] = src[w - 2] + src[w - 1] + src[w - 1];
+    }
+    for y in 0..h {
+        let (above, below) = (y.saturating_sub(1), (y + 1).min(h - 1));
+        let (a, c, b) = (&sums[above * w..(above + 1) * w], &sums[y * w..(y + 1) * w], &sums[below * w..(below + 1) * w]);
+        for (x, o) in out[y * w..(y + 1) * w].iter_mut().enumerate() {
+            *o = (a[x] + c[x] + b[x]) * (1.0 / 9.0);
+        }
+    }
+}
+}
+
+crate::simd::multiversioned! {
+/// A frame row of the map from its blocks' values: each valid pixel its block's, 0 elsewhere.
+fn spread_row(d: &[f32], blocks: &[f32], out: &mut [f32]) {
+    let pairs = out.chunks_exact_mut(2).zip(d.chunks_exact(2)).zip(blocks);
+    for ((o, d), &b) in pairs {
+        o[0] = if valid(d[0]) { b } else { 0.0 };
+        o[1] = if valid(d[1]) { b } else { 0.0 };
+    }
+    if out.len() % 2 == 1 {
+        // An odd width: the last block is one column wide.
+        let x = out.len() - 1;
+        out[x] = if valid(d[x]) { blocks[x / 2] } else { 0.0 };
+    }
+}
+}
+
+/// Whether a disparity is an answer (> 0, finite).
+#[inline(always)]
+fn valid(d: f32) -> bool {
+    d > 0.0 && d.abs() < f32::INFINITY
+}
+
+/// A neighbour's disparity, or `centre` where the neighbour has none.
+#[inline(always)]
+fn or_centre(v: f32, centre: f32) -> f32 {
+    if valid(v) {
+        v
+    } else {
+        centre
+    }
+}
+
+/// A representative's [`Cues`] from its answer, its neighbours', the answer before the match
+/// and the mapped cues.
+#[inline(always)]
+fn cues_of(c: f32, left: f32, right: f32, up: f32, down: f32, b: f32, m: Mapped) -> Cues {
+    let horizontal = (or_centre(right, c) - or_centre(left, c)).abs();
+    let vertical = (or_centre(down, c) - or_centre(up, c)).abs();
+    Cues {
+        step: m.step,
+        moved: m.moved,
+        matched: if b.abs() < f32::INFINITY { (c - b).abs() } else { 0.0 },
+        rough: 0.5 * horizontal.max(vertical),
+        textured: m.textured,
+        disparity: c,
+        cost: m.cost,
+        margin: m.margin,
+    }
+}
+
+/// One block of [`confidence_row`] (a function, not a closure: closures are not inlined into
+/// the vector copies, and do not get their instruction sets).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn pixel_confidence(
+    c: f32,
+    left: f32,
+    right: f32,
+    up: f32,
+    down: f32,
+    b: f32,
+    m: Mapped,
+    weights: &Weights,
+    iterations: f32,
+) -> f32 {
+    let p = probability(weights, &features(&cues_of(c, left, right, up, down, b, m), iterations));
+    if valid(c) {
+        p
+    } else {
+        0.0
+    }
+}
+
+crate::simd::multiversioned! {
+/// One row of blocks (`simd::multiversioned!`): the same values as [`features`] and
+/// [`probability`] at each representative, into `row.out`; `cost` and `margin` are the
+/// row's blocks' census cues.
+fn confidence_row(row: &mut BlockRow, cost: &[f32], margin: &[f32], weights: &Weights, iterations: f32) {
+    let k = row.out.len();
+    let (c, l, r, u, d, b) = (&row.centre[..k], &row.left[..k], &row.right[..k], &row.up[..k], &row.down[..k], &row.before[..k]);
+    let (t, s, m, cost, margin) = (&row.textured[..k], &row.step[..k], &row.moved[..k], &cost[..k], &margin[..k]);
+    for (i, out) in row.out.iter_mut().enumerate() {
+        let mapped = Mapped { step: s[i], moved: m[i], textured: t[i], cost: cost[i], margin: margin[i] };
+        *out = pixel_confidence(c[i], l[i], r[i], u[i], d[i], b[i], mapped, weights, iterations);
     }
 }
 }
@@ -404,6 +934,7 @@ mod tests {
             padding: Padding::new(w, h, 1),
             before_match: None,
             textured: None,
+            codes: None,
             iterations: 0,
         };
         let mut out = vec![-1.0; w * h];
@@ -451,6 +982,7 @@ mod tests {
             padding: Padding::new(w, h, 1),
             before_match: None,
             textured: None,
+            codes: None,
             iterations: 3,
         };
         let mut out = vec![0.0; w * h];
@@ -460,7 +992,108 @@ mod tests {
         // The fit's features are the map's.
         let f = map.features_at(&cues, 1, 1).expect("valid");
         assert_eq!(probability(&weights, &f), moving);
-        assert_eq!(f[0], 4.0 / 4.25, "|Δ| = 1 feature px = 4 frame px");
+        assert!((f[0] - 4.0 / 4.25).abs() < 1e-6, "|Δ| = 1 feature px = 4 frame px: {}", f[0]);
+    }
+
+    #[test]
+    fn the_census_cue_tells_a_matching_answer_from_a_wrong_one() {
+        // The right image is the left shifted by 3 px: codes agree at d = 3, not at d = 6.
+        let (w, h) = (32, 6);
+        let code = |x: usize, y: usize| ((x * 2_654_435_761 + y * 40_503) as u32 >> 4) & 0xFF_FFFF;
+        let left: Vec<u32> = (0..w * h).map(|i| code(i % w, i / w)).collect();
+        let right: Vec<u32> = (0..w * h).map(|i| code(i % w + 3, i / w)).collect();
+        let score = |d: f32| {
+            let disparity = vec![d; w * h];
+            let mut map = ConfidenceMap::new(model(Weights::ZERO));
+            let cues = FrameCues {
+                disparity: &disparity,
+                width: w,
+                height: h,
+                motion: None,
+                padding: Padding::new(w, h, 1),
+                before_match: None,
+                textured: None,
+                codes: Some((&left, &right)),
+                iterations: 0,
+            };
+            map.compute(&cues, &mut vec![0.0; w * h]);
+            map.features_at(&cues, 16, 3).expect("valid")
+        };
+        let (right_answer, wrong_answer) = (score(3.0), score(6.0));
+        assert_eq!(right_answer[11], 0.0, "no cost where the answer matches");
+        assert!(right_answer[13] > 0.1, "its neighbours match worse: {}", right_answer[13]);
+        assert!(wrong_answer[11] > 0.2 && wrong_answer[13] < right_answer[13], "{wrong_answer:?}");
+    }
+
+    #[test]
+    fn the_vector_path_gives_every_pixel_its_blocks_features() {
+        // Odd sizes, holes, every cue present: the map equals the model at `features_at`'s
+        // features, pixel for pixel, bit for bit (edge blocks and interior ones alike).
+        let (w, h) = (61, 23);
+        let mut seed = 0x2545_f491_u32;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        let d: Vec<f32> = (0..w * h)
+            .map(|_| match next() % 7 {
+                0 => 0.0,
+                1 => f32::NAN,
+                _ => (next() % 4000) as f32 * 0.01 + 0.5,
+            })
+            .collect();
+        let before: Vec<f32> = d.iter().map(|v| v + (next() % 300) as f32 * 0.01).collect();
+        let textured: Vec<bool> = (0..w * h).map(|_| next() % 3 != 0).collect();
+        let left: Vec<u32> = (0..w * h).map(|_| next() & 0xFF_FFFF).collect();
+        let right: Vec<u32> = (0..w * h).map(|_| next() & 0xFF_FFFF).collect();
+        let padding = Padding::new(w, h, 8);
+        let (fw, fh) = (padding.padded_width() / 4, padding.padded_height() / 4);
+        let current: Vec<f32> = (0..fw * fh).map(|_| (next() % 100) as f32 * 0.1).collect();
+        let start: Vec<f32> = (0..fw * fh).map(|_| (next() % 100) as f32 * 0.1).collect();
+        let delta: Vec<f32> = (0..fw * fh).map(|_| (next() % 100) as f32 * 0.01).collect();
+        let motion = Motion {
+            current: &current,
+            start: &start,
+            last_delta: &delta,
+            last_scale: 1.0,
+            steps: 2,
+            feature_width: fw,
+            feature_height: fh,
+        };
+        let mut weights = Weights { bias: 1.0, weights: [0.0; FEATURES] };
+        for (k, v) in weights.weights.iter_mut().enumerate() {
+            *v = (k as f32 - 6.5) * 0.3;
+        }
+        let mut map = ConfidenceMap::new(model(weights));
+        for with_maps in [true, false] {
+            let cues = FrameCues {
+                disparity: &d,
+                width: w,
+                height: h,
+                motion: with_maps.then_some(motion),
+                padding,
+                before_match: with_maps.then_some(&before[..]),
+                textured: with_maps.then_some(&textured[..]),
+                codes: with_maps.then_some((&left[..], &right[..])),
+                iterations: 2,
+            };
+            let mut out = vec![-1.0; w * h];
+            map.compute(&cues, &mut out);
+            // Shared with a helper thread: the same bits.
+            let helper = PixelHelper::spawn().expect("helper thread");
+            let mut shared = vec![-1.0; w * h];
+            map.compute_on(&cues, &mut shared, Some(&helper));
+            assert!(out.iter().zip(&shared).all(|(a, b)| a.to_bits() == b.to_bits()));
+            let w8 = if with_maps { weights } else { map.model().prefill };
+            for y in 0..h {
+                for x in 0..w {
+                    let want = map.features_at(&cues, x, y).map_or(0.0, |f| probability(&w8, &f));
+                    assert_eq!(out[y * w + x].to_bits(), want.to_bits(), "({x}, {y}) maps {with_maps}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -13,9 +13,9 @@
 //! the 4-D form of `graft_models.geometry.convex_upsample`), and ONNX `Resize` linear /
 //! `half_pixel` (PyTorch `interpolate(align_corners=False)`) for the upscale.
 
-use super::helper::{share_on, PixelHelper, Worker};
+use super::helper::{lock, share_on, PixelHelper, Worker};
 use super::image::Padding;
-use std::sync::{Mutex, MutexGuard, PoisonError};
+use std::sync::Mutex;
 
 /// Both phases (the convex rows, the upscale's output rows) are split into this many bands,
 /// claimed by the pixel threads ([`PixelHelper::share`]).
@@ -139,12 +139,6 @@ impl ConvexUpsampler {
             resize.upscale_rows(up, up_width, s, i * out_rows, out, blended);
         });
     }
-}
-
-/// A mutex of this module's per-band or per-thread data: one thread each, never contended,
-/// never poisoned (a panic inside is resumed by `share`).
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// What the convex rows read.

@@ -239,6 +239,12 @@ where
     }
 }
 
+/// A mutex of per-band or per-thread data of a [`PixelHelper::share`]: one thread each, never
+/// contended, never poisoned (a panic inside is resumed by `share`).
+pub(crate) fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -334,6 +334,7 @@ impl FrameBuffers {
             before_match: (matched && self.before_match.len() == answer.len())
                 .then_some(&self.before_match[..]),
             textured: self.local_match.as_ref().map(|m| m.textured()),
+            codes: self.local_match.as_ref().map(|m| m.codes()),
             iterations,
         }
     }
@@ -832,7 +833,8 @@ impl Engine {
             return None;
         };
         let t = Instant::now();
-        map.compute(&frame.cues(answer, report.iterations, report.local_match_stats.is_some()), out);
+        let cues = frame.cues(answer, report.iterations, report.local_match_stats.is_some());
+        map.compute_on(&cues, out, self.helper.as_deref());
         let time = t.elapsed();
         self.confidence_cost.observe(time);
         Some(time)

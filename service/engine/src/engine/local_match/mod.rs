@@ -168,7 +168,7 @@ impl LocalMatcher {
         self.config.arbitration
     }
 
-    /// The codes of the last [`Self::load_images`] (tests).
+    /// Both images' census codes of the last [`Self::load_images`] (the confidence's census cue).
     pub fn codes(&self) -> (&[u32], &[u32]) {
         (&self.left, &self.right)
     }
