@@ -502,6 +502,40 @@ pub fn disparity_image(header: Header, h: &DisparityHeader, disparity: &[f32]) -
     }
 }
 
+/// A 32FC1 `sensor_msgs/Image` of one float per pixel (row-major, `h`'s size).
+fn float_image(header: Header, h: &DisparityHeader, values: impl Iterator<Item = f32>) -> Image {
+    let mut data = Vec::with_capacity(h.width as usize * h.height as usize * 4);
+    for v in values {
+        data.extend_from_slice(&v.to_le_bytes());
+    }
+    Image {
+        header,
+        height: h.height,
+        width: h.width,
+        encoding: "32FC1".into(),
+        is_bigendian: 0,
+        step: h.width * 4,
+        data,
+    }
+}
+
+/// The result's depth as REP 118 has it: 32FC1 in metres (`f·T/d`), NaN where the disparity
+/// is invalid (≤ 0 or not finite) or the rig has no focal length or baseline.
+pub fn depth_image(header: Header, h: &DisparityHeader, disparity: &[f32]) -> Image {
+    let fb = h.focal_px * h.baseline_m;
+    let known = fb.is_finite() && fb > 0.0;
+    float_image(
+        header,
+        h,
+        disparity.iter().map(|&d| if known && d > 0.0 && d.is_finite() { fb / d } else { f32::NAN }),
+    )
+}
+
+/// The result's confidence as a 32FC1 image: P(|error| <= 1 px) per pixel.
+pub fn confidence_image(header: Header, h: &DisparityHeader, confidence: &[f32]) -> Image {
+    float_image(header, h, confidence.iter().copied())
+}
+
 /// graftd's result header as graft's Status message.
 pub fn status(header: Header, h: &DisparityHeader, latency_us: u32) -> Status {
     let t = &h.timings;

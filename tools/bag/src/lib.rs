@@ -5,7 +5,8 @@
 //!   with its topic, index and reason;
 //! - [`write`](mod@write): MCAP files of ROS 2 messages with their `ros2msg` schemas embedded;
 //! - [`convert`]: graft's wire types to and from those messages (results as
-//!   `stereo_msgs/DisparityImage`, a back-projected `PointCloud2` and `graft_msgs/Status`);
+//!   `stereo_msgs/DisparityImage`, depth and confidence `Image`s, a back-projected
+//!   `PointCloud2` and `graft_msgs/Status`);
 //! - [`msg`], [`schema`]: the message structs and definitions; [`cdr_decode`]: their CDR
 //!   decoding, bounded by the payload (encoding through the `cdr` crate).
 //!
@@ -32,6 +33,12 @@ pub mod topics {
     pub const POINTS: &str = "/graft/points";
     /// `graft_msgs/Status`: each result's iterations, flags and stage timings.
     pub const STATUS: &str = "/graft/status";
+    /// `sensor_msgs/Image` 32FC1: each result's depth in metres, NaN where the disparity is
+    /// invalid (REP 118).
+    pub const DEPTH: &str = "/graft/depth";
+    /// `sensor_msgs/Image` 32FC1: each result's confidence, P(|error| <= 1 px) per pixel (0
+    /// where the disparity is invalid), when graftd sends one.
+    pub const CONFIDENCE: &str = "/graft/confidence";
 }
 
 /// Frame ids graft-bag gives the messages it creates (`from-kitti`, `record`).

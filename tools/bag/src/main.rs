@@ -141,7 +141,7 @@ fn parse_gap(s: &str) -> Result<f64, String> {
 struct ReplayArgs {
     /// The bag to replay (MCAP with ROS 2 CDR messages).
     input: PathBuf,
-    /// The bag to write: /graft/disparity, /graft/points, /graft/status.
+    /// The bag to write: /graft/disparity, /graft/depth, /graft/confidence (when graftd sends one), /graft/points, /graft/status.
     #[arg(long)]
     out: PathBuf,
     /// KITTI object-format calib.txt; wins over any calibration in the bag.
@@ -234,7 +234,7 @@ struct RecordArgs {
     /// Record the inputs (cameras, LiDAR, calibration); with neither flag, both are recorded.
     #[arg(long)]
     inputs: bool,
-    /// Record graftd's results (/graft/disparity, /graft/points, /graft/status).
+    /// Record graftd's results (/graft/disparity, /graft/depth, /graft/confidence, /graft/points, /graft/status).
     #[arg(long)]
     results: bool,
     /// Stop after this many seconds (default: at SIGINT / SIGTERM).
@@ -381,6 +381,8 @@ fn wait_for_running_graftd(node: &GraftNode, conn: &Connection) -> Result<()> {
 #[derive(Default)]
 struct Tally {
     results: u64,
+    /// Results that carried a confidence.
+    confidence: u64,
     latencies_ms: Vec<f64>,
     iterations: Vec<u32>,
     flags: BTreeMap<&'static str, u64>,
@@ -407,6 +409,13 @@ impl ResultWriter {
         if let Some(calib) = &self.calib {
             let cloud = convert::disparity_points(ros.clone(), h, result.disparity(), calib, self.stride);
             self.bag.write(topics::POINTS, &schema::POINT_CLOUD2, stamp, &cloud)?;
+        }
+        let depth = convert::depth_image(ros.clone(), h, result.disparity());
+        self.bag.write(topics::DEPTH, &schema::IMAGE, stamp, &depth)?;
+        if let Some(confidence) = result.confidence() {
+            let image = convert::confidence_image(ros.clone(), h, confidence);
+            self.bag.write(topics::CONFIDENCE, &schema::IMAGE, stamp, &image)?;
+            self.tally.confidence += 1;
         }
         let latency_us = latency.map_or(0, |l| l.as_micros().min(u32::MAX as u128) as u32);
         self.bag.write(topics::STATUS, &schema::STATUS, stamp, &convert::status(ros, h, latency_us))?;
@@ -677,6 +686,7 @@ fn replay(args: ReplayArgs) -> Result<()> {
         );
     }
     println!("  frames out: {} in {:.2} s -> {}", tally.results, elapsed.as_secs_f64(), args.out.display());
+    println!("    with a confidence ({}): {}", topics::CONFIDENCE, tally.confidence);
     let dropped = no_result + tally.superseded + publish_failed.len() as u64;
     println!("  frames dropped: {dropped}");
     if tally.superseded > 0 {
@@ -886,6 +896,8 @@ fn record(args: RecordArgs) -> Result<()> {
     }
     if results {
         println!("  {}: {}", topics::DISPARITY, out.tally.results);
+        println!("  {}: {}", topics::DEPTH, out.tally.results);
+        println!("  {}: {}", topics::CONFIDENCE, out.tally.confidence);
     }
     for (_, topic, _, _, gaps) in &cameras {
         if *gaps > 0 {

@@ -43,6 +43,11 @@ fn infer(kitti: &Path, name: &str, dir: &Path) -> Vec<f32> {
 }
 
 fn replay(domain: &ShmDomain, dir: &Path, input: &Path, out: &Path, rate: &str) -> String {
+    replay_with(input, out, rate, &graftd_config(domain, dir))
+}
+
+/// [`replay`] with graftd's config file `config`.
+fn replay_with(input: &Path, out: &Path, rate: &str, config: &Path) -> String {
     let output = run_ok(
         Command::new(graft_bag())
             .arg("replay")
@@ -54,7 +59,7 @@ fn replay(domain: &ShmDomain, dir: &Path, input: &Path, out: &Path, rate: &str) 
             .arg("--graftd")
             .arg(workspace_bin("graftd"))
             .arg("--config")
-            .arg(graftd_config(domain, dir)),
+            .arg(config),
     );
     String::from_utf8_lossy(&output.stdout).into_owned()
 }
@@ -92,6 +97,11 @@ fn replayed_disparity_equals_graftd_infer_and_python_decodes_every_message() {
     assert_eq!(disparity.len(), FRAMES as usize, "{read}");
     assert_eq!(read["status"].as_array().unwrap().len(), FRAMES as usize);
     assert_eq!(read["points"].as_array().unwrap().len(), FRAMES as usize);
+    // The golden model has no confidence.json: a depth image per result, no confidence.
+    assert_eq!(read["topics"]["/graft/depth"]["count"], FRAMES, "{}", read["topics"]);
+    assert!(read["topics"].get("/graft/confidence").is_none(), "{}", read["topics"]);
+    assert!(summary.contains("with a confidence (/graft/confidence): 0"), "{summary}");
+    check_depth(&read, &dir.join("out"));
     let dataset = graft_dataset::KittiDataset::open(&kitti).unwrap();
     for (i, (d, name)) in disparity.iter().zip(dataset.names()).enumerate() {
         let calib =
@@ -117,6 +127,69 @@ fn replayed_disparity_equals_graftd_infer_and_python_decodes_every_message() {
         let worst = ours.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst <= 1e-4, "frame {name}: replay differs from graftd infer by {worst} px");
         assert!(ours.iter().filter(|&&v| v > 0.0).count() > ours.len() / 2, "a dense map");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Each `/graft/depth` image (decoded by Python) is REP 118's depth of its disparity: 32FC1,
+/// `f·T/d` metres, NaN where the disparity is invalid, with the disparity's stamp and frame.
+fn check_depth(read: &serde_json::Value, dir: &Path) {
+    let depths = read["images"]["/graft/depth"].as_array().unwrap();
+    assert_eq!(depths.len(), read["disparity"].as_array().unwrap().len());
+    for (depth, d) in depths.iter().zip(read["disparity"].as_array().unwrap()) {
+        assert_eq!((&depth["stamp_ns"], &depth["frame_id"]), (&d["stamp_ns"], &d["frame_id"]), "{depth}");
+        assert_eq!(
+            (&depth["encoding"], &depth["width"], &depth["height"]),
+            (&d["encoding"], &d["width"], &d["height"])
+        );
+        let fb = d["f"].as_f64().unwrap() * d["t"].as_f64().unwrap();
+        let z = read_f32(&dir.join(depth["file"].as_str().unwrap()));
+        let disparity = read_f32(&dir.join(d["file"].as_str().unwrap()));
+        assert!(disparity.iter().any(|&v| v > 0.0));
+        for (&z, &d) in z.iter().zip(&disparity) {
+            if d > 0.0 {
+                let want = fb / d as f64;
+                assert!(
+                    ((z as f64) - want).abs() <= 1e-5 * want,
+                    "depth {z} m at disparity {d} px, want {want}"
+                );
+            } else {
+                assert!(z.is_nan(), "an invalid disparity's depth is NaN, not {z}");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_model_with_a_confidence_puts_it_in_the_bag_beside_the_depth() {
+    // The shipped model has a confidence.json: /graft/confidence carries it, one image per
+    // result, P in [0, 1], 0 exactly where the disparity is invalid.
+    let dir = scratch("replay-confidence");
+    let kitti = sim_dataset(&dir, 2);
+    let input = dir.join("in.mcap");
+    run_ok(Command::new(graft_bag()).arg("from-kitti").arg(&kitti).arg("--out").arg(&input));
+    let domain = ShmDomain::new("bag_confidence");
+    let out = dir.join("out.mcap");
+    let config = graftd_config_for(&domain, &dir, &repo().join("models/default"));
+    let summary = replay_with(&input, &out, "max", &config);
+    assert!(summary.contains("with a confidence (/graft/confidence): 2"), "{summary}");
+    finish(domain);
+
+    let read = python_read(&out, &dir.join("out"));
+    check_depth(&read, &dir.join("out"));
+    let confidences = read["images"]["/graft/confidence"].as_array().unwrap();
+    assert_eq!(confidences.len(), 2, "{}", read["topics"]);
+    for (c, d) in confidences.iter().zip(read["disparity"].as_array().unwrap()) {
+        assert_eq!((&c["stamp_ns"], &c["encoding"]), (&d["stamp_ns"], &serde_json::json!("32FC1")), "{c}");
+        let confidence = read_f32(&dir.join("out").join(c["file"].as_str().unwrap()));
+        let disparity = read_f32(&dir.join("out").join(d["file"].as_str().unwrap()));
+        assert_eq!(confidence.len(), disparity.len());
+        for (&p, &d) in confidence.iter().zip(&disparity) {
+            assert!((0.0..=1.0).contains(&p), "{p}");
+            assert!(d > 0.0 || p == 0.0, "confidence {p} at an invalid disparity");
+        }
+        let mean = confidence.iter().sum::<f32>() / confidence.len() as f32;
+        assert!(mean > 0.3, "a converged sim answer is mostly sure: mean {mean}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }

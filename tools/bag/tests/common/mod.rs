@@ -68,12 +68,17 @@ pub fn sim_dataset(dir: &Path, frames: u64) -> PathBuf {
 
 /// A graftd.toml for the domain: the golden model, one thread, exactly ITERS iterations.
 pub fn graftd_config(domain: &ShmDomain, dir: &Path) -> PathBuf {
+    graftd_config_for(domain, dir, &repo().join("models/golden"))
+}
+
+/// [`graftd_config`] with the model in `model` (the golden one has no confidence.json).
+pub fn graftd_config_for(domain: &ShmDomain, dir: &Path, model: &Path) -> PathBuf {
     let path = dir.join("graftd.toml");
     let toml = format!(
         "[service]\nshm_prefix = \"{}\"\n\n[engine]\nmodel_dir = \"{}\"\nintra_threads = 1\nwarm_up_size = [{WIDTH}, {HEIGHT}]\n\n\
          [engine.policy]\nmax_iters = {ITERS}\n\n[deadline]\nbudget_ms = 60000.0\n\n[sync]\nmax_age_ms = 60000.0\n",
         domain.prefix(),
-        repo().join("models/golden").display()
+        model.display()
     );
     std::fs::write(&path, toml).unwrap();
     path

@@ -1,7 +1,8 @@
 """Decode every message of an MCAP file with the Python `mcap` + `mcap-ros2-support` readers
 (independent of graft's Rust code) and print a JSON summary; the disparity maps of
 /graft/disparity are written raw (little-endian float32) into OUT_DIR for the Rust test to
-compare. Exits non-zero if any message fails to decode.
+compare, and so are the images of /graft/depth and /graft/confidence. Exits non-zero if any
+message fails to decode.
 
 usage: read_bag.py BAG OUT_DIR
 """
@@ -79,9 +80,16 @@ def main():
                 infos[channel.topic] = {"p": list(msg.p), "r": list(msg.r), "width": msg.width,
                                         "height": msg.height, "frame_id": msg.header.frame_id}
             elif schema.name == "sensor_msgs/msg/Image":
-                images.setdefault(channel.topic, []).append({
-                    "stamp_ns": stamp(msg.header), "encoding": msg.encoding,
-                    "width": msg.width, "height": msg.height, "step": msg.step, "bytes": len(msg.data)})
+                entry = {"stamp_ns": stamp(msg.header), "frame_id": msg.header.frame_id,
+                         "encoding": msg.encoding, "width": msg.width, "height": msg.height,
+                         "step": msg.step, "bytes": len(msg.data)}
+                if channel.topic.startswith("/graft/"):
+                    # graftd's float images (depth, confidence): raw for the Rust test.
+                    kind = channel.topic.rsplit("/", 1)[1]
+                    entry["file"] = f"{kind}_{len(images.get(channel.topic, [])):04d}.f32"
+                    with open(os.path.join(out_dir, entry["file"]), "wb") as raw:
+                        raw.write(bytes(msg.data))
+                images.setdefault(channel.topic, []).append(entry)
     json.dump({"topics": topics, "disparity": disparity, "status": status, "points": points,
                "camera_info": infos, "images": images}, sys.stdout)
 
