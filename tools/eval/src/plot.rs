@@ -122,7 +122,14 @@ impl Chart {
             .build_cartesian_2d(x0..x1, 0.0..y1)
             .map_err(|e| err(&e))?;
         let log2 = self.log2_x;
-        let x_label = move |v: &f64| if log2 { format!("{}", 2f64.powf(*v).round()) } else { format!("{v}") };
+        // Rounded: a tick at 0.1 · 3 would print as 0.30000000000000004.
+        let x_label = move |v: &f64| {
+            if log2 {
+                format!("{}", 2f64.powf(*v).round())
+            } else {
+                format!("{}", (v * 1e3).round() / 1e3)
+            }
+        };
         let mut mesh = chart.configure_mesh();
         mesh.x_desc(self.x_label.as_str())
             .y_desc(self.y_label.as_str())
@@ -248,13 +255,90 @@ pub fn budget_charts(report: &EvalReport) -> Option<(Chart, Chart)> {
     Some((epe, iters))
 }
 
+/// The confidence's two charts: the sparsification curve (EPE of the k % most confident
+/// pixels) beside the oracle's (pixels ranked by their true error), and the reliability
+/// diagram (per confidence bin, the share within 1 px against the bin's mean confidence),
+/// for the longest budget of each guidance (else its most iterations).
+pub fn confidence_charts(report: &EvalReport) -> Option<(Chart, Chart)> {
+    let scored: Vec<&Record> = report.records.iter().filter(|r| r.confidence.is_some()).collect();
+    let by_budget = scored.iter().any(|r| r.budget_ms.is_some());
+    let key =
+        |r: &Record| if by_budget { r.budget_ms.unwrap_or(f64::NAN) } else { r.iters.unwrap_or(0) as f64 };
+    let rows: Vec<&Record> = labels(scored.iter().copied())
+        .into_iter()
+        .filter_map(|label| {
+            scored
+                .iter()
+                .copied()
+                .filter(|r| r.label == label && (r.budget_ms.is_some() == by_budget) && key(r).is_finite())
+                .max_by(|a, b| key(a).total_cmp(&key(b)))
+        })
+        .collect();
+    if rows.is_empty() {
+        return None;
+    }
+    let name = |r: &Record| match (r.budget_ms, r.iters) {
+        (Some(b), _) => format!("{} {b} ms", r.label),
+        (_, Some(t)) => format!("{} t = {t}", r.label),
+        _ => r.label.clone(),
+    };
+    let percent = |k: &u32| *k as f64;
+    let mut sparsification = Vec::new();
+    let mut reliability =
+        vec![Series { name: "calibrated".into(), points: vec![(0.0, 0.0), (1.0, 1.0)], level: None }];
+    let mut eces = Vec::new();
+    for r in rows {
+        let Some(c) = r.confidence.as_ref() else { continue };
+        let fractions = super::confidence::FRACTIONS.iter().map(percent);
+        sparsification.push(Series {
+            name: name(r),
+            points: fractions.clone().zip(c.curve.iter().map(|&(_, epe)| epe)).collect(),
+            level: None,
+        });
+        sparsification.push(Series {
+            name: format!("{} (oracle)", name(r)),
+            points: fractions.zip(c.oracle.iter().map(|&(_, epe)| epe)).collect(),
+            level: None,
+        });
+        reliability.push(Series {
+            name: name(r),
+            points: c.reliability.iter().filter(|b| b.2 > 0.0).map(|&(p, right, _)| (p, right)).collect(),
+            level: None,
+        });
+        eces.push(format!("{} {:.3}", name(r), c.ece));
+    }
+    let sparsification = Chart {
+        title: format!("sparsification, {} ({} frames)", report.format, report.frames),
+        x_label: "k % most confident pixels".into(),
+        y_label: "EPE px".into(),
+        log2_x: false,
+        series: sparsification,
+        note: Some("oracle: the same share ranked by the true error".into()),
+    };
+    let reliability = Chart {
+        title: "reliability".into(),
+        x_label: "mean confidence of the bin".into(),
+        y_label: "share within 1 px".into(),
+        log2_x: false,
+        series: reliability,
+        note: Some(format!("ECE: {}", eces.join(", "))),
+    };
+    Some((sparsification, reliability))
+}
+
+/// Where the confidence plot of `path` goes: `NAME.confidence.png` beside it.
+pub fn confidence_path(path: &Path) -> PathBuf {
+    path.with_extension("confidence.png")
+}
+
 /// Where the budget plot of `path` goes: `NAME.budget.png` beside it.
 pub fn budget_path(path: &Path) -> PathBuf {
     path.with_extension("budget.png")
 }
 
-/// Writes the anytime curves to `path` and, for budget sweeps, the budget curves to
-/// [`budget_path`]; returns the files written.
+/// Writes the anytime curves to `path`, for budget sweeps the budget curves to
+/// [`budget_path`] and, with a confidence, its charts to [`confidence_path`]; returns the
+/// files written.
 pub fn write_plots(report: &EvalReport, path: &Path) -> Result<Vec<PathBuf>, PlotError> {
     let save = |img: &RgbImage, p: &Path| {
         img.save(p).map_err(|source| PlotError::Write { path: p.to_path_buf(), source })
@@ -273,12 +357,45 @@ pub fn write_plots(report: &EvalReport, path: &Path) -> Result<Vec<PathBuf>, Plo
         save(&img, &p)?;
         written.push(p);
     }
+    if let Some((sparsification, reliability)) = confidence_charts(report) {
+        let (a, b) = (sparsification.render(800, 500)?, reliability.render(800, 500)?);
+        let mut img = RgbImage::from_pixel(1600, 500, Rgb([255, 255, 255]));
+        image::imageops::replace(&mut img, &a, 0, 0);
+        image::imageops::replace(&mut img, &b, 800, 0);
+        let p = confidence_path(path);
+        save(&img, &p)?;
+        written.push(p);
+    }
     Ok(written)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_report_with_a_confidence_plots_its_curves_and_reliability() {
+        // The model card's held-out sim report (graftd eval --json): its 100 ms row.
+        let report = EvalReport::from_json(include_str!("../../../models/eval/confidence-sim.json")).unwrap();
+        let (sparsification, reliability) = confidence_charts(&report).expect("a scored confidence");
+        let names: Vec<&str> = sparsification.series.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["ipbasic_300 100 ms", "ipbasic_300 100 ms (oracle)"]);
+        let (curve, oracle) = (&sparsification.series[0].points, &sparsification.series[1].points);
+        assert_eq!(curve.len(), 10);
+        assert_eq!(curve[9].1, oracle[9].1, "all pixels kept: the same EPE");
+        assert!(curve.iter().zip(oracle).all(|(c, o)| c.1 >= o.1 - 1e-9), "the oracle is the floor");
+        assert_eq!(reliability.series[0].name, "calibrated");
+        assert!(reliability.note.as_deref().unwrap().contains("ECE: ipbasic_300 100 ms 0."));
+        let dir = std::env::temp_dir().join(format!("graft-plot-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let written = write_plots(&report, &dir.join("run.png")).unwrap();
+        assert!(written.contains(&dir.join("run.confidence.png")), "{written:?}");
+        let img = image::open(dir.join("run.confidence.png")).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (1600, 500));
+        let red = img.pixels().filter(|p| p.0 == [220, 40, 40]).count();
+        assert!(red > 200, "the curves are drawn: {red} pixels of the second colour");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn a_chart_draws_its_series_and_text() {
