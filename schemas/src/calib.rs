@@ -305,6 +305,17 @@ impl StereoCalibration {
     /// Writes the calibration in KITTI object-benchmark format (P0/P1 are written as P2/P3
     /// with the left camera's intrinsics and no translation, as graft has no cameras 0/1).
     pub fn to_kitti_object_string(&self) -> String {
+        self.kitti_object_text(Some(12))
+    }
+
+    /// [`Self::to_kitti_object_string`] with every value in the shortest form that reads back
+    /// to the same bits (what a tool writes so that `graftd infer` sees its exact calibration).
+    pub fn to_kitti_object_string_exact(&self) -> String {
+        self.kitti_object_text(None)
+    }
+
+    /// The KITTI text, each value with `digits` after the point (None: exact).
+    fn kitti_object_text(&self, digits: Option<usize>) -> String {
         let mut p0 = self.p_left;
         p0.set_column(3, &Vector3::zeros());
         let p1 = {
@@ -317,7 +328,13 @@ impl StereoCalibration {
         let row_major_3x3 =
             |m: &Matrix3<f64>| (0..3).flat_map(|r| (0..3).map(move |c| m[(r, c)])).collect::<Vec<_>>();
         let line = |key: &str, v: Vec<f64>| {
-            let values: Vec<String> = v.iter().map(|x| format!("{x:.12e}")).collect();
+            let values: Vec<String> = v
+                .iter()
+                .map(|x| match digits {
+                    Some(d) => format!("{x:.d$e}"),
+                    None => format!("{x:e}"),
+                })
+                .collect();
             format!("{key}: {}\n", values.join(" "))
         };
         let mut out = String::new();

@@ -1,0 +1,636 @@
+//! `graft-ros2`: graft on a live ROS 2 graph. Subscribes to stereo_image_proc's topics (both
+//! rectified images and camera_infos, a PointCloud2, `/tf_static`), feeds graftd over iceoryx2
+//! and publishes each result, stamped with its left image's header, as a disparity, a depth
+//! image, a confidence image, a point cloud and a status message. Pure-Rust ROS 2 (ros2-client
+//! over RustDDS): no ROS installation on the machine.
+
+use anyhow::{Context as _, Result};
+use clap::Parser;
+use graft_bag::convert::{self, CameraFrame};
+use graft_bag::msg::{
+    CameraInfo, DisparityImage, Header, Image, PointCloud2, Status, TfMessage, TransformStamped,
+};
+use graft_client::schemas::{time::monotonic_ns, CameraId, LidarScanHeader, Limits, StereoCalibration};
+use graft_client::{CalibrationPublisher, CameraPublisher, DisparitySubscriber, GraftNode, LidarPublisher};
+use graft_harness::{GraftdCommand, Proc};
+use ros2_client::{
+    qos::{Durability, History, WhenFull},
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher, QosProfile, Subscription,
+};
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(
+    name = "graft-ros2",
+    version,
+    about = "graft on a live ROS 2 graph (stereo_image_proc's topics in, disparity, depth, confidence, points and status out)"
+)]
+struct Args {
+    /// Start this graftd (`graftd run`) and stop it on exit; without it the node attaches to a
+    /// running graftd.
+    #[arg(long)]
+    graftd: Option<PathBuf>,
+    /// graftd's config file: passed to a started graftd, and its `[service]` prefixes and
+    /// `[limits]` are the node's too.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Service name prefix (graftd's `service.prefix`) [default: graft, or the --config's].
+    #[arg(long)]
+    prefix: Option<String>,
+    /// iceoryx2 domain (graftd's `service.shm_prefix`) [default: the --config's].
+    #[arg(long)]
+    shm_prefix: Option<String>,
+    /// The ROS 2 node's name.
+    #[arg(long, default_value = "graft")]
+    node_name: String,
+    /// The ROS 2 node's namespace: relative topic names resolve under it.
+    #[arg(long, default_value = "/")]
+    namespace: String,
+    /// The ROS 2 domain id (`ROS_DOMAIN_ID`).
+    #[arg(long, default_value_t = 0)]
+    domain_id: u16,
+    #[command(flatten)]
+    topics: Topics,
+    /// Left and right images pair when their stamps differ by at most this (0: exact stamps).
+    #[arg(long, default_value_t = 0.0)]
+    slop_ms: f64,
+    /// A LiDAR scan guides the pair whose stamp is within this of its own.
+    #[arg(long, default_value_t = 60.0)]
+    lidar_tolerance_ms: f64,
+    /// Images kept per camera while waiting for their pair (the oldest goes first).
+    #[arg(long, default_value_t = 5)]
+    queue_size: usize,
+    /// How camera_info and tf are read (see graft-bag replay --camera-frame).
+    #[arg(long, value_enum, default_value_t = CameraFrame::Optical)]
+    camera_frame: CameraFrame,
+    /// Back-project every N-th pixel of every N-th row into `points2`.
+    #[arg(long, default_value_t = 4)]
+    points_stride: u32,
+    /// Write each calibration the node derives from camera_info and tf (and sends to graftd)
+    /// to this file, KITTI object layout (what `graftd infer --calib` reads).
+    #[arg(long)]
+    calibration_out: Option<PathBuf>,
+    /// Stop after this many results (0: run until SIGINT or SIGTERM).
+    #[arg(long, default_value_t = 0)]
+    max_results: u64,
+}
+
+/// Every topic the node uses, remappable (relative names resolve under --namespace).
+#[derive(clap::Args, Clone, Debug)]
+struct Topics {
+    /// sensor_msgs/Image (rgb8, bgr8, mono8), rectified.
+    #[arg(long, default_value = "left/image_rect")]
+    left_image: String,
+    /// sensor_msgs/Image, rectified.
+    #[arg(long, default_value = "right/image_rect")]
+    right_image: String,
+    /// sensor_msgs/CameraInfo of the left camera.
+    #[arg(long, default_value = "left/camera_info")]
+    left_info: String,
+    /// sensor_msgs/CameraInfo of the right camera.
+    #[arg(long, default_value = "right/camera_info")]
+    right_info: String,
+    /// sensor_msgs/PointCloud2 with float32 x, y, z.
+    #[arg(long, default_value = "points")]
+    points: String,
+    /// tf2_msgs/TFMessage: the LiDAR to camera transform.
+    #[arg(long, default_value = "/tf_static")]
+    tf_static: String,
+    /// Out: stereo_msgs/DisparityImage.
+    #[arg(long, default_value = "disparity")]
+    disparity: String,
+    /// Out: sensor_msgs/Image 32FC1, metres, NaN where invalid (REP 118).
+    #[arg(long, default_value = "depth")]
+    depth: String,
+    /// Out: sensor_msgs/Image 32FC1, P(|error| <= 1 px) per pixel, when graftd sends one.
+    #[arg(long, default_value = "confidence")]
+    confidence: String,
+    /// Out: sensor_msgs/PointCloud2 (x, y, z in the left camera's frame).
+    #[arg(long, default_value = "points2")]
+    points2: String,
+    /// Out: graft_msgs/Status (iterations, flags, stage timings, latency).
+    #[arg(long, default_value = "status")]
+    status: String,
+}
+
+/// A topic name resolved against the node's namespace (a relative name lands under it), as an
+/// absolute name split the way ros2-client takes it: `/a/b/c` → namespace `/a/b`, base `c`.
+/// Resolved here because ros2-client 0.12 joins a relative name to the root namespace as
+/// `rt//name`, which no ROS 2 peer matches.
+fn ros_name(topic: &str, namespace: &str) -> Result<Name> {
+    let full = if topic.starts_with('/') {
+        topic.to_string()
+    } else {
+        format!("{}/{topic}", namespace.trim_end_matches('/'))
+    };
+    let (namespace, base) = match full.rsplit_once('/') {
+        Some(("", base)) => ("/", base),
+        Some((namespace, base)) => (namespace, base),
+        None => ("/", full.as_str()),
+    };
+    Name::new(namespace, base).map_err(|e| anyhow::anyhow!("`{topic}` is not a ROS 2 topic name: {e:?}"))
+}
+
+/// Sensor-data QoS (rclcpp's `SensorDataQoS`): best effort, the newest few.
+const SENSOR_QOS: QosProfile = QosProfile::subscription_default()
+    .reliability_best_effort()
+    .durability(Durability::Volatile)
+    .history(History::KeepLast { depth: 5 });
+/// Results: reliable, the newest few.
+const RESULT_QOS: QosProfile = QosProfile::publisher_default()
+    .reliability_reliable(WhenFull::DEFAULT)
+    .durability(Durability::Volatile)
+    .history(History::KeepLast { depth: 5 });
+/// `/tf_static`: latched (transient local, reliable), as tf2's static broadcaster writes it.
+const TF_STATIC_QOS: QosProfile = QosProfile::subscription_default()
+    .reliability_reliable(WhenFull::DEFAULT)
+    .durability(Durability::TransientLocal)
+    .history(History::KeepLast { depth: 100 });
+
+fn subscribe<M: 'static>(
+    node: &mut Node,
+    topic: &str,
+    kind: (&str, &str),
+    qos: QosProfile,
+) -> Result<Subscription<M>> {
+    let t = node
+        .create_topic(&ros_name(topic, node.namespace())?, MessageTypeName::new(kind.0, kind.1), &qos)
+        .map_err(|e| anyhow::anyhow!("topic {topic}: {e:?}"))?;
+    node.create_subscription(&t, Some(qos)).map_err(|e| anyhow::anyhow!("subscribing to {topic}: {e:?}"))
+}
+
+fn advertise<M: serde::Serialize>(node: &mut Node, topic: &str, kind: (&str, &str)) -> Result<Publisher<M>> {
+    let t = node
+        .create_topic(&ros_name(topic, node.namespace())?, MessageTypeName::new(kind.0, kind.1), &RESULT_QOS)
+        .map_err(|e| anyhow::anyhow!("topic {topic}: {e:?}"))?;
+    node.create_publisher(&t, Some(RESULT_QOS)).map_err(|e| anyhow::anyhow!("publishing {topic}: {e:?}"))
+}
+
+/// Frames the node could not use, by reason (logged once per reason, counted always).
+#[derive(Default)]
+struct Unusable(BTreeMap<String, u64>);
+
+impl Unusable {
+    fn count(&mut self, reason: String) {
+        let n = self.0.entry(reason.clone()).or_insert(0);
+        if *n == 0 {
+            tracing::warn!("{reason} (counted from now on; the summary has the totals)");
+        }
+        *n += 1;
+    }
+}
+
+/// One camera's images waiting for their pair: (stamp, header, image), oldest first.
+type Waiting = VecDeque<(u64, Header, convert::CameraImage)>;
+
+/// The newest left image with a right one within `slop_ns`; both queues lose it and
+/// everything older.
+fn pair(
+    left: &mut Waiting,
+    right: &mut Waiting,
+    slop_ns: u64,
+) -> Option<(Header, convert::CameraImage, convert::CameraImage)> {
+    let (li, ri) = left.iter().enumerate().rev().find_map(|(li, (stamp, _, _))| {
+        right.iter().position(|(r, _, _)| r.abs_diff(*stamp) <= slop_ns).map(|ri| (li, ri))
+    })?;
+    let (_, header, l) = left.drain(..=li).next_back()?;
+    let (_, _, r) = right.drain(..=ri).next_back()?;
+    Some((header, l, r))
+}
+
+fn stamp_ns(h: &Header) -> u64 {
+    h.stamp.as_ns()
+}
+
+/// The camera_infos and transforms seen so far, and the calibration made from them.
+#[derive(Default)]
+struct Rig {
+    left: Option<CameraInfo>,
+    right: Option<CameraInfo>,
+    transforms: Vec<TransformStamped>,
+    lidar_frame: Option<String>,
+    changed: bool,
+    calibration: Option<StereoCalibration>,
+}
+
+impl Rig {
+    fn set_info(slot: &mut Option<CameraInfo>, info: CameraInfo, changed: &mut bool) {
+        let same = slot.as_ref().is_some_and(|old| old.p == info.p && old.r == info.r);
+        if !same {
+            *changed = true;
+        }
+        *slot = Some(info);
+    }
+
+    /// The calibration when something it depends on changed and it can be made; logs why not.
+    fn update(&mut self, frame: CameraFrame) -> Option<&StereoCalibration> {
+        if !std::mem::take(&mut self.changed) {
+            return None;
+        }
+        let (Some(left), Some(right)) = (&self.left, &self.right) else { return None };
+        let camera = left.header.frame_id.clone();
+        let lidar_to_camera = match &self.lidar_frame {
+            Some(lidar) => match convert::lookup_transform(&self.transforms, lidar, &camera) {
+                Ok(iso) => iso,
+                Err(e) => {
+                    tracing::warn!("no LiDAR transform yet ({e}); frames run unguided until it comes");
+                    self.changed = !self.transforms.is_empty() || self.changed;
+                    nalgebra::Isometry3::identity()
+                }
+            },
+            None => nalgebra::Isometry3::identity(),
+        };
+        match convert::calibration_from_ros(left, right, &lidar_to_camera, frame) {
+            Ok(c) if self.calibration.as_ref() == Some(&c) => None,
+            Ok(c) => {
+                if self.calibration.as_ref().is_some_and(|old| old.baseline_m() != c.baseline_m()) {
+                    tracing::warn!(
+                        "camera_info changed: baseline {:.4} m from the next frame",
+                        c.baseline_m()
+                    );
+                }
+                self.calibration = Some(c);
+                self.calibration.as_ref()
+            }
+            Err(e) => {
+                tracing::warn!("cannot make a calibration from camera_info and tf: {e}");
+                None
+            }
+        }
+    }
+}
+
+/// The ROS side's publishers.
+struct Outputs {
+    disparity: Publisher<DisparityImage>,
+    depth: Publisher<Image>,
+    confidence: Publisher<Image>,
+    points2: Publisher<PointCloud2>,
+    status: Publisher<Status>,
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,rustdds=error,ros2_client=warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let args = Args::parse();
+    let (prefix, shm_prefix, limits) = connection(&args)?;
+
+    // graftd first: the ROS side only starts once results can come back.
+    let _graftd = match &args.graftd {
+        Some(exe) => Some(start_graftd(exe, args.config.as_deref(), &prefix, shm_prefix.as_deref())?),
+        None => None,
+    };
+    let mut builder = GraftNode::builder().prefix(&prefix).name("graft-ros2").limits(limits);
+    if let Some(shm) = &shm_prefix {
+        builder = builder.shm_prefix(shm);
+    }
+    let graft = builder.create().context("cannot create the iceoryx2 node")?;
+    let results = DisparitySubscriber::builder().create(&graft)?;
+    let (max_w, max_h) = (limits.max_width, limits.max_height);
+    let left_cam = CameraPublisher::builder(CameraId::Left).max_size(max_w, max_h).create(&graft)?;
+    let right_cam = CameraPublisher::builder(CameraId::Right).max_size(max_w, max_h).create(&graft)?;
+    let lidar =
+        LidarPublisher::builder().typical_points(200_000.min(limits.max_points as usize)).create(&graft)?;
+    let calibration_out = CalibrationPublisher::create(&graft)?;
+
+    let context = Context::with_options(ros2_client::ContextOptions::new().domain_id(args.domain_id))
+        .map_err(|e| anyhow::anyhow!("DDS: {e:?}"))?;
+    let mut node = context
+        .new_node(
+            NodeName::new(&args.namespace, &args.node_name)
+                .map_err(|e| anyhow::anyhow!("node name: {e:?}"))?,
+            NodeOptions::new().enable_rosout(false),
+        )
+        .map_err(|e| anyhow::anyhow!("ROS 2 node: {e:?}"))?;
+    let t = &args.topics;
+    let left_sub: Subscription<Image> =
+        subscribe(&mut node, &t.left_image, ("sensor_msgs", "Image"), SENSOR_QOS)?;
+    let right_sub: Subscription<Image> =
+        subscribe(&mut node, &t.right_image, ("sensor_msgs", "Image"), SENSOR_QOS)?;
+    let left_info_sub: Subscription<CameraInfo> =
+        subscribe(&mut node, &t.left_info, ("sensor_msgs", "CameraInfo"), SENSOR_QOS)?;
+    let right_info_sub: Subscription<CameraInfo> =
+        subscribe(&mut node, &t.right_info, ("sensor_msgs", "CameraInfo"), SENSOR_QOS)?;
+    let points_sub: Subscription<PointCloud2> =
+        subscribe(&mut node, &t.points, ("sensor_msgs", "PointCloud2"), SENSOR_QOS)?;
+    let tf_sub: Subscription<TfMessage> =
+        subscribe(&mut node, &t.tf_static, ("tf2_msgs", "TFMessage"), TF_STATIC_QOS)?;
+    let out = Outputs {
+        disparity: advertise(&mut node, &t.disparity, ("stereo_msgs", "DisparityImage"))?,
+        depth: advertise(&mut node, &t.depth, ("sensor_msgs", "Image"))?,
+        confidence: advertise(&mut node, &t.confidence, ("sensor_msgs", "Image"))?,
+        points2: advertise(&mut node, &t.points2, ("sensor_msgs", "PointCloud2"))?,
+        status: advertise(&mut node, &t.status, ("graft_msgs", "Status"))?,
+    };
+    eprintln!("graft-ros2 ready: node {}{} on ROS domain {}", args.namespace, args.node_name, args.domain_id);
+
+    let slop_ns = (args.slop_ms.max(0.0) * 1e6) as u64;
+    let lidar_tolerance_ns = (args.lidar_tolerance_ms.max(0.0) * 1e6) as u64;
+    let queue = args.queue_size.max(1);
+    let (mut lefts, mut rights): (Waiting, Waiting) = (VecDeque::new(), VecDeque::new());
+    let mut scans: VecDeque<(u64, Vec<graft_client::schemas::LidarPoint>)> = VecDeque::new();
+    let mut rig = Rig::default();
+    let mut unusable = Unusable::default();
+    // Frames sent to graftd and not answered yet: id → the left image's header, sent when.
+    let mut sent: VecDeque<(u64, Header, Instant)> = VecDeque::new();
+    let mut next_id = 0u64;
+    let (mut frames_in, mut frames_out, mut unguided) = (0u64, 0u64, 0u64);
+    let started = Instant::now();
+    let take_err = |topic: &str, e: &dyn std::fmt::Debug| format!("{topic}: undecodable message ({e:?})");
+
+    loop {
+        if graft.iceoryx2().wait(Duration::ZERO).is_err() {
+            break; // SIGINT or SIGTERM
+        }
+        let mut busy = false;
+        loop {
+            match left_info_sub.take() {
+                Ok(Some((info, _))) => Rig::set_info(&mut rig.left, info, &mut rig.changed),
+                Ok(None) => break,
+                Err(e) => unusable.count(take_err(&t.left_info, &e)),
+            }
+        }
+        loop {
+            match right_info_sub.take() {
+                Ok(Some((info, _))) => Rig::set_info(&mut rig.right, info, &mut rig.changed),
+                Ok(None) => break,
+                Err(e) => unusable.count(take_err(&t.right_info, &e)),
+            }
+        }
+        loop {
+            match tf_sub.take() {
+                Ok(Some((tf, _))) => {
+                    for new in tf.transforms {
+                        rig.transforms.retain(|old| old.child_frame_id != new.child_frame_id);
+                        rig.transforms.push(new);
+                    }
+                    rig.changed = true;
+                }
+                Ok(None) => break,
+                Err(e) => unusable.count(take_err(&t.tf_static, &e)),
+            }
+        }
+        loop {
+            match points_sub.take() {
+                Ok(Some((cloud, _))) => {
+                    busy = true;
+                    if rig.lidar_frame.as_deref() != Some(cloud.header.frame_id.as_str()) {
+                        rig.lidar_frame = Some(cloud.header.frame_id.clone());
+                        rig.changed = true;
+                    }
+                    match convert::lidar_points(&cloud) {
+                        Ok((points, _)) if points.len() <= limits.max_points as usize => {
+                            scans.push_back((stamp_ns(&cloud.header), points));
+                            while scans.len() > queue {
+                                scans.pop_front();
+                            }
+                        }
+                        Ok((points, _)) => unusable.count(format!(
+                            "{}: {} points, over the limit {}",
+                            t.points,
+                            points.len(),
+                            limits.max_points
+                        )),
+                        Err(e) => unusable.count(format!("{}: {e}", t.points)),
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => unusable.count(take_err(&t.points, &e)),
+            }
+        }
+        for (sub, waiting, topic) in
+            [(&left_sub, &mut lefts, &t.left_image), (&right_sub, &mut rights, &t.right_image)]
+        {
+            loop {
+                match sub.take() {
+                    Ok(Some((img, _))) => {
+                        busy = true;
+                        match convert::camera_image(&img) {
+                            Ok(c) if c.width <= max_w && c.height <= max_h => {
+                                waiting.push_back((stamp_ns(&img.header), img.header, c));
+                                while waiting.len() > queue {
+                                    waiting.pop_front();
+                                }
+                            }
+                            Ok(c) => unusable.count(format!(
+                                "{topic}: {}x{}, over the limit {max_w}x{max_h}",
+                                c.width, c.height
+                            )),
+                            Err(e) => unusable.count(format!("{topic}: {e}")),
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => unusable.count(take_err(topic, &e)),
+                }
+            }
+        }
+        if let Some(c) = rig.update(args.camera_frame) {
+            eprintln!("calibration: f {:.3} px, baseline {:.4} m", c.focal_px(), c.baseline_m());
+            if let Err(e) = calibration_out.publish(c) {
+                unusable.count(format!("calibration refused by graft-client: {e}"));
+            }
+            if let Some(path) = &args.calibration_out {
+                std::fs::write(path, c.to_kitti_object_string_exact())
+                    .with_context(|| format!("--calibration-out {}", path.display()))?;
+            }
+        }
+        if let Some((header, l, r)) = pair(&mut lefts, &mut rights, slop_ns) {
+            busy = true;
+            frames_in += 1;
+            if rig.calibration.is_none() {
+                unusable.count("image pair before both camera_infos (dropped)".into());
+            } else {
+                let stamp = stamp_ns(&header);
+                let scan = scans
+                    .iter()
+                    .filter(|(s, _)| s.abs_diff(stamp) <= lidar_tolerance_ns)
+                    .min_by_key(|(s, _)| s.abs_diff(stamp));
+                let id = next_id;
+                next_id += 1;
+                let now = monotonic_ns();
+                let publish = || -> Result<(), graft_client::PublishError> {
+                    if let Some((_, points)) = scan {
+                        lidar.publish(LidarScanHeader::new(id, now, points.len() as u32), points)?;
+                    }
+                    for (publisher, img) in [(&left_cam, &l), (&right_cam, &r)] {
+                        let mut loan = publisher.loan(img.encoding, img.width, img.height)?;
+                        loan.pixels_mut().copy_from_slice(&img.pixels);
+                        loan.set_frame_id(id);
+                        loan.set_stamp_ns(now);
+                        loan.send()?;
+                    }
+                    Ok(())
+                };
+                match publish() {
+                    Ok(()) => {
+                        unguided += u64::from(scan.is_none());
+                        sent.push_back((id, header, Instant::now()));
+                        while sent.len() > 64 {
+                            sent.pop_front();
+                        }
+                    }
+                    Err(e) => unusable.count(format!("graftd refused the frame: {e}")),
+                }
+            }
+        }
+        while let Some(result) = results.try_receive()? {
+            busy = true;
+            let h = result.header();
+            // graftd answers in order; an older frame still waiting was superseded.
+            while sent.front().is_some_and(|(id, _, _)| *id < h.frame_id) {
+                sent.pop_front();
+                unusable.count("superseded by a newer frame in graftd".into());
+            }
+            let Some((_, ros, at)) = sent.front().filter(|(id, _, _)| *id == h.frame_id).cloned() else {
+                continue;
+            };
+            sent.pop_front();
+            let latency_us = at.elapsed().as_micros().min(u32::MAX as u128) as u32;
+            publish_result(&out, &result, ros, rig.calibration.as_ref(), args.points_stride, latency_us);
+            frames_out += 1;
+        }
+        if args.max_results > 0 && frames_out >= args.max_results {
+            break;
+        }
+        if !busy {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    eprintln!(
+        "graft-ros2 summary: {frames_in} image pairs in, {frames_out} results out ({unguided} without a LiDAR scan) in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+    for (reason, n) in &unusable.0 {
+        eprintln!("  {n}: {reason}");
+    }
+    Ok(())
+}
+
+/// One result onto the ROS graph, every message with the left image's header.
+fn publish_result(
+    out: &Outputs,
+    result: &graft_client::DisparityResult,
+    ros: Header,
+    calib: Option<&StereoCalibration>,
+    stride: u32,
+    latency_us: u32,
+) {
+    let h = result.header();
+    let d = result.disparity();
+    let log = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("publishing {topic}: {e:?}");
+    if let Err(e) = out.disparity.publish(convert::disparity_image(ros.clone(), h, d)) {
+        log("disparity", &e);
+    }
+    if let Err(e) = out.depth.publish(convert::depth_image(ros.clone(), h, d)) {
+        log("depth", &e);
+    }
+    if let Some(c) = result.confidence() {
+        if let Err(e) = out.confidence.publish(convert::confidence_image(ros.clone(), h, c)) {
+            log("confidence", &e);
+        }
+    }
+    if let Some(calib) = calib {
+        if let Err(e) = out.points2.publish(convert::disparity_points(ros.clone(), h, d, calib, stride)) {
+            log("points2", &e);
+        }
+    }
+    if let Err(e) = out.status.publish(convert::status(ros, h, latency_us)) {
+        log("status", &e);
+    }
+}
+
+/// The iceoryx2 prefixes and limits: the flags, else the --config's, else graft's defaults.
+fn connection(args: &Args) -> Result<(String, Option<String>, Limits)> {
+    let (mut prefix, mut shm) = (args.prefix.clone(), args.shm_prefix.clone());
+    let mut limits = Limits::DEFAULT;
+    if let Some(config) = &args.config {
+        let text =
+            std::fs::read_to_string(config).with_context(|| format!("cannot read {}", config.display()))?;
+        let value: toml::Table =
+            toml::from_str(&text).with_context(|| format!("{} is not TOML", config.display()))?;
+        let service = value.get("service");
+        let field =
+            |name: &str| service.and_then(|s| s.get(name)).and_then(|v| v.as_str()).map(str::to_string);
+        prefix = prefix.or_else(|| field("prefix"));
+        shm = shm.or_else(|| field("shm_prefix"));
+        let limit = |name: &str, default: u32| {
+            value
+                .get("limits")
+                .and_then(|l| l.get(name))
+                .and_then(|v| v.as_integer())
+                .map_or(Ok(default), |n| {
+                    u32::try_from(n).with_context(|| format!("{}: limits.{name} = {n}", config.display()))
+                })
+        };
+        let d = Limits::DEFAULT;
+        limits = Limits {
+            max_width: limit("max_width", d.max_width)?,
+            max_height: limit("max_height", d.max_height)?,
+            max_points: limit("max_points", d.max_points)?,
+        };
+    }
+    Ok((prefix.unwrap_or_else(|| "graft".into()), shm, limits))
+}
+
+/// `graftd run` of `exe`, ready; stopped (SIGINT, then SIGKILL after 10 s) when dropped.
+fn start_graftd(exe: &Path, config: Option<&Path>, prefix: &str, shm: Option<&str>) -> Result<Proc> {
+    let mut cmd = GraftdCommand::new().exe(exe).args(["--prefix", prefix]);
+    if let Some(config) = config {
+        cmd = cmd.config(config);
+    }
+    if let Some(shm) = shm {
+        cmd = cmd.args(["--shm-prefix", shm]);
+    }
+    let graftd = cmd.ready_timeout(Duration::from_secs(120)).start()?;
+    Ok(graftd.stop_on_drop(Duration::from_secs(10)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use graft_client::schemas::PixelEncoding;
+
+    #[test]
+    fn topic_names_resolve_under_the_namespace_as_ros_2_does() {
+        let dds = |topic: &str, namespace: &str| {
+            let node = NodeName::new("/", "graft").unwrap();
+            ros_name(topic, namespace).unwrap().to_dds_name("rt", &node, "")
+        };
+        assert_eq!(dds("left/image_rect", "/"), "rt/left/image_rect");
+        assert_eq!(dds("disparity", "/"), "rt/disparity");
+        assert_eq!(dds("disparity", "/stereo"), "rt/stereo/disparity");
+        assert_eq!(dds("/tf_static", "/stereo"), "rt/tf_static");
+        assert!(ros_name("left//image", "/").is_err());
+    }
+
+    #[test]
+    fn the_newest_pair_within_the_slop_wins_and_older_images_go() {
+        let image = |stamp: u64| {
+            let h = convert::header(stamp, "camera_left");
+            let img = convert::CameraImage {
+                encoding: PixelEncoding::Mono8,
+                width: 1,
+                height: 1,
+                pixels: vec![stamp as u8],
+            };
+            (stamp, h, img)
+        };
+        let mut left: Waiting = [10, 20, 30].map(image).into();
+        let mut right: Waiting = [11, 20, 29].map(image).into();
+        // Exact stamps: 20 (30 has no right image at 30).
+        let (h, l, r) = pair(&mut left, &mut right, 0).unwrap();
+        assert_eq!((stamp_ns(&h), l.pixels[0], r.pixels[0]), (20, 20, 20));
+        assert_eq!((left.len(), right.len()), (1, 1), "10 and 11 are dropped with their pair's predecessors");
+        // 1 ns of slop pairs 30 with 29.
+        assert!(pair(&mut left, &mut right, 0).is_none());
+        let (h, _, r) = pair(&mut left, &mut right, 1).unwrap();
+        assert_eq!((stamp_ns(&h), r.pixels[0]), (30, 29));
+    }
+}

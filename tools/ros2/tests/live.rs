@@ -1,0 +1,203 @@
+//! graft-ros2 on a live ROS 2 graph, end to end: an independent peer (Python Cyclone DDS, the
+//! DDS ROS 2's rmw_cyclonedds uses, with ROS 2's IDL names) publishes graft-sim frames as
+//! stereo and LiDAR drivers would; graft-ros2 and a real graftd (over real iceoryx2) answer;
+//! every message the node publishes is decoded by the peer and checked here against
+//! `graftd infer` on the same frames.
+//!
+//! DDS discovery multicasts on every interface it sees, so the whole exchange runs inside a
+//! private network namespace this test makes (`unshare --net`, `lo` up with multicast on): no
+//! packet leaves the machine. Where the namespace cannot be made (not root, no `unshare`), the
+//! test says why and skips.
+
+use graft_client::schemas::StereoCalibration;
+use graft_harness::{assert_no_leftovers, ShmDomain};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const WIDTH: u32 = 320;
+const HEIGHT: u32 = 96;
+const FRAMES: usize = 3;
+/// Refinement iterations of graftd and `graftd infer` (fixed: deterministic).
+const ITERS: u32 = 3;
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn read_f32(path: &Path) -> Vec<f32> {
+    std::fs::read(path).unwrap().chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+}
+
+/// Whether this machine lets the test make a private network namespace (and why not).
+fn namespace_available() -> Result<(), String> {
+    let out = Command::new("unshare")
+        .args(["--net", "sh", "-c", "ip link set lo up && ip link set lo multicast on"])
+        .output()
+        .map_err(|e| format!("no unshare: {e}"))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("unshare --net failed (needs root): {}", String::from_utf8_lossy(&out.stderr).trim()))
+    }
+}
+
+/// `graftd infer` on frame `name` with the test graftd's settings and the calibration file
+/// `calib`.
+fn infer(kitti: &Path, name: &str, calib: &Path, dir: &Path) -> Vec<f32> {
+    let path = |sub: &str, ext: &str| kitti.join(sub).join(format!("{name}.{ext}"));
+    let raw = dir.join(format!("infer-{name}.f32"));
+    let out = Command::new(graft_harness::workspace_bin("graftd").unwrap())
+        .arg("infer")
+        .arg("--left")
+        .arg(path("image_2", "png"))
+        .arg("--right")
+        .arg(path("image_3", "png"))
+        .arg("--velodyne")
+        .arg(path("velodyne", "bin"))
+        .arg("--calib")
+        .arg(calib)
+        .args(["--points", "0", "--iters", &ITERS.to_string(), "--threads", "1"])
+        .arg("--model")
+        .arg(repo().join("models/golden"))
+        .arg("--out")
+        .arg(dir.join(format!("infer-{name}.png")))
+        .arg("--raw-out")
+        .arg(&raw)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "graftd infer: {}", String::from_utf8_lossy(&out.stderr));
+    read_f32(&raw)
+}
+
+#[test]
+fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
+    if let Err(why) = namespace_available() {
+        eprintln!("SKIPPED: this DDS test runs only inside a private network namespace: {why}");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("graft-ros2-live-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let kitti = dir.join("kitti");
+    let sim =
+        graft_sim::Simulator::new(graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(7))
+            .unwrap();
+    let writer = graft_dataset::KittiWriter::create(&kitti).unwrap();
+    for i in 0..FRAMES as u64 {
+        writer.write(&sim.render(i)).unwrap();
+    }
+    let domain = ShmDomain::new("ros2_live");
+    let config = dir.join("graftd.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[service]\nshm_prefix = \"{}\"\n\n[engine]\nmodel_dir = \"{}\"\nintra_threads = 1\nwarm_up_size = [{WIDTH}, {HEIGHT}]\n\n\
+             [engine.policy]\nmax_iters = {ITERS}\n\n[deadline]\nbudget_ms = 60000.0\n\n[sync]\nmax_age_ms = 60000.0\n",
+            domain.prefix(),
+            repo().join("models/golden").display()
+        ),
+    )
+    .unwrap();
+
+    let python = repo().join("models/.venv/bin/python");
+    assert!(python.exists(), "{} missing: run models/setup-venv.sh (scripts/test.sh does)", python.display());
+    let peer = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/ros2_peer.py");
+    let out_dir = dir.join("out");
+    // Inside the namespace: lo up with multicast, Cyclone DDS on lo only, then the peer, which
+    // starts graft-ros2, which starts graftd.
+    let script = "ip link set lo up && ip link set lo multicast on && exec \"$@\"";
+    let output = Command::new("unshare")
+        .args(["--net", "sh", "-c", script, "sh"])
+        .arg(&python)
+        .arg(&peer)
+        .arg(&kitti)
+        .arg(&out_dir)
+        .arg(FRAMES.to_string())
+        .arg("--")
+        .arg(env!("CARGO_BIN_EXE_graft-ros2"))
+        .arg("--graftd")
+        .arg(graft_harness::workspace_bin("graftd").unwrap())
+        .arg("--config")
+        .arg(&config)
+        .args(["--points-stride", "8"])
+        .arg("--calibration-out")
+        .arg(dir.join("calib_node.txt"))
+        .env(
+            "CYCLONEDDS_URI",
+            "<CycloneDDS><Domain><General><Interfaces><NetworkInterface name=\"lo\"/></Interfaces></General></Domain></CycloneDDS>",
+        )
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "the ROS 2 peer failed ({}):\n{}\n{}",
+        output.status,
+        String::from_utf8_lossy(&output.stdout),
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let read: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let log = read["log"].as_str().unwrap_or_default();
+    assert_eq!(read["exit"], 0, "graft-ros2 exit on SIGINT:\n{log}");
+    let disparity = read["disparity"].as_array().unwrap();
+    assert_eq!(disparity.len(), FRAMES, "one disparity per frame:\n{log}");
+    assert_eq!(read["depth"].as_array().unwrap().len(), FRAMES);
+    assert_eq!(read["status"].as_array().unwrap().len(), FRAMES);
+    assert_eq!(read["points2"].as_array().unwrap().len(), FRAMES);
+    assert!(read["confidence"].as_array().unwrap().is_empty(), "the golden model has no confidence");
+    let dataset = graft_dataset::KittiDataset::open(&kitti).unwrap();
+    let node_calib = StereoCalibration::from_kitti_object_file(dir.join("calib_node.txt")).unwrap();
+    let published = StereoCalibration::from_kitti_object_file(out_dir.join("calib_published.txt")).unwrap();
+    let worst = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
+    assert!(worst(node_calib.p_left.as_slice(), published.p_left.as_slice()) < 1e-9, "{node_calib:?}");
+    assert!(worst(node_calib.p_right.as_slice(), published.p_right.as_slice()) < 1e-9, "{node_calib:?}");
+    assert!(worst(node_calib.r0_rect.as_slice(), published.r0_rect.as_slice()) < 1e-12, "{node_calib:?}");
+    assert!(
+        worst(node_calib.velo_to_cam.as_slice(), published.velo_to_cam.as_slice()) < 1e-9,
+        "{node_calib:?}"
+    );
+    for (i, (d, name)) in disparity.iter().zip(dataset.names()).enumerate() {
+        let sent = &read["sent"][i];
+        assert_eq!(d["stamp_ns"], sent["stamp_ns"], "stamped with the left image's header");
+        assert_eq!(d["frame_id"], "camera_left");
+        let calib =
+            StereoCalibration::from_kitti_object_file(kitti.join("calib").join(format!("{name}.txt")))
+                .unwrap();
+        assert!((d["f"].as_f64().unwrap() - calib.focal_px()).abs() < 1e-3, "{d}");
+        assert!((d["t"].as_f64().unwrap() - calib.baseline_m()).abs() < 1e-5, "{d}");
+        assert_eq!(d["valid_window"], serde_json::json!([0, 0, WIDTH, HEIGHT]), "{d}");
+        let status = &read["status"][i];
+        assert_eq!(
+            (&status["stamp_ns"], &status["iterations"]),
+            (&sent["stamp_ns"], &serde_json::json!(ITERS))
+        );
+        assert!(status["lidar_points_used"].as_u64().unwrap() > 100, "guided by the cloud: {status}");
+        assert_eq!(read["points2"][i]["frame_id"], "camera_left");
+
+        let ours = read_f32(&out_dir.join(d["file"].as_str().unwrap()));
+        // The reference: graftd infer with the calibration the node derived (to the bit: at
+        // the 1e-16 level a LiDAR point's depth can tie-break IP-Basic the other way), which
+        // is the one the peer's messages describe (checked below).
+        let reference = infer(&kitti, name, &dir.join("calib_node.txt"), &dir);
+        assert_eq!(ours.len(), reference.len());
+        let worst = ours.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-4, "frame {name}: graft-ros2 differs from graftd infer by {worst} px");
+        // REP 118 depth: f·T/d in metres, NaN where the disparity is invalid.
+        let depth = &read["depth"][i];
+        assert_eq!(
+            (&depth["stamp_ns"], &depth["encoding"]),
+            (&sent["stamp_ns"], &serde_json::json!("32FC1"))
+        );
+        let z = read_f32(&out_dir.join(depth["file"].as_str().unwrap()));
+        let fb = d["f"].as_f64().unwrap() * d["t"].as_f64().unwrap();
+        for (&z, &d) in z.iter().zip(&ours) {
+            if d > 0.0 {
+                let want = fb / d as f64;
+                assert!((z as f64 - want).abs() <= 1e-5 * want, "depth {z} at disparity {d}");
+            } else {
+                assert!(z.is_nan());
+            }
+        }
+    }
+    assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
