@@ -113,6 +113,10 @@ struct Topics {
     /// Out: graft_msgs/Status (iterations, flags, stage timings, latency).
     #[arg(long, default_value = "status")]
     status: String,
+    /// Out: diagnostic_msgs/DiagnosticArray once a second (rates, iterations, deadline misses,
+    /// drops by reason, whether graftd runs).
+    #[arg(long, default_value = "/diagnostics")]
+    diagnostics: String,
 }
 
 /// A topic name resolved against the node's namespace (a relative name lands under it), as an
@@ -262,6 +266,113 @@ impl Rig {
     }
 }
 
+/// `diagnostic_msgs/KeyValue`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct KeyValue {
+    key: String,
+    value: String,
+}
+
+/// `diagnostic_msgs/DiagnosticStatus` (`level`: OK 0, WARN 1, ERROR 2, STALE 3).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct DiagnosticStatus {
+    level: u8,
+    name: String,
+    message: String,
+    hardware_id: String,
+    values: Vec<KeyValue>,
+}
+
+/// `diagnostic_msgs/DiagnosticArray`.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+struct DiagnosticArray {
+    header: Header,
+    status: Vec<DiagnosticStatus>,
+}
+
+/// How often `/diagnostics` is published.
+const DIAGNOSTICS_PERIOD: Duration = Duration::from_secs(1);
+
+/// What happened since the last `/diagnostics` message.
+struct Health {
+    since: Instant,
+    pairs: u64,
+    results: u64,
+    /// Iterations of each result (capacity kept from one period to the next).
+    iterations: Vec<u32>,
+    deadline_missed: u64,
+    unguided: u64,
+    dropped_before: u64,
+    last_result: Option<Instant>,
+}
+
+impl Health {
+    fn new() -> Self {
+        Self {
+            since: Instant::now(),
+            pairs: 0,
+            results: 0,
+            iterations: Vec::with_capacity(64),
+            deadline_missed: 0,
+            unguided: 0,
+            dropped_before: 0,
+            last_result: None,
+        }
+    }
+
+    /// The period's DiagnosticStatus, then a fresh period. `graftd_running`: a graftd
+    /// publishes results on the prefix.
+    fn report(&mut self, graftd_running: bool, rig: &Rig, unusable: &Unusable) -> DiagnosticStatus {
+        let seconds = self.since.elapsed().as_secs_f64().max(1e-3);
+        self.iterations.sort_unstable();
+        let p50 = self.iterations.get(self.iterations.len() / 2).map_or("-".to_string(), |i| i.to_string());
+        let dropped: u64 = unusable.0.values().sum();
+        let new_drops = dropped - self.dropped_before;
+        let (level, message) = if !graftd_running {
+            (2, "graftd is not running: no results".to_string())
+        } else if rig.calibration.is_none() {
+            (1, "waiting for both camera_infos".to_string())
+        } else if self.pairs > 0 && self.results == 0 {
+            (1, "image pairs in, no results out".to_string())
+        } else if self.deadline_missed > 0 || new_drops > 0 {
+            (1, format!("{} deadline misses, {new_drops} frames dropped", self.deadline_missed))
+        } else {
+            (0, "ok".to_string())
+        };
+        let kv = |key: &str, value: String| KeyValue { key: key.into(), value };
+        let mut values = vec![
+            kv("image pairs per s", format!("{:.2}", self.pairs as f64 / seconds)),
+            kv("results per s", format!("{:.2}", self.results as f64 / seconds)),
+            kv("iterations p50", p50),
+            kv("deadline misses", self.deadline_missed.to_string()),
+            kv("unguided (no LiDAR scan)", self.unguided.to_string()),
+            kv("graftd", if graftd_running { "running" } else { "not running" }.into()),
+            kv(
+                "last result age s",
+                self.last_result.map_or("-".to_string(), |t| format!("{:.2}", t.elapsed().as_secs_f64())),
+            ),
+            kv(
+                "calibration",
+                rig.calibration.as_ref().map_or("none yet".to_string(), |c| {
+                    format!("f {:.3} px, baseline {:.4} m", c.focal_px(), c.baseline_m())
+                }),
+            ),
+        ];
+        values.extend(unusable.0.iter().map(|(reason, n)| kv(&format!("dropped: {reason}"), n.to_string())));
+        self.since = Instant::now();
+        (self.pairs, self.results, self.deadline_missed, self.unguided) = (0, 0, 0, 0);
+        self.iterations.clear();
+        self.dropped_before = dropped;
+        DiagnosticStatus {
+            level,
+            name: "graft-ros2: stereo depth".into(),
+            message,
+            hardware_id: "graftd".into(),
+            values,
+        }
+    }
+}
+
 /// The ROS side's publishers.
 struct Outputs {
     disparity: Publisher<DisparityImage>,
@@ -269,6 +380,7 @@ struct Outputs {
     confidence: Publisher<Image>,
     points2: Publisher<PointCloud2>,
     status: Publisher<Status>,
+    diagnostics: Publisher<DiagnosticArray>,
 }
 
 fn main() -> Result<()> {
@@ -328,7 +440,11 @@ fn main() -> Result<()> {
         confidence: advertise(&mut node, &t.confidence, ("sensor_msgs", "Image"))?,
         points2: advertise(&mut node, &t.points2, ("sensor_msgs", "PointCloud2"))?,
         status: advertise(&mut node, &t.status, ("graft_msgs", "Status"))?,
+        diagnostics: advertise(&mut node, &t.diagnostics, ("diagnostic_msgs", "DiagnosticArray"))?,
     };
+    let disparity_service =
+        graft_client::transport::open_disparity(graft.iceoryx2(), &graft.names().disparity())?;
+    let mut health = Health::new();
     eprintln!("graft-ros2 ready: node {}{} on ROS domain {}", args.namespace, args.node_name, args.domain_id);
 
     let slop_ns = (args.slop_ms.max(0.0) * 1e6) as u64;
@@ -444,6 +560,7 @@ fn main() -> Result<()> {
         if let Some((header, l, r)) = pair(&mut lefts, &mut rights, slop_ns) {
             busy = true;
             frames_in += 1;
+            health.pairs += 1;
             if rig.calibration.is_none() {
                 unusable.count("image pair before both camera_infos (dropped)".into());
             } else {
@@ -471,6 +588,7 @@ fn main() -> Result<()> {
                 match publish() {
                     Ok(()) => {
                         unguided += u64::from(scan.is_none());
+                        health.unguided += u64::from(scan.is_none());
                         sent.push_back((id, header, Instant::now()));
                         while sent.len() > 64 {
                             sent.pop_front();
@@ -495,6 +613,21 @@ fn main() -> Result<()> {
             let latency_us = at.elapsed().as_micros().min(u32::MAX as u128) as u32;
             publish_result(&out, &result, ros, rig.calibration.as_ref(), args.points_stride, latency_us);
             frames_out += 1;
+            health.results += 1;
+            health.iterations.push(h.iterations);
+            health.deadline_missed += u64::from(!h.deadline_held());
+            health.last_result = Some(Instant::now());
+        }
+        if health.since.elapsed() >= DIAGNOSTICS_PERIOD {
+            use iceoryx2::prelude::PortFactory;
+            let running = disparity_service.dynamic_config().number_of_publishers() > 0;
+            // A graftd that restarted gets the calibration again (the history sample).
+            calibration_out.update_connections();
+            let status = health.report(running, &rig, &unusable);
+            let header = convert::header(ros_now_ns(), "");
+            if let Err(e) = out.diagnostics.publish(DiagnosticArray { header, status: vec![status] }) {
+                tracing::warn!("publishing /diagnostics: {e:?}");
+            }
         }
         if args.max_results > 0 && frames_out >= args.max_results {
             break;
@@ -544,6 +677,11 @@ fn publish_result(
     if let Err(e) = out.status.publish(convert::status(ros, h, latency_us)) {
         log("status", &e);
     }
+}
+
+/// Wall-clock time (ROS stamps diagnostics with the system clock).
+fn ros_now_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// The iceoryx2 prefixes and limits: the flags, else the --config's, else graft's defaults.

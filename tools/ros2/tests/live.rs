@@ -69,13 +69,19 @@ fn infer(kitti: &Path, name: &str, calib: &Path, dir: &Path) -> Vec<f32> {
     read_f32(&raw)
 }
 
-#[test]
-fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
+/// One run of the peer (and so of graft-ros2 and graftd) in its own network namespace:
+/// `frames` graft-sim frames from `dir`/kitti; the peer's JSON summary, its output folder
+/// and the iceoryx2 domain (to check for leftovers). None when no namespace can be made.
+fn run_peer(
+    name: &str,
+    frames: usize,
+    env: &[(&str, &str)],
+) -> Option<(serde_json::Value, PathBuf, ShmDomain)> {
     if let Err(why) = namespace_available() {
         eprintln!("SKIPPED: this DDS test runs only inside a private network namespace: {why}");
-        return;
+        return None;
     }
-    let dir = std::env::temp_dir().join(format!("graft-ros2-live-{}", std::process::id()));
+    let dir = std::env::temp_dir().join(format!("graft-ros2-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let kitti = dir.join("kitti");
@@ -83,10 +89,10 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
         graft_sim::Simulator::new(graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(7))
             .unwrap();
     let writer = graft_dataset::KittiWriter::create(&kitti).unwrap();
-    for i in 0..FRAMES as u64 {
+    for i in 0..frames as u64 {
         writer.write(&sim.render(i)).unwrap();
     }
-    let domain = ShmDomain::new("ros2_live");
+    let domain = ShmDomain::new(&format!("ros2_{name}"));
     let config = dir.join("graftd.toml");
     std::fs::write(
         &config,
@@ -102,7 +108,6 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
     let python = repo().join("models/.venv/bin/python");
     assert!(python.exists(), "{} missing: run models/setup-venv.sh (scripts/test.sh does)", python.display());
     let peer = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/ros2_peer.py");
-    let out_dir = dir.join("out");
     // Inside the namespace: lo up with multicast, Cyclone DDS on lo only, then the peer, which
     // starts graft-ros2, which starts graftd.
     let script = "ip link set lo up && ip link set lo multicast on && exec \"$@\"";
@@ -111,8 +116,8 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
         .arg(&python)
         .arg(&peer)
         .arg(&kitti)
-        .arg(&out_dir)
-        .arg(FRAMES.to_string())
+        .arg(dir.join("out"))
+        .arg(frames.to_string())
         .arg("--")
         .arg(env!("CARGO_BIN_EXE_graft-ros2"))
         .arg("--graftd")
@@ -126,6 +131,7 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
             "CYCLONEDDS_URI",
             "<CycloneDDS><Domain><General><Interfaces><NetworkInterface name=\"lo\"/></Interfaces></General></Domain></CycloneDDS>",
         )
+        .envs(env.iter().copied())
         .output()
         .unwrap();
     assert!(
@@ -136,14 +142,29 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
         String::from_utf8_lossy(&output.stderr)
     );
     let read: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(read["exit"], 0, "graft-ros2 exit on SIGINT:\n{}", read["log"].as_str().unwrap_or_default());
+    Some((read, dir, domain))
+}
+
+#[test]
+fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
+    let Some((read, dir, domain)) = run_peer("live", FRAMES, &[]) else { return };
+    let (kitti, out_dir) = (dir.join("kitti"), dir.join("out"));
     let log = read["log"].as_str().unwrap_or_default();
-    assert_eq!(read["exit"], 0, "graft-ros2 exit on SIGINT:\n{log}");
     let disparity = read["disparity"].as_array().unwrap();
     assert_eq!(disparity.len(), FRAMES, "one disparity per frame:\n{log}");
     assert_eq!(read["depth"].as_array().unwrap().len(), FRAMES);
     assert_eq!(read["status"].as_array().unwrap().len(), FRAMES);
     assert_eq!(read["points2"].as_array().unwrap().len(), FRAMES);
     assert!(read["confidence"].as_array().unwrap().is_empty(), "the golden model has no confidence");
+    // /diagnostics once a second: graftd running, what came through.
+    let diagnostics = read["diagnostics"].as_array().unwrap();
+    assert!(!diagnostics.is_empty(), "no /diagnostics:\n{log}");
+    for d in diagnostics {
+        assert_eq!(d["values"]["graftd"], "running", "{d}");
+        assert!(d["values"]["calibration"].as_str().unwrap().starts_with("f 185.9"), "{d}");
+    }
+    assert!(diagnostics.iter().any(|d| d["level"] == 0 && d["message"] == "ok"), "{diagnostics:?}");
     let dataset = graft_dataset::KittiDataset::open(&kitti).unwrap();
     let node_calib = StereoCalibration::from_kitti_object_file(dir.join("calib_node.txt")).unwrap();
     let published = StereoCalibration::from_kitti_object_file(out_dir.join("calib_published.txt")).unwrap();
@@ -198,6 +219,28 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
             }
         }
     }
+    assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_camera_info_that_changes_mid_stream_is_used_from_then_on_and_logged() {
+    // The right camera_info's baseline grows by 10 % from frame 2 on: the node logs it and
+    // sends the new calibration; the results before say the old baseline, the last the new.
+    let Some((read, dir, domain)) = run_peer("camera-info", 4, &[("GRAFT_PEER_CHANGE_BASELINE_AT", "2")])
+    else {
+        return;
+    };
+    let log = read["log"].as_str().unwrap_or_default();
+    let t: Vec<f64> =
+        read["disparity"].as_array().unwrap().iter().map(|d| d["t"].as_f64().unwrap()).collect();
+    assert_eq!(t.len(), 4, "{log}");
+    let calib = StereoCalibration::from_kitti_object_file(dir.join("kitti/calib/000000.txt")).unwrap();
+    let (old, new) = (calib.baseline_m(), calib.baseline_m() * 1.1);
+    assert!((t[0] - old).abs() < 1e-5 && (t[1] - old).abs() < 1e-5, "before the change: {t:?}");
+    // Frame 2 may meet graftd before or after its new calibration (two services); frame 3 not.
+    assert!((t[3] - new).abs() < 1e-5, "after the change: {t:?} (want {new})");
+    assert!(log.contains("camera_info changed: baseline"), "logged:\n{log}");
     assert_no_leftovers(domain);
     std::fs::remove_dir_all(&dir).unwrap();
 }

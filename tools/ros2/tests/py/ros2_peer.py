@@ -182,6 +182,30 @@ class Status(IdlStruct, typename="graft_msgs::msg::dds_::Status_"):
     latency_us: t.uint32
 
 
+@final
+@dataclass
+class KeyValue(IdlStruct, typename="diagnostic_msgs::msg::dds_::KeyValue_"):
+    key: str
+    value: str
+
+
+@final
+@dataclass
+class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticStatus_"):
+    level: t.uint8
+    name: str
+    message: str
+    hardware_id: str
+    values: t.sequence[KeyValue]
+
+
+@final
+@dataclass
+class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticArray_"):
+    header: Header
+    status: t.sequence[DiagnosticStatus]
+
+
 def kitti_calib(path):
     rows = {}
     for line in open(path):
@@ -237,7 +261,7 @@ def main():
     tf_static = writer("tf_static", TFMessage, latched)
     readers = {"disparity": reader("disparity", DisparityImage), "depth": reader("depth", Image),
                "confidence": reader("confidence", Image), "points2": reader("points2", PointCloud2),
-               "status": reader("status", Status)}
+               "status": reader("status", Status), "diagnostics": reader("diagnostics", DiagnosticArray)}
 
     node = subprocess.Popen(node_cmd, stderr=subprocess.PIPE, text=True)
     log = []
@@ -283,7 +307,10 @@ def main():
         f.write("\n".join(lines) + "\n")
 
     got = {k: [] for k in readers}
-    summary = {"sent": [], "disparity": [], "depth": [], "confidence": [], "points2": [], "status": []}
+    summary = {"sent": [], "disparity": [], "depth": [], "confidence": [], "points2": [], "status": [],
+               "diagnostics": []}
+    # A fault: from this frame on, the right camera_info says a baseline 10 % longer.
+    change_at = int(os.environ.get("GRAFT_PEER_CHANGE_BASELINE_AT", "-1"))
 
     def collect():
         for kind, r in readers.items():
@@ -297,7 +324,10 @@ def main():
         rgb = [cv2.cvtColor(cv2.imread(os.path.join(kitti, d, f"{name}.png")), cv2.COLOR_BGR2RGB)
                for d in ("image_2", "image_3")]
         h, w = rgb[0].shape[:2]
-        for info_writer, p, frame in ((left_info, p2, "camera_left"), (right_info, p3, "camera_right")):
+        p3_now = p3.copy()
+        if 0 <= change_at <= i:
+            p3_now[0, 3] = p2[0, 3] + (p3[0, 3] - p2[0, 3]) * 1.1
+        for info_writer, p, frame in ((left_info, p2, "camera_left"), (right_info, p3_now, "camera_right")):
             info_writer.write(CameraInfo(header(stamp_ns, frame), h, w, "plumb_bob", [0.0] * 5,
                                          list(p[:, :3].ravel()), list(r0.ravel()), list(p.ravel()), 0, 0,
                                          RegionOfInterest(0, 0, 0, 0, False)))
@@ -313,7 +343,7 @@ def main():
         while time.time() < until and not any(stamp(m.header) == stamp_ns for m in got["status"]):
             collect()
             time.sleep(0.02)
-    end = time.time() + 2
+    end = time.time() + 2.5  # at least two /diagnostics periods after the last frame
     while time.time() < end:
         collect()
         time.sleep(0.05)
@@ -342,6 +372,10 @@ def main():
     for msg in got["status"]:
         summary["status"].append({"stamp_ns": stamp(msg.header), "iterations": msg.iterations,
                                   "lidar_points_used": msg.lidar_points_used, "status_flags": list(msg.status_flags)})
+    for msg in got["diagnostics"]:
+        for st in msg.status:
+            summary["diagnostics"].append({"level": st.level, "name": st.name, "message": st.message,
+                                           "values": {kv.key: kv.value for kv in st.values}})
     summary["log"] = "".join(log)
     summary["exit"] = node.returncode
     json.dump(summary, sys.stdout)
