@@ -620,6 +620,9 @@ fn main() -> Result<()> {
         }
         if health.since.elapsed() >= DIAGNOSTICS_PERIOD {
             use iceoryx2::prelude::PortFactory;
+            // A graftd that was killed still counts as a publisher until its node's stale
+            // resources are removed, which is every living peer's job in iceoryx2.
+            remove_dead_nodes(graft.iceoryx2().config());
             let running = disparity_service.dynamic_config().number_of_publishers() > 0;
             // A graftd that restarted gets the calibration again (the history sample).
             calibration_out.update_connections();
@@ -676,6 +679,28 @@ fn publish_result(
     }
     if let Err(e) = out.status.publish(convert::status(ros, h, latency_us)) {
         log("status", &e);
+    }
+}
+
+/// Removes the stale resources of the domain's dead iceoryx2 nodes (a killed graftd's).
+fn remove_dead_nodes(config: &iceoryx2::config::Config) {
+    use iceoryx2::prelude::{ipc, CallbackProgression, Node as IoxNode, NodeState};
+    let mut dead = Vec::new();
+    let listed = IoxNode::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = listed {
+        tracing::debug!("listing the iceoryx2 nodes: {e:?}");
+    }
+    for view in dead {
+        if let Err(e) = view.blocking_remove_stale_resources(Duration::from_millis(100)) {
+            tracing::warn!("removing a dead iceoryx2 node's resources: {e:?}");
+        } else {
+            tracing::warn!("a dead peer's iceoryx2 resources were removed (graftd killed?)");
+        }
     }
 }
 

@@ -77,6 +77,25 @@ fn run_peer(
     frames: usize,
     env: &[(&str, &str)],
 ) -> Option<(serde_json::Value, PathBuf, ShmDomain)> {
+    run_peer_with(name, frames, env, Graftd::StartedByTheNode)
+}
+
+/// Who runs graftd in a [`run_peer_with`].
+#[derive(Clone, Copy, PartialEq)]
+enum Graftd {
+    /// `graft-ros2 --graftd`.
+    StartedByTheNode,
+    /// The peer (`GRAFT_PEER_GRAFTD`), so that it can kill and restart it; the node attaches.
+    RunByThePeer,
+}
+
+/// [`run_peer`] with graftd run by `graftd`.
+fn run_peer_with(
+    name: &str,
+    frames: usize,
+    env: &[(&str, &str)],
+    graftd: Graftd,
+) -> Option<(serde_json::Value, PathBuf, ShmDomain)> {
     if let Err(why) = namespace_available() {
         eprintln!("SKIPPED: this DDS test runs only inside a private network namespace: {why}");
         return None;
@@ -111,7 +130,9 @@ fn run_peer(
     // Inside the namespace: lo up with multicast, Cyclone DDS on lo only, then the peer, which
     // starts graft-ros2, which starts graftd.
     let script = "ip link set lo up && ip link set lo multicast on && exec \"$@\"";
-    let output = Command::new("unshare")
+    let graftd_exe = graft_harness::workspace_bin("graftd").unwrap();
+    let mut command = Command::new("unshare");
+    command
         .args(["--net", "sh", "-c", script, "sh"])
         .arg(&python)
         .arg(&peer)
@@ -119,9 +140,19 @@ fn run_peer(
         .arg(dir.join("out"))
         .arg(frames.to_string())
         .arg("--")
-        .arg(env!("CARGO_BIN_EXE_graft-ros2"))
-        .arg("--graftd")
-        .arg(graft_harness::workspace_bin("graftd").unwrap())
+        .arg(env!("CARGO_BIN_EXE_graft-ros2"));
+    match graftd {
+        Graftd::StartedByTheNode => {
+            command.arg("--graftd").arg(&graftd_exe);
+        }
+        Graftd::RunByThePeer => {
+            command.env(
+                "GRAFT_PEER_GRAFTD",
+                format!("{} run --config {}", graftd_exe.display(), config.display()),
+            );
+        }
+    }
+    let output = command
         .arg("--config")
         .arg(&config)
         .args(["--points-stride", "8"])
@@ -242,5 +273,32 @@ fn a_camera_info_that_changes_mid_stream_is_used_from_then_on_and_logged() {
     assert!((t[3] - new).abs() < 1e-5, "after the change: {t:?} (want {new})");
     assert!(log.contains("camera_info changed: baseline"), "logged:\n{log}");
     assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_graftd_that_dies_is_reported_and_a_restarted_one_is_used() {
+    // The peer runs graftd itself and kills it before frame 2 (SIGKILL), sends frame 2 into
+    // the gap, starts graftd again: the node keeps running, /diagnostics says ERROR while
+    // graftd is gone, and frames 3 and 4 come back from the new graftd (the calibration
+    // offered to it again).
+    let env = [("GRAFT_PEER_KILL_GRAFTD_AT", "2")];
+    let Some((read, dir, domain)) = run_peer_with("graftd-restart", 5, &env, Graftd::RunByThePeer) else {
+        return;
+    };
+    let log = read["log"].as_str().unwrap_or_default();
+    let stamps: Vec<u64> =
+        read["status"].as_array().unwrap().iter().map(|s| s["stamp_ns"].as_u64().unwrap()).collect();
+    let sent: Vec<u64> =
+        read["sent"].as_array().unwrap().iter().map(|s| s["stamp_ns"].as_u64().unwrap()).collect();
+    assert_eq!(stamps, [sent[0], sent[1], sent[3], sent[4]], "results before and after the outage:\n{log}");
+    let diagnostics = read["diagnostics"].as_array().unwrap();
+    assert!(
+        diagnostics.iter().any(|d| d["level"] == 2 && d["values"]["graftd"] == "not running"),
+        "/diagnostics reports the outage: {diagnostics:?}"
+    );
+    assert_eq!(diagnostics.last().unwrap()["values"]["graftd"], "running", "{diagnostics:?}");
+    // A killed graftd leaves its shared memory behind; the domain is cleaned, not judged.
+    let _ = domain.finish();
     std::fs::remove_dir_all(&dir).unwrap();
 }

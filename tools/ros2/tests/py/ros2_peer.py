@@ -263,6 +263,20 @@ def main():
                "confidence": reader("confidence", Image), "points2": reader("points2", PointCloud2),
                "status": reader("status", Status), "diagnostics": reader("diagnostics", DiagnosticArray)}
 
+    # A fault: graftd run by the peer itself (the node attaches to it), killed before frame
+    # GRAFT_PEER_KILL_GRAFTD_AT and started again after that frame was sent.
+    graftd_cmd = os.environ.get("GRAFT_PEER_GRAFTD", "").split()
+    kill_at = int(os.environ.get("GRAFT_PEER_KILL_GRAFTD_AT", "-1"))
+
+    def start_graftd():
+        p = subprocess.Popen(graftd_cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for line in p.stdout:
+            if "graftd ready" in line:
+                break
+        threading.Thread(target=lambda: [None for _ in p.stdout], daemon=True).start()
+        return p
+    graftd = start_graftd() if graftd_cmd else None
+
     node = subprocess.Popen(node_cmd, stderr=subprocess.PIPE, text=True)
     log = []
     ready = threading.Event()
@@ -321,6 +335,13 @@ def main():
 
     for i, name in enumerate(names):
         stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000
+        if graftd is not None and i == kill_at:
+            graftd.kill()
+            graftd.wait()
+            end = time.time() + 2.5  # the node's /diagnostics sees it gone
+            while time.time() < end:
+                collect()
+                time.sleep(0.05)
         rgb = [cv2.cvtColor(cv2.imread(os.path.join(kitti, d, f"{name}.png")), cv2.COLOR_BGR2RGB)
                for d in ("image_2", "image_3")]
         h, w = rgb[0].shape[:2]
@@ -339,10 +360,13 @@ def main():
         for writer_, img, frame in ((left, rgb[0], "camera_left"), (right, rgb[1], "camera_right")):
             writer_.write(Image(header(stamp_ns, frame), h, w, "rgb8", 0, 3 * w, img.tobytes()))
         summary["sent"].append({"name": name, "stamp_ns": stamp_ns})
-        until = time.time() + 60
+        until = time.time() + (1.5 if i == kill_at else 60)
         while time.time() < until and not any(stamp(m.header) == stamp_ns for m in got["status"]):
             collect()
             time.sleep(0.02)
+        if graftd is not None and i == kill_at:
+            graftd = start_graftd()
+            time.sleep(1.5)  # the node offers the calibration again within a second
     end = time.time() + 2.5  # at least two /diagnostics periods after the last frame
     while time.time() < end:
         collect()
@@ -353,6 +377,12 @@ def main():
         node.wait(30)
     except subprocess.TimeoutExpired:
         node.kill()
+    if graftd is not None:
+        graftd.send_signal(signal.SIGINT)
+        try:
+            graftd.wait(30)
+        except subprocess.TimeoutExpired:
+            graftd.kill()
 
     for kind in ("disparity", "depth", "confidence"):
         for k, msg in enumerate(got[kind]):
