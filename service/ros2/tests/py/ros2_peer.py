@@ -241,12 +241,86 @@ def stamp(h):
     return h.stamp.sec * 1_000_000_000 + h.stamp.nanosec
 
 
+def cpu_seconds(pid):
+    """User + system CPU time of a process so far (its /proc stat)."""
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def bench(kitti, names, frames, hz, node, log, writers, readers, calib):
+    """The node's own latency and CPU: one KITTI frame (`names[0]`, the folder's last) published
+    `frames` times at `hz` with fresh stamps; each disparity's arrival timed on a thread of its
+    own. Returns per frame the ROS-in to ROS-out time, graftd's own total and the node's
+    iceoryx2 round trip (Status), and the node's CPU."""
+    left, right, left_info, right_info, points = writers
+    p2, p3, r0 = calib
+    name = names[0]
+    rgb = [cv2.cvtColor(cv2.imread(os.path.join(kitti, d, f"{name}.png")), cv2.COLOR_BGR2RGB)
+           for d in ("image_2", "image_3")]
+    h, w = rgb[0].shape[:2]
+    pixels = [img.tobytes() for img in rgb]
+    scan = np.fromfile(os.path.join(kitti, "velodyne", f"{name}.bin"), dtype=np.float32).reshape(-1, 4)
+    fields = [PointField(n, 4 * k, 7, 1) for k, n in enumerate(("x", "y", "z", "intensity"))]
+    received, status = {}, {}
+    stop = threading.Event()
+
+    def receive():
+        while not stop.is_set():
+            busy = False
+            for msg in readers["disparity"].take(N=4):
+                if hasattr(msg, "header"):
+                    received[stamp(msg.header)] = time.monotonic_ns()
+                    busy = True
+            for msg in readers["status"].take(N=4):
+                if hasattr(msg, "header"):
+                    status[stamp(msg.header)] = (msg.total_us, msg.latency_us, msg.iterations)
+            for kind in ("depth", "confidence", "points2", "diagnostics"):
+                readers[kind].take(N=8)
+            if not busy:
+                time.sleep(0.0005)
+    thread = threading.Thread(target=receive, daemon=True)
+    thread.start()
+    sent = {}
+    cpu0, t0 = cpu_seconds(node.pid), time.monotonic()
+    for i in range(frames):
+        due = t0 + i / hz
+        time.sleep(max(0.0, due - time.monotonic()))
+        stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000
+        for info_writer, p, frame in ((left_info, p2, "camera_left"), (right_info, p3, "camera_right")):
+            info_writer.write(CameraInfo(header(stamp_ns, frame), h, w, "plumb_bob", [0.0] * 5,
+                                         list(p[:, :3].ravel()), list(r0.ravel()), list(p.ravel()), 0, 0,
+                                         RegionOfInterest(0, 0, 0, 0, False)))
+        points.write(PointCloud2(header(stamp_ns, "lidar"), 1, len(scan), fields, False, 16, 16 * len(scan),
+                                 scan.tobytes(), True))
+        left.write(Image(header(stamp_ns, "camera_left"), h, w, "rgb8", 0, 3 * w, pixels[0]))
+        right.write(Image(header(stamp_ns, "camera_right"), h, w, "rgb8", 0, 3 * w, pixels[1]))
+        sent[stamp_ns] = time.monotonic_ns()
+    time.sleep(3.0)
+    stop.set()
+    thread.join()
+    cpu = cpu_seconds(node.pid) - cpu0
+    node.send_signal(signal.SIGINT)
+    try:
+        node.wait(30)
+    except subprocess.TimeoutExpired:
+        node.kill()
+    rows = [((received[s] - sent[s]) / 1e6, status[s][0] / 1e3, status[s][1] / 1e3, status[s][2])
+            for s in sent if s in received and s in status]
+    return {"frame": name, "width": w, "height": h, "points": len(scan), "hz": hz, "frames": frames,
+            "results": len(rows), "ros_in_to_out_ms": [r[0] for r in rows], "graftd_total_ms": [r[1] for r in rows],
+            "node_round_trip_ms": [r[2] for r in rows], "iterations": [r[3] for r in rows],
+            "node_cpu_s": cpu, "seconds": frames / hz, "log": "".join(log)[-4000:], "exit": node.returncode}
+
+
 def main():
     sep = sys.argv.index("--")
     kitti, out_dir, frames = sys.argv[1], sys.argv[2], int(sys.argv[3])
     node_cmd = sys.argv[sep + 1:]
     os.makedirs(out_dir, exist_ok=True)
-    names = sorted(f[:-4] for f in os.listdir(os.path.join(kitti, "image_2")))[:frames]
+    bench_hz = float(os.environ.get("GRAFT_PEER_BENCH_HZ", "0"))
+    names = sorted(f[:-4] for f in os.listdir(os.path.join(kitti, "image_2")))
+    # The frames sent (a bench sends its one frame FRAMES times).
+    names = names[-1:] if bench_hz else names[:frames]
 
     dp = DomainParticipant(0)
     sensor = Qos(Policy.Reliability.BestEffort, Policy.History.KeepLast(5))
@@ -319,6 +393,11 @@ def main():
     lines.append("Tr_velo_to_cam: " + " ".join(repr(float(v)) for v in published.ravel()))
     with open(os.path.join(out_dir, "calib_published.txt"), "w") as f:
         f.write("\n".join(lines) + "\n")
+
+    if bench_hz:
+        json.dump(bench(kitti, names, frames, bench_hz, node, log,
+                        (left, right, left_info, right_info, points), readers, (p2, p3, r0)), sys.stdout)
+        return
 
     got = {k: [] for k in readers}
     summary = {"sent": [], "disparity": [], "depth": [], "confidence": [], "points2": [], "status": [],
