@@ -53,6 +53,8 @@ struct Args {
     domain_id: u16,
     #[command(flatten)]
     topics: Topics,
+    #[command(flatten)]
+    qos: QosFlags,
     /// Left and right images pair when their stamps differ by at most this (0: exact stamps).
     #[arg(long, default_value_t = 0.0)]
     slop_ms: f64,
@@ -75,6 +77,23 @@ struct Args {
     /// Stop after this many results (0: run until SIGINT or SIGTERM).
     #[arg(long, default_value_t = 0)]
     max_results: u64,
+}
+
+/// The QoS of the node's subscriptions (not `/tf_static`, always latched) and publications.
+#[derive(clap::Args, Clone, Debug)]
+struct QosFlags {
+    /// Subscriptions' reliability (a best-effort one also takes a reliable publisher's).
+    #[arg(long, value_enum, default_value_t = Reliability::BestEffort)]
+    input_reliability: Reliability,
+    /// Subscriptions' history depth (keep last N).
+    #[arg(long, default_value_t = 5)]
+    input_depth: usize,
+    /// Publications' reliability.
+    #[arg(long, value_enum, default_value_t = Reliability::Reliable)]
+    output_reliability: Reliability,
+    /// Publications' history depth (keep last N).
+    #[arg(long, default_value_t = 5)]
+    output_depth: usize,
 }
 
 /// Every topic the node uses, remappable (relative names resolve under --namespace).
@@ -137,16 +156,28 @@ fn ros_name(topic: &str, namespace: &str) -> Result<Name> {
     Name::new(namespace, base).map_err(|e| anyhow::anyhow!("`{topic}` is not a ROS 2 topic name: {e:?}"))
 }
 
-/// Sensor-data QoS (rclcpp's `SensorDataQoS`): best effort, the newest few.
-const SENSOR_QOS: QosProfile = QosProfile::subscription_default()
-    .reliability_best_effort()
-    .durability(Durability::Volatile)
-    .history(History::KeepLast { depth: 5 });
-/// Results: reliable, the newest few.
-const RESULT_QOS: QosProfile = QosProfile::publisher_default()
-    .reliability_reliable(WhenFull::DEFAULT)
-    .durability(Durability::Volatile)
-    .history(History::KeepLast { depth: 5 });
+/// Frames sent to graftd and not answered yet, at most (graftd answers in order; an older
+/// frame still waiting when a newer result comes was superseded).
+const MAX_IN_FLIGHT: usize = 8;
+
+/// A QoS reliability, as the flags name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Reliability {
+    /// Drop what does not arrive (rclcpp's `SensorDataQoS`).
+    BestEffort,
+    /// Resend until acknowledged (rclcpp's default).
+    Reliable,
+}
+
+/// A volatile keep-last QoS of `reliability` and `depth`.
+fn qos(reliability: Reliability, depth: usize) -> QosProfile {
+    let base = QosProfile::subscription_default().durability(Durability::Volatile);
+    let base = match reliability {
+        Reliability::BestEffort => base.reliability_best_effort(),
+        Reliability::Reliable => base.reliability_reliable(WhenFull::DEFAULT),
+    };
+    base.history(History::KeepLast { depth: depth.max(1) })
+}
 /// `/tf_static`: latched (transient local, reliable), as tf2's static broadcaster writes it.
 const TF_STATIC_QOS: QosProfile = QosProfile::subscription_default()
     .reliability_reliable(WhenFull::DEFAULT)
@@ -165,11 +196,16 @@ fn subscribe<M: 'static>(
     node.create_subscription(&t, Some(qos)).map_err(|e| anyhow::anyhow!("subscribing to {topic}: {e:?}"))
 }
 
-fn advertise<M: serde::Serialize>(node: &mut Node, topic: &str, kind: (&str, &str)) -> Result<Publisher<M>> {
+fn advertise<M: serde::Serialize>(
+    node: &mut Node,
+    topic: &str,
+    kind: (&str, &str),
+    qos: QosProfile,
+) -> Result<Publisher<M>> {
     let t = node
-        .create_topic(&ros_name(topic, node.namespace())?, MessageTypeName::new(kind.0, kind.1), &RESULT_QOS)
+        .create_topic(&ros_name(topic, node.namespace())?, MessageTypeName::new(kind.0, kind.1), &qos)
         .map_err(|e| anyhow::anyhow!("topic {topic}: {e:?}"))?;
-    node.create_publisher(&t, Some(RESULT_QOS)).map_err(|e| anyhow::anyhow!("publishing {topic}: {e:?}"))
+    node.create_publisher(&t, Some(qos)).map_err(|e| anyhow::anyhow!("publishing {topic}: {e:?}"))
 }
 
 /// Frames the node could not use, by reason (logged once per reason, counted always).
@@ -422,25 +458,39 @@ fn main() -> Result<()> {
         )
         .map_err(|e| anyhow::anyhow!("ROS 2 node: {e:?}"))?;
     let t = &args.topics;
+    let (inputs_qos, outputs_qos) = (
+        qos(args.qos.input_reliability, args.qos.input_depth),
+        qos(args.qos.output_reliability, args.qos.output_depth),
+    );
     let left_sub: Subscription<Image> =
-        subscribe(&mut node, &t.left_image, ("sensor_msgs", "Image"), SENSOR_QOS)?;
+        subscribe(&mut node, &t.left_image, ("sensor_msgs", "Image"), inputs_qos.clone())?;
     let right_sub: Subscription<Image> =
-        subscribe(&mut node, &t.right_image, ("sensor_msgs", "Image"), SENSOR_QOS)?;
+        subscribe(&mut node, &t.right_image, ("sensor_msgs", "Image"), inputs_qos.clone())?;
     let left_info_sub: Subscription<CameraInfo> =
-        subscribe(&mut node, &t.left_info, ("sensor_msgs", "CameraInfo"), SENSOR_QOS)?;
+        subscribe(&mut node, &t.left_info, ("sensor_msgs", "CameraInfo"), inputs_qos.clone())?;
     let right_info_sub: Subscription<CameraInfo> =
-        subscribe(&mut node, &t.right_info, ("sensor_msgs", "CameraInfo"), SENSOR_QOS)?;
+        subscribe(&mut node, &t.right_info, ("sensor_msgs", "CameraInfo"), inputs_qos.clone())?;
     let points_sub: Subscription<PointCloud2> =
-        subscribe(&mut node, &t.points, ("sensor_msgs", "PointCloud2"), SENSOR_QOS)?;
+        subscribe(&mut node, &t.points, ("sensor_msgs", "PointCloud2"), inputs_qos.clone())?;
     let tf_sub: Subscription<TfMessage> =
         subscribe(&mut node, &t.tf_static, ("tf2_msgs", "TFMessage"), TF_STATIC_QOS)?;
     let out = Outputs {
-        disparity: advertise(&mut node, &t.disparity, ("stereo_msgs", "DisparityImage"))?,
-        depth: advertise(&mut node, &t.depth, ("sensor_msgs", "Image"))?,
-        confidence: advertise(&mut node, &t.confidence, ("sensor_msgs", "Image"))?,
-        points2: advertise(&mut node, &t.points2, ("sensor_msgs", "PointCloud2"))?,
-        status: advertise(&mut node, &t.status, ("graft_msgs", "Status"))?,
-        diagnostics: advertise(&mut node, &t.diagnostics, ("diagnostic_msgs", "DiagnosticArray"))?,
+        disparity: advertise(
+            &mut node,
+            &t.disparity,
+            ("stereo_msgs", "DisparityImage"),
+            outputs_qos.clone(),
+        )?,
+        depth: advertise(&mut node, &t.depth, ("sensor_msgs", "Image"), outputs_qos.clone())?,
+        confidence: advertise(&mut node, &t.confidence, ("sensor_msgs", "Image"), outputs_qos.clone())?,
+        points2: advertise(&mut node, &t.points2, ("sensor_msgs", "PointCloud2"), outputs_qos.clone())?,
+        status: advertise(&mut node, &t.status, ("graft_msgs", "Status"), outputs_qos.clone())?,
+        diagnostics: advertise(
+            &mut node,
+            &t.diagnostics,
+            ("diagnostic_msgs", "DiagnosticArray"),
+            outputs_qos,
+        )?,
     };
     let disparity_service =
         graft_client::transport::open_disparity(graft.iceoryx2(), &graft.names().disparity())?;
@@ -454,8 +504,9 @@ fn main() -> Result<()> {
     let mut scans: VecDeque<(u64, Vec<graft_client::schemas::LidarPoint>)> = VecDeque::new();
     let mut rig = Rig::default();
     let mut unusable = Unusable::default();
-    // Frames sent to graftd and not answered yet: id → the left image's header, sent when.
-    let mut sent: VecDeque<(u64, Header, Instant)> = VecDeque::new();
+    // Frames sent to graftd and not answered yet: id, the left image's header and pixels
+    // (points2's colours), sent when; graftd answers in order, so a few are enough.
+    let mut sent: VecDeque<(u64, Header, convert::CameraImage, Instant)> = VecDeque::new();
     let mut next_id = 0u64;
     let (mut frames_in, mut frames_out, mut unguided) = (0u64, 0u64, 0u64);
     let started = Instant::now();
@@ -589,9 +640,10 @@ fn main() -> Result<()> {
                     Ok(()) => {
                         unguided += u64::from(scan.is_none());
                         health.unguided += u64::from(scan.is_none());
-                        sent.push_back((id, header, Instant::now()));
-                        while sent.len() > 64 {
+                        sent.push_back((id, header, l, Instant::now()));
+                        while sent.len() > MAX_IN_FLIGHT {
                             sent.pop_front();
+                            unusable.count("no result from graftd while newer frames were sent".into());
                         }
                     }
                     Err(e) => unusable.count(format!("graftd refused the frame: {e}")),
@@ -602,16 +654,17 @@ fn main() -> Result<()> {
             busy = true;
             let h = result.header();
             // graftd answers in order; an older frame still waiting was superseded.
-            while sent.front().is_some_and(|(id, _, _)| *id < h.frame_id) {
+            while sent.front().is_some_and(|(id, ..)| *id < h.frame_id) {
                 sent.pop_front();
                 unusable.count("superseded by a newer frame in graftd".into());
             }
-            let Some((_, ros, at)) = sent.front().filter(|(id, _, _)| *id == h.frame_id).cloned() else {
-                continue;
-            };
-            sent.pop_front();
+            if sent.front().is_none_or(|(id, ..)| *id != h.frame_id) {
+                continue; // not one of this node's frames
+            }
+            let Some((_, ros, left, at)) = sent.pop_front() else { continue };
             let latency_us = at.elapsed().as_micros().min(u32::MAX as u128) as u32;
-            publish_result(&out, &result, ros, rig.calibration.as_ref(), args.points_stride, latency_us);
+            let frame = Answered { ros, left: &left, latency_us };
+            publish_result(&out, &result, frame, rig.calibration.as_ref(), args.points_stride);
             frames_out += 1;
             health.results += 1;
             health.iterations.push(h.iterations);
@@ -649,15 +702,25 @@ fn main() -> Result<()> {
     Ok(())
 }
 
+/// What the node kept of an answered frame.
+struct Answered<'a> {
+    /// The left image's header: every output carries it.
+    ros: Header,
+    /// The left image (points2's colours).
+    left: &'a convert::CameraImage,
+    /// From sending the frame to graftd to its result.
+    latency_us: u32,
+}
+
 /// One result onto the ROS graph, every message with the left image's header.
 fn publish_result(
     out: &Outputs,
     result: &graft_client::DisparityResult,
-    ros: Header,
+    frame: Answered<'_>,
     calib: Option<&StereoCalibration>,
     stride: u32,
-    latency_us: u32,
 ) {
+    let Answered { ros, left, latency_us } = frame;
     let h = result.header();
     let d = result.disparity();
     let log = |topic: &str, e: &dyn std::fmt::Debug| tracing::warn!("publishing {topic}: {e:?}");
@@ -673,7 +736,8 @@ fn publish_result(
         }
     }
     if let Some(calib) = calib {
-        if let Err(e) = out.points2.publish(convert::disparity_points(ros.clone(), h, d, calib, stride)) {
+        let cloud = convert::disparity_points_coloured(ros.clone(), h, d, calib, stride, Some(left));
+        if let Err(e) = out.points2.publish(cloud) {
             log("points2", &e);
         }
     }

@@ -224,6 +224,12 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
         );
         assert!(status["lidar_points_used"].as_u64().unwrap() > 100, "guided by the cloud: {status}");
         assert_eq!(read["points2"][i]["frame_id"], "camera_left");
+        assert_eq!(
+            read["points2"][i]["fields"],
+            serde_json::json!(["x", "y", "z", "rgb"]),
+            "coloured from the left image"
+        );
+        assert!(read["points2"][i]["width"].as_u64().unwrap() > 100, "{}", read["points2"][i]);
 
         let ours = read_f32(&out_dir.join(d["file"].as_str().unwrap()));
         // The reference: graftd infer with the calibration the node derived (to the bit: at

@@ -569,6 +569,32 @@ pub fn disparity_points(
     calib: &StereoCalibration,
     stride: u32,
 ) -> PointCloud2 {
+    disparity_points_coloured(header, h, disparity, calib, stride, None)
+}
+
+/// [`disparity_points`] with each point's colour from `left` (the frame's left image, of the
+/// disparity's size; another size gives no colour): a float32 `rgb` field after x, y, z, the
+/// bits `0x00RRGGBB` as PCL and RViz read them.
+pub fn disparity_points_coloured(
+    header: Header,
+    h: &DisparityHeader,
+    disparity: &[f32],
+    calib: &StereoCalibration,
+    stride: u32,
+    left: Option<&CameraImage>,
+) -> PointCloud2 {
+    let left = left.filter(|l| (l.width, l.height) == (h.width, h.height));
+    let colour = |i: usize| -> f32 {
+        let Some(l) = left else { return 0.0 };
+        let bpp = l.encoding.bytes_per_pixel() as usize;
+        let p = &l.pixels[i * bpp..(i + 1) * bpp];
+        let (r, g, b) = match l.encoding {
+            PixelEncoding::Rgb8 => (p[0], p[1], p[2]),
+            PixelEncoding::Bgr8 => (p[2], p[1], p[0]),
+            PixelEncoding::Mono8 => (p[0], p[0], p[0]),
+        };
+        f32::from_bits(u32::from(r) << 16 | u32::from(g) << 8 | u32::from(b))
+    };
     let stride = stride.max(1) as usize;
     let (f, fy) = (calib.p_left[(0, 0)], calib.p_left[(1, 1)]);
     let (cx, cy) = calib.principal_point();
@@ -588,17 +614,26 @@ pub fn disparity_points(
             for c in [x, y, z] {
                 data.extend_from_slice(&(c as f32).to_le_bytes());
             }
+            if left.is_some() {
+                data.extend_from_slice(&colour(v * w + u).to_le_bytes());
+            }
             count += 1;
         }
     }
+    let mut fields =
+        vec![PointField::float32("x", 0), PointField::float32("y", 4), PointField::float32("z", 8)];
+    if left.is_some() {
+        fields.push(PointField::float32("rgb", 12));
+    }
+    let point_step = 4 * fields.len() as u32;
     PointCloud2 {
         header,
         height: 1,
         width: count,
-        fields: vec![PointField::float32("x", 0), PointField::float32("y", 4), PointField::float32("z", 8)],
+        fields,
         is_bigendian: false,
-        point_step: 12,
-        row_step: 12 * count,
+        point_step,
+        row_step: point_step * count,
         data,
         is_dense: true,
     }
@@ -612,6 +647,35 @@ pub fn header(stamp_ns: u64, frame_id: &str) -> Header {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn coloured_points_carry_the_left_pixels_rgb_bits() {
+        let calib = StereoCalibration::kitti_default();
+        let h = DisparityHeader {
+            width: 2,
+            height: 1,
+            focal_px: calib.focal_px() as f32,
+            baseline_m: calib.baseline_m() as f32,
+            ..Default::default()
+        };
+        let left = CameraImage {
+            encoding: PixelEncoding::Bgr8,
+            width: 2,
+            height: 1,
+            pixels: vec![1, 2, 3, 4, 5, 6],
+        };
+        let cloud = disparity_points_coloured(header(0, "c"), &h, &[10.0, 0.0], &calib, 1, Some(&left));
+        assert_eq!(
+            (cloud.width, cloud.point_step, cloud.fields.len()),
+            (1, 16, 4),
+            "the invalid pixel has no point"
+        );
+        let rgb = u32::from_le_bytes(cloud.data[12..16].try_into().unwrap());
+        assert_eq!(rgb, 0x03_02_01, "bgr8 (1, 2, 3) is red 3, green 2, blue 1");
+        // Another size: no colour, x, y, z only.
+        let plain = disparity_points_coloured(header(0, "c"), &h, &[10.0, 0.0], &calib, 1, None);
+        assert_eq!((plain.point_step, plain.fields.len()), (12, 3));
+    }
 
     #[test]
     fn transforms_chain_through_a_common_parent_in_either_direction() {
