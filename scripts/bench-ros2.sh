@@ -8,6 +8,7 @@
 # private network namespace (needs root), like the tests. Timings are noisy: read them on an
 # idle machine and say which.
 #   scripts/bench-ros2.sh [FRAMES (300)] [HZ (10)]
+# GRAFT_BENCH_NET_SETUP: a command run inside the namespace first (e.g. sysctl socket buffers).
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -19,7 +20,7 @@ cargo build --release --locked -q -p graftd -p graft-ros2
 out=out/bench-ros2
 mkdir -p "$out"
 export CYCLONEDDS_URI='<CycloneDDS><Domain><General><Interfaces><NetworkInterface name="lo"/></Interfaces></General></Domain></CycloneDDS>'
-GRAFT_PEER_BENCH_HZ=$hz unshare --net sh -c 'ip link set lo up && ip link set lo multicast on && exec "$@"' sh \
+GRAFT_PEER_BENCH_HZ=$hz unshare --net sh -c "ip link set lo up && ip link set lo multicast on && ${GRAFT_BENCH_NET_SETUP:-true} && exec \"\$@\"" sh \
   models/.venv/bin/python service/ros2/tests/py/ros2_peer.py ../shared/data/kitti-object-sample "$out/peer" "$frames" -- \
   target/release/graft-ros2 --graftd target/release/graftd --config examples/graftd.toml >"$out/bench.json"
 models/.venv/bin/python - "$out/bench.json" <<'PY'
