@@ -308,3 +308,29 @@ fn a_graftd_that_dies_is_reported_and_a_restarted_one_is_used() {
     let _ = domain.finish();
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_lidar_that_stops_leaves_frames_unguided_and_flagged_and_a_restarted_camera_driver_is_taken() {
+    // The LiDAR stops from frame 2 on; the stereo driver's participant goes away before frame
+    // 4 and a new one comes: every frame still gets its answer, the unguided ones flagged
+    // `missing_lidar`, and the node never stops.
+    let env = [("GRAFT_PEER_LIDAR_STOPS_AT", "2"), ("GRAFT_PEER_CAMERAS_RESTART_AT", "4")];
+    let Some((read, dir, domain)) = run_peer("lidar-stops", 5, &env) else { return };
+    let log = read["log"].as_str().unwrap_or_default();
+    let status = read["status"].as_array().unwrap();
+    assert_eq!(status.len(), 5, "every frame answered:\n{log}");
+    for (i, s) in status.iter().enumerate() {
+        assert_eq!(s["stamp_ns"], read["sent"][i]["stamp_ns"], "{s}");
+        let flagged = s["status_flags"].as_array().unwrap().iter().any(|f| f == "missing_lidar");
+        assert_eq!(flagged, i >= 2, "frame {i}: missing_lidar iff the LiDAR had stopped: {s}");
+        if i < 2 {
+            assert!(s["lidar_points_used"].as_u64().unwrap() > 100, "{s}");
+        }
+    }
+    assert!(
+        log.contains("graft-ros2 summary: 5 image pairs in, 5 results out (3 without a LiDAR scan)"),
+        "{log}"
+    );
+    assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -12,6 +12,7 @@ the messages describe (calib_published.txt, KITTI layout).
 usage: ros2_peer.py KITTI_DIR OUT_DIR FRAMES -- GRAFT_ROS2 [ARGS...]
 """
 
+import gc
 import json
 import os
 import signal
@@ -329,8 +330,13 @@ def main():
                   Policy.Durability.TransientLocal, Policy.History.KeepLast(1))
     writer = lambda name, kind, qos: DataWriter(dp, Topic(dp, f"rt/{name}", kind), qos=qos)
     reader = lambda name, kind: DataReader(dp, Topic(dp, f"rt/{name}", kind), qos=reliable)
-    left, right = writer("left/image_rect", Image, reliable), writer("right/image_rect", Image, reliable)
-    left_info, right_info = writer("left/camera_info", CameraInfo, reliable), writer("right/camera_info", CameraInfo, reliable)
+    def stereo_driver():
+        """The stereo camera driver: its own participant, as a driver process has."""
+        cam = DomainParticipant(0)
+        w = lambda name, kind: DataWriter(cam, Topic(cam, f"rt/{name}", kind), qos=reliable)
+        return (cam, w("left/image_rect", Image), w("right/image_rect", Image),
+                w("left/camera_info", CameraInfo), w("right/camera_info", CameraInfo))
+    cam, left, right, left_info, right_info = stereo_driver()
     points = writer("points", PointCloud2, reliable)
     tf_static = writer("tf_static", TFMessage, latched)
     readers = {"disparity": reader("disparity", DisparityImage), "depth": reader("depth", Image),
@@ -373,6 +379,7 @@ def main():
     if time.time() >= deadline:
         node.kill()
         sys.exit("no DDS match with graft-ros2:\n" + "".join(log))
+    del endpoints  # the stereo driver's writers must go with it when it restarts
 
     p2, p3, r0, velo = kitti_calib(os.path.join(kitti, "calib", f"{names[0]}.txt"))
     q = np.array(quaternion(velo[:, :3]))
@@ -402,8 +409,11 @@ def main():
     got = {k: [] for k in readers}
     summary = {"sent": [], "disparity": [], "depth": [], "confidence": [], "points2": [], "status": [],
                "diagnostics": []}
-    # A fault: from this frame on, the right camera_info says a baseline 10 % longer.
+    # Faults: from this frame on, the right camera_info says a baseline 10 % longer; the LiDAR
+    # stops; the stereo driver goes away (its participant deleted) and a new one starts.
     change_at = int(os.environ.get("GRAFT_PEER_CHANGE_BASELINE_AT", "-1"))
+    lidar_stops_at = int(os.environ.get("GRAFT_PEER_LIDAR_STOPS_AT", "-1"))
+    cameras_restart_at = int(os.environ.get("GRAFT_PEER_CAMERAS_RESTART_AT", "-1"))
 
     def collect():
         for kind, r in readers.items():
@@ -421,6 +431,15 @@ def main():
             while time.time() < end:
                 collect()
                 time.sleep(0.05)
+        if i == cameras_restart_at:
+            del cam, left, right, left_info, right_info
+            gc.collect()  # the participant is deleted: its writers leave the graph
+            time.sleep(1.0)
+            cam, left, right, left_info, right_info = stereo_driver()
+            deadline = time.time() + 30
+            while time.time() < deadline and not all(
+                    x.get_matched_subscriptions() for x in (left, right, left_info, right_info)):
+                time.sleep(0.05)
         rgb = [cv2.cvtColor(cv2.imread(os.path.join(kitti, d, f"{name}.png")), cv2.COLOR_BGR2RGB)
                for d in ("image_2", "image_3")]
         h, w = rgb[0].shape[:2]
@@ -433,8 +452,9 @@ def main():
                                          RegionOfInterest(0, 0, 0, 0, False)))
         scan = np.fromfile(os.path.join(kitti, "velodyne", f"{name}.bin"), dtype=np.float32).reshape(-1, 4)
         fields = [PointField(n, 4 * k, 7, 1) for k, n in enumerate(("x", "y", "z", "intensity"))]
-        points.write(PointCloud2(header(stamp_ns, "lidar"), 1, len(scan), fields, False, 16, 16 * len(scan),
-                                 scan.tobytes(), True))
+        if not 0 <= lidar_stops_at <= i:
+            points.write(PointCloud2(header(stamp_ns, "lidar"), 1, len(scan), fields, False, 16, 16 * len(scan),
+                                     scan.tobytes(), True))
         time.sleep(0.05)  # the scan is in before the images that close the frame
         for writer_, img, frame in ((left, rgb[0], "camera_left"), (right, rgb[1], "camera_right")):
             writer_.write(Image(header(stamp_ns, frame), h, w, "rgb8", 0, 3 * w, img.tobytes()))
