@@ -10,6 +10,8 @@ use graft_bag::convert::{self, CameraFrame};
 use graft_bag::msg::{
     CameraInfo, DisparityImage, Header, Image, PointCloud2, Status, TfMessage, TransformStamped,
 };
+use graft_bag::read::Rectification;
+use graft_bag::rectify::RectifyMap;
 use graft_client::schemas::{time::monotonic_ns, CameraId, LidarScanHeader, Limits, StereoCalibration};
 use graft_client::{CalibrationPublisher, CameraPublisher, DisparitySubscriber, GraftNode, LidarPublisher};
 use graft_harness::{GraftdCommand, Proc};
@@ -22,6 +24,8 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
+// A flag given twice keeps its last value (a --params file's, then the command line's).
+#[command(args_override_self = true)]
 #[command(
     name = "graft-ros2",
     version,
@@ -64,6 +68,10 @@ struct Args {
     /// Images kept per camera while waiting for their pair (the oldest goes first).
     #[arg(long, default_value_t = 5)]
     queue_size: usize,
+    /// Rectify the images with their camera_info (D, K, R, P) as stereo_image_proc does:
+    /// `auto` when the left topic is an `image_raw`.
+    #[arg(long, value_enum, default_value_t = Rectification::Auto)]
+    rectify: Rectification,
     /// How camera_info and tf are read (see graft-bag replay --camera-frame).
     #[arg(long, value_enum, default_value_t = CameraFrame::Optical)]
     camera_frame: CameraFrame,
@@ -74,6 +82,10 @@ struct Args {
     /// to this file, KITTI object layout (what `graftd infer --calib` reads).
     #[arg(long)]
     calibration_out: Option<PathBuf>,
+    /// A TOML file of flags (`left_image = "cam/left/image_raw"`, `slop_ms = 5`, ...), read
+    /// in place: the flags after it win.
+    #[arg(long, value_name = "FILE")]
+    params: Option<PathBuf>,
     /// Stop after this many results (0: run until SIGINT or SIGTERM).
     #[arg(long, default_value_t = 0)]
     max_results: u64,
@@ -253,15 +265,38 @@ struct Rig {
     lidar_frame: Option<String>,
     changed: bool,
     calibration: Option<StereoCalibration>,
+    /// The rectification maps and the camera_infos they were built from (raw images only).
+    maps: Option<((CameraInfo, CameraInfo), (RectifyMap, RectifyMap))>,
 }
 
 impl Rig {
     fn set_info(slot: &mut Option<CameraInfo>, info: CameraInfo, changed: &mut bool) {
-        let same = slot.as_ref().is_some_and(|old| old.p == info.p && old.r == info.r);
+        // Everything but the header: the calibration and the rectification maps depend on it.
+        let same = slot
+            .as_ref()
+            .is_some_and(|old| CameraInfo { header: info.header.clone(), ..old.clone() } == info);
         if !same {
             *changed = true;
         }
         *slot = Some(info);
+    }
+
+    /// Both cameras' rectification maps for the camera_infos at hand, rebuilt when one changed.
+    fn maps(&mut self) -> Result<&(RectifyMap, RectifyMap), String> {
+        let (Some(left), Some(right)) = (&self.left, &self.right) else {
+            return Err("raw image pair before both camera_infos (dropped)".into());
+        };
+        let key = (left.clone(), right.clone());
+        let stale = self.maps.as_ref().is_none_or(|(k, _)| {
+            let strip = |i: &CameraInfo| CameraInfo { header: Header::default(), ..i.clone() };
+            (strip(&k.0), strip(&k.1)) != (strip(&key.0), strip(&key.1))
+        });
+        if stale {
+            let l = RectifyMap::new(left).map_err(|e| format!("left camera_info cannot rectify: {e}"))?;
+            let r = RectifyMap::new(right).map_err(|e| format!("right camera_info cannot rectify: {e}"))?;
+            self.maps = Some((key, (l, r)));
+        }
+        Ok(&self.maps.as_ref().expect("built above").1)
     }
 
     /// The calibration when something it depends on changed and it can be made; logs why not.
@@ -427,7 +462,7 @@ fn main() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let args = Args::parse();
+    let args = Args::parse_from(with_params_file(std::env::args().collect())?);
     let (prefix, shm_prefix, limits) = connection(&args)?;
 
     // graftd first: the ROS side only starts once results can come back.
@@ -497,6 +532,14 @@ fn main() -> Result<()> {
     let mut health = Health::new();
     eprintln!("graft-ros2 ready: node {}{} on ROS domain {}", args.namespace, args.node_name, args.domain_id);
 
+    let rectify = match args.rectify {
+        Rectification::On => true,
+        Rectification::Off => false,
+        Rectification::Auto => t.left_image.rsplit('/').next() == Some("image_raw"),
+    };
+    if rectify {
+        eprintln!("rectifying {} and {} with their camera_info", t.left_image, t.right_image);
+    }
     let slop_ns = (args.slop_ms.max(0.0) * 1e6) as u64;
     let lidar_tolerance_ns = (args.lidar_tolerance_ms.max(0.0) * 1e6) as u64;
     let queue = args.queue_size.max(1);
@@ -612,6 +655,14 @@ fn main() -> Result<()> {
             busy = true;
             frames_in += 1;
             health.pairs += 1;
+            let rectified = if rectify { rectify_pair(&mut rig, l, r) } else { Ok((l, r)) };
+            let (l, r) = match rectified {
+                Ok(pair) => pair,
+                Err(reason) => {
+                    unusable.count(reason);
+                    continue;
+                }
+            };
             if rig.calibration.is_none() {
                 unusable.count("image pair before both camera_infos (dropped)".into());
             } else {
@@ -702,6 +753,28 @@ fn main() -> Result<()> {
     Ok(())
 }
 
+/// Both raw images rectified with their camera_info's maps (stereo_image_proc's job for
+/// `image_raw`; graft-bag's maps, checked against OpenCV there).
+fn rectify_pair(
+    rig: &mut Rig,
+    l: convert::CameraImage,
+    r: convert::CameraImage,
+) -> Result<(convert::CameraImage, convert::CameraImage), String> {
+    let (left_map, right_map) = rig.maps()?;
+    let mut out = [l.clone_header(), r.clone_header()];
+    for ((raw, map), out) in [(&l, left_map), (&r, right_map)].into_iter().zip(&mut out) {
+        if (raw.width, raw.height) != (map.width, map.height) {
+            return Err(format!(
+                "a raw image of {}x{} with a camera_info of {}x{} (dropped)",
+                raw.width, raw.height, map.width, map.height
+            ));
+        }
+        map.remap(raw, out);
+    }
+    let [l, r] = out;
+    Ok((l, r))
+}
+
 /// What the node kept of an answered frame.
 struct Answered<'a> {
     /// The left image's header: every output carries it.
@@ -773,6 +846,36 @@ fn ros_now_ns() -> u64 {
     std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// The command line with a `--params FILE` (TOML: each key a flag's name, e.g.
+/// `left_image = "cam/left/image_raw"` or `slop-ms = 5`) expanded in place of it: the flags
+/// after it on the command line win (clap keeps a repeated flag's last value).
+fn with_params_file(argv: Vec<String>) -> Result<Vec<String>> {
+    let Some(at) = argv.iter().position(|a| a == "--params" || a.starts_with("--params=")) else {
+        return Ok(argv);
+    };
+    let (path, taken) = match argv[at].strip_prefix("--params=") {
+        Some(path) => (path.to_string(), 1),
+        None => (argv.get(at + 1).cloned().context("--params needs a file")?, 2),
+    };
+    let text = std::fs::read_to_string(&path).with_context(|| format!("--params {path}"))?;
+    let table: toml::Table = toml::from_str(&text).with_context(|| format!("--params {path} is not TOML"))?;
+    let mut flags = Vec::new();
+    for (key, value) in table {
+        let value = match value {
+            toml::Value::String(s) => s,
+            toml::Value::Integer(n) => n.to_string(),
+            toml::Value::Float(x) => x.to_string(),
+            toml::Value::Boolean(b) => b.to_string(),
+            other => anyhow::bail!("--params {path}: `{key}` = {other} is not a flag's value"),
+        };
+        flags.push(format!("--{}", key.replace('_', "-")));
+        flags.push(value);
+    }
+    let mut out = argv;
+    out.splice(at..at + taken, flags);
+    Ok(out)
+}
+
 /// The iceoryx2 prefixes and limits: the flags, else the --config's, else graft's defaults.
 fn connection(args: &Args) -> Result<(String, Option<String>, Limits)> {
     let (mut prefix, mut shm) = (args.prefix.clone(), args.shm_prefix.clone());
@@ -835,6 +938,22 @@ mod tests {
         assert_eq!(dds("disparity", "/stereo"), "rt/stereo/disparity");
         assert_eq!(dds("/tf_static", "/stereo"), "rt/tf_static");
         assert!(ros_name("left//image", "/").is_err());
+    }
+
+    #[test]
+    fn a_params_file_expands_into_flags_that_the_command_line_overrides() {
+        let dir = std::env::temp_dir().join(format!("graft-ros2-params-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("p.toml");
+        std::fs::write(&file, "left_image = \"cam/left/image_raw\"\nslop-ms = 5\nqueue_size = 3\n").unwrap();
+        let argv = ["graft-ros2", "--params", file.to_str().unwrap(), "--queue-size", "7"].map(String::from);
+        let args = Args::parse_from(with_params_file(argv.to_vec()).unwrap());
+        assert_eq!(args.topics.left_image, "cam/left/image_raw");
+        assert_eq!((args.slop_ms, args.queue_size), (5.0, 7), "the command line wins over the file");
+        std::fs::write(&file, "nested = { a = 1 }\n").unwrap();
+        let e = with_params_file(argv.to_vec()).unwrap_err().to_string();
+        assert!(e.contains("nested"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -77,7 +77,7 @@ fn run_peer(
     frames: usize,
     env: &[(&str, &str)],
 ) -> Option<(serde_json::Value, PathBuf, ShmDomain)> {
-    run_peer_with(name, frames, env, Graftd::StartedByTheNode)
+    run_peer_with(name, frames, env, Graftd::StartedByTheNode, &[])
 }
 
 /// Who runs graftd in a [`run_peer_with`].
@@ -89,12 +89,13 @@ enum Graftd {
     RunByThePeer,
 }
 
-/// [`run_peer`] with graftd run by `graftd`.
+/// [`run_peer`] with graftd run by `graftd` and `node_args` for graft-ros2.
 fn run_peer_with(
     name: &str,
     frames: usize,
     env: &[(&str, &str)],
     graftd: Graftd,
+    node_args: &[&str],
 ) -> Option<(serde_json::Value, PathBuf, ShmDomain)> {
     if let Err(why) = namespace_available() {
         eprintln!("SKIPPED: this DDS test runs only inside a private network namespace: {why}");
@@ -156,6 +157,7 @@ fn run_peer_with(
         .arg("--config")
         .arg(&config)
         .args(["--points-stride", "8"])
+        .args(node_args)
         .arg("--calibration-out")
         .arg(dir.join("calib_node.txt"))
         .env(
@@ -289,7 +291,8 @@ fn a_graftd_that_dies_is_reported_and_a_restarted_one_is_used() {
     // graftd is gone, and frames 3 and 4 come back from the new graftd (the calibration
     // offered to it again).
     let env = [("GRAFT_PEER_KILL_GRAFTD_AT", "2")];
-    let Some((read, dir, domain)) = run_peer_with("graftd-restart", 5, &env, Graftd::RunByThePeer) else {
+    let Some((read, dir, domain)) = run_peer_with("graftd-restart", 5, &env, Graftd::RunByThePeer, &[])
+    else {
         return;
     };
     let log = read["log"].as_str().unwrap_or_default();
@@ -331,6 +334,33 @@ fn a_lidar_that_stops_leaves_frames_unguided_and_flagged_and_a_restarted_camera_
         log.contains("graft-ros2 summary: 5 image pairs in, 5 results out (3 without a LiDAR scan)"),
         "{log}"
     );
+    assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn raw_images_are_rectified_with_their_camera_info_before_graftd_sees_them() {
+    // image_raw topics (rectification on by their name) with camera_infos whose rectification
+    // is the identity (no distortion, R = I, K = P's): the rectified images are the raw ones,
+    // so the answer equals graftd infer's on the files, with the node's calibration.
+    let args = ["--left-image", "left/image_raw", "--right-image", "right/image_raw"];
+    let Some((read, dir, domain)) =
+        run_peer_with("raw", 2, &[("GRAFT_PEER_RAW", "1")], Graftd::StartedByTheNode, &args)
+    else {
+        return;
+    };
+    let log = read["log"].as_str().unwrap_or_default();
+    assert!(log.contains("rectifying left/image_raw and right/image_raw"), "{log}");
+    let disparity = read["disparity"].as_array().unwrap();
+    assert_eq!(disparity.len(), 2, "{log}");
+    let kitti = dir.join("kitti");
+    let dataset = graft_dataset::KittiDataset::open(&kitti).unwrap();
+    for (d, name) in disparity.iter().zip(dataset.names()) {
+        let ours = read_f32(&dir.join("out").join(d["file"].as_str().unwrap()));
+        let reference = infer(&kitti, name, &dir.join("calib_node.txt"), &dir);
+        let worst = ours.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-4, "frame {name}: {worst} px from graftd infer");
+    }
     assert_no_leftovers(domain);
     std::fs::remove_dir_all(&dir).unwrap();
 }

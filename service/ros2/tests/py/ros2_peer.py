@@ -330,11 +330,16 @@ def main():
                   Policy.Durability.TransientLocal, Policy.History.KeepLast(1))
     writer = lambda name, kind, qos: DataWriter(dp, Topic(dp, f"rt/{name}", kind), qos=qos)
     reader = lambda name, kind: DataReader(dp, Topic(dp, f"rt/{name}", kind), qos=reliable)
+    # Raw images (GRAFT_PEER_RAW): on image_raw, with camera_infos whose rectification is the
+    # identity (D = 0, R = I, K = P's left 3x3).
+    raw = os.environ.get("GRAFT_PEER_RAW") == "1"
+    image_topic = "image_raw" if raw else "image_rect"
+
     def stereo_driver():
         """The stereo camera driver: its own participant, as a driver process has."""
         cam = DomainParticipant(0)
         w = lambda name, kind: DataWriter(cam, Topic(cam, f"rt/{name}", kind), qos=reliable)
-        return (cam, w("left/image_rect", Image), w("right/image_rect", Image),
+        return (cam, w(f"left/{image_topic}", Image), w(f"right/{image_topic}", Image),
                 w("left/camera_info", CameraInfo), w("right/camera_info", CameraInfo))
     cam, left, right, left_info, right_info = stereo_driver()
     points = writer("points", PointCloud2, reliable)
@@ -446,9 +451,10 @@ def main():
         p3_now = p3.copy()
         if 0 <= change_at <= i:
             p3_now[0, 3] = p2[0, 3] + (p3[0, 3] - p2[0, 3]) * 1.1
+        rect = np.eye(3) if raw else r0
         for info_writer, p, frame in ((left_info, p2, "camera_left"), (right_info, p3_now, "camera_right")):
             info_writer.write(CameraInfo(header(stamp_ns, frame), h, w, "plumb_bob", [0.0] * 5,
-                                         list(p[:, :3].ravel()), list(r0.ravel()), list(p.ravel()), 0, 0,
+                                         list(p[:, :3].ravel()), list(rect.ravel()), list(p.ravel()), 0, 0,
                                          RegionOfInterest(0, 0, 0, 0, False)))
         scan = np.fromfile(os.path.join(kitti, "velodyne", f"{name}.bin"), dtype=np.float32).reshape(-1, 4)
         fields = [PointField(n, 4 * k, 7, 1) for k, n in enumerate(("x", "y", "z", "intensity"))]
