@@ -809,7 +809,8 @@ fn publish_result(
         }
     }
     if let Some(calib) = calib {
-        let cloud = convert::disparity_points_coloured(ros.clone(), h, d, calib, stride, Some(left));
+        let extras = convert::PointExtras { stride, left: Some(left), confidence: result.confidence() };
+        let cloud = convert::disparity_points_with(ros.clone(), h, d, calib, &extras);
         if let Err(e) = out.points2.publish(cloud) {
             log("points2", &e);
         }

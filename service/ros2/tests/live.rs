@@ -80,6 +80,10 @@ fn run_peer(
     run_peer_with(name, frames, env, Graftd::StartedByTheNode, &[])
 }
 
+/// The model every test graftd runs: the golden one (no confidence.json), unless a test sets
+/// `GRAFT_TEST_MODEL` in its `env` (which the peer ignores).
+const MODEL_KEY: &str = "GRAFT_TEST_MODEL";
+
 /// Who runs graftd in a [`run_peer_with`].
 #[derive(Clone, Copy, PartialEq)]
 enum Graftd {
@@ -120,7 +124,7 @@ fn run_peer_with(
             "[service]\nshm_prefix = \"{}\"\n\n[engine]\nmodel_dir = \"{}\"\nintra_threads = 1\nwarm_up_size = [{WIDTH}, {HEIGHT}]\n\n\
              [engine.policy]\nmax_iters = {ITERS}\n\n[deadline]\nbudget_ms = 60000.0\n\n[sync]\nmax_age_ms = 60000.0\n",
             domain.prefix(),
-            repo().join("models/golden").display()
+            repo().join(env.iter().find(|(k, _)| *k == MODEL_KEY).map_or("models/golden", |(_, v)| v)).display()
         ),
     )
     .unwrap();
@@ -360,6 +364,27 @@ fn raw_images_are_rectified_with_their_camera_info_before_graftd_sees_them() {
         let reference = infer(&kitti, name, &dir.join("calib_node.txt"), &dir);
         let worst = ours.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst <= 1e-4, "frame {name}: {worst} px from graftd infer");
+    }
+    assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_model_with_a_confidence_publishes_it_and_colours_points2_with_it() {
+    let env = [(MODEL_KEY, "models/default")];
+    let Some((read, dir, domain)) = run_peer("confidence", 2, &env) else { return };
+    let log = read["log"].as_str().unwrap_or_default();
+    let confidence = read["confidence"].as_array().unwrap();
+    assert_eq!(confidence.len(), 2, "one confidence per result:\n{log}");
+    for (c, d) in confidence.iter().zip(read["disparity"].as_array().unwrap()) {
+        assert_eq!((&c["stamp_ns"], &c["encoding"]), (&d["stamp_ns"], &serde_json::json!("32FC1")));
+        let p = read_f32(&dir.join("out").join(c["file"].as_str().unwrap()));
+        let disparity = read_f32(&dir.join("out").join(d["file"].as_str().unwrap()));
+        assert!(p.iter().zip(&disparity).all(|(&p, &d)| (0.0..=1.0).contains(&p) && (d > 0.0 || p == 0.0)));
+        assert!(p.iter().sum::<f32>() / p.len() as f32 > 0.3, "mostly sure on a sim frame");
+    }
+    for points in read["points2"].as_array().unwrap() {
+        assert_eq!(points["fields"], serde_json::json!(["x", "y", "z", "rgb", "confidence"]), "{points}");
     }
     assert_no_leftovers(domain);
     std::fs::remove_dir_all(&dir).unwrap();

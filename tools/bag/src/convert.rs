@@ -569,21 +569,31 @@ pub fn disparity_points(
     calib: &StereoCalibration,
     stride: u32,
 ) -> PointCloud2 {
-    disparity_points_coloured(header, h, disparity, calib, stride, None)
+    disparity_points_with(header, h, disparity, calib, &PointExtras { stride, left: None, confidence: None })
 }
 
-/// [`disparity_points`] with each point's colour from `left` (the frame's left image, of the
-/// disparity's size; another size gives no colour): a float32 `rgb` field after x, y, z, the
-/// bits `0x00RRGGBB` as PCL and RViz read them.
-pub fn disparity_points_coloured(
+/// What [`disparity_points_with`] adds to each point beside x, y, z.
+#[derive(Debug, Clone, Copy)]
+pub struct PointExtras<'a> {
+    /// Every `stride`-th pixel of every `stride`-th row.
+    pub stride: u32,
+    /// The frame's left image (of the disparity's size; another size gives no colour): a
+    /// float32 `rgb` field, the bits `0x00RRGGBB` as PCL and RViz read them.
+    pub left: Option<&'a CameraImage>,
+    /// The result's confidence (of the disparity's size): a float32 `confidence` field.
+    pub confidence: Option<&'a [f32]>,
+}
+
+/// [`disparity_points`] with the fields `extras` asks for after x, y, z.
+pub fn disparity_points_with(
     header: Header,
     h: &DisparityHeader,
     disparity: &[f32],
     calib: &StereoCalibration,
-    stride: u32,
-    left: Option<&CameraImage>,
+    extras: &PointExtras<'_>,
 ) -> PointCloud2 {
-    let left = left.filter(|l| (l.width, l.height) == (h.width, h.height));
+    let confidence = extras.confidence.filter(|c| c.len() == disparity.len());
+    let left = extras.left.filter(|l| (l.width, l.height) == (h.width, h.height));
     let colour = |i: usize| -> f32 {
         let Some(l) = left else { return 0.0 };
         let bpp = l.encoding.bytes_per_pixel() as usize;
@@ -595,7 +605,7 @@ pub fn disparity_points_coloured(
         };
         f32::from_bits(u32::from(r) << 16 | u32::from(g) << 8 | u32::from(b))
     };
-    let stride = stride.max(1) as usize;
+    let stride = extras.stride.max(1) as usize;
     let (f, fy) = (calib.p_left[(0, 0)], calib.p_left[(1, 1)]);
     let (cx, cy) = calib.principal_point();
     let fb = f64::from(h.focal_px) * f64::from(h.baseline_m);
@@ -617,13 +627,19 @@ pub fn disparity_points_coloured(
             if left.is_some() {
                 data.extend_from_slice(&colour(v * w + u).to_le_bytes());
             }
+            if let Some(c) = confidence {
+                data.extend_from_slice(&c[v * w + u].to_le_bytes());
+            }
             count += 1;
         }
     }
     let mut fields =
         vec![PointField::float32("x", 0), PointField::float32("y", 4), PointField::float32("z", 8)];
     if left.is_some() {
-        fields.push(PointField::float32("rgb", 12));
+        fields.push(PointField::float32("rgb", 4 * fields.len() as u32));
+    }
+    if confidence.is_some() {
+        fields.push(PointField::float32("confidence", 4 * fields.len() as u32));
     }
     let point_step = 4 * fields.len() as u32;
     PointCloud2 {
@@ -649,7 +665,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn coloured_points_carry_the_left_pixels_rgb_bits() {
+    fn coloured_points_carry_the_left_pixels_rgb_bits_and_the_confidence() {
         let calib = StereoCalibration::kitti_default();
         let h = DisparityHeader {
             width: 2,
@@ -664,16 +680,20 @@ mod tests {
             height: 1,
             pixels: vec![1, 2, 3, 4, 5, 6],
         };
-        let cloud = disparity_points_coloured(header(0, "c"), &h, &[10.0, 0.0], &calib, 1, Some(&left));
+        let confidence = [0.75, 0.0];
+        let extras = PointExtras { stride: 1, left: Some(&left), confidence: Some(&confidence) };
+        let cloud = disparity_points_with(header(0, "c"), &h, &[10.0, 0.0], &calib, &extras);
         assert_eq!(
             (cloud.width, cloud.point_step, cloud.fields.len()),
-            (1, 16, 4),
+            (1, 20, 5),
             "the invalid pixel has no point"
         );
         let rgb = u32::from_le_bytes(cloud.data[12..16].try_into().unwrap());
         assert_eq!(rgb, 0x03_02_01, "bgr8 (1, 2, 3) is red 3, green 2, blue 1");
-        // Another size: no colour, x, y, z only.
-        let plain = disparity_points_coloured(header(0, "c"), &h, &[10.0, 0.0], &calib, 1, None);
+        assert_eq!(f32::from_le_bytes(cloud.data[16..20].try_into().unwrap()), 0.75);
+        assert_eq!((cloud.fields[3].name.as_str(), cloud.fields[4].offset), ("rgb", 16));
+        // None of them: x, y, z only.
+        let plain = disparity_points(header(0, "c"), &h, &[10.0, 0.0], &calib, 1);
         assert_eq!((plain.point_step, plain.fields.len()), (12, 3));
     }
 
