@@ -129,6 +129,10 @@ struct Topics {
     /// tf2_msgs/TFMessage: the LiDAR to camera transform.
     #[arg(long, default_value = "/tf_static")]
     tf_static: String,
+    /// tf2_msgs/TFMessage: transforms that move (a LiDAR not rigidly mounted); the newest of
+    /// each applies from the next frame on.
+    #[arg(long, default_value = "/tf")]
+    tf: String,
     /// Out: stereo_msgs/DisparityImage.
     #[arg(long, default_value = "disparity")]
     disparity: String,
@@ -190,6 +194,11 @@ fn qos(reliability: Reliability, depth: usize) -> QosProfile {
     };
     base.history(History::KeepLast { depth: depth.max(1) })
 }
+/// `/tf`: reliable, volatile, a deep history (as tf2's broadcaster and listener use it).
+const TF_QOS: QosProfile = QosProfile::subscription_default()
+    .reliability_reliable(WhenFull::DEFAULT)
+    .durability(Durability::Volatile)
+    .history(History::KeepLast { depth: 100 });
 /// `/tf_static`: latched (transient local, reliable), as tf2's static broadcaster writes it.
 const TF_STATIC_QOS: QosProfile = QosProfile::subscription_default()
     .reliability_reliable(WhenFull::DEFAULT)
@@ -507,8 +516,9 @@ fn main() -> Result<()> {
         subscribe(&mut node, &t.right_info, ("sensor_msgs", "CameraInfo"), inputs_qos.clone())?;
     let points_sub: Subscription<PointCloud2> =
         subscribe(&mut node, &t.points, ("sensor_msgs", "PointCloud2"), inputs_qos.clone())?;
-    let tf_sub: Subscription<TfMessage> =
+    let tf_static_sub: Subscription<TfMessage> =
         subscribe(&mut node, &t.tf_static, ("tf2_msgs", "TFMessage"), TF_STATIC_QOS)?;
+    let tf_sub: Subscription<TfMessage> = subscribe(&mut node, &t.tf, ("tf2_msgs", "TFMessage"), TF_QOS)?;
     let out = Outputs {
         disparity: advertise(
             &mut node,
@@ -574,17 +584,19 @@ fn main() -> Result<()> {
                 Err(e) => unusable.count(take_err(&t.right_info, &e)),
             }
         }
-        loop {
-            match tf_sub.take() {
-                Ok(Some((tf, _))) => {
-                    for new in tf.transforms {
-                        rig.transforms.retain(|old| old.child_frame_id != new.child_frame_id);
-                        rig.transforms.push(new);
+        for (sub, topic) in [(&tf_static_sub, &t.tf_static), (&tf_sub, &t.tf)] {
+            loop {
+                match sub.take() {
+                    Ok(Some((tf, _))) => {
+                        for new in tf.transforms {
+                            rig.transforms.retain(|old| old.child_frame_id != new.child_frame_id);
+                            rig.transforms.push(new);
+                        }
+                        rig.changed = true;
                     }
-                    rig.changed = true;
+                    Ok(None) => break,
+                    Err(e) => unusable.count(take_err(topic, &e)),
                 }
-                Ok(None) => break,
-                Err(e) => unusable.count(take_err(&t.tf_static, &e)),
             }
         }
         loop {

@@ -389,3 +389,24 @@ fn a_model_with_a_confidence_publishes_it_and_colours_points2_with_it() {
     assert_no_leftovers(domain);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn the_lidar_transform_can_come_on_tf() {
+    // The LiDAR transform broadcast on /tf with every frame (no /tf_static): the frames are
+    // guided by it, and the answer equals graftd infer's with the node's calibration.
+    let Some((read, dir, domain)) = run_peer("tf", 2, &[("GRAFT_PEER_TF_DYNAMIC", "1")]) else { return };
+    let log = read["log"].as_str().unwrap_or_default();
+    let status = read["status"].as_array().unwrap();
+    assert_eq!(status.len(), 2, "{log}");
+    assert!(status.iter().all(|s| s["lidar_points_used"].as_u64().unwrap() > 100), "{status:?}");
+    let kitti = dir.join("kitti");
+    let dataset = graft_dataset::KittiDataset::open(&kitti).unwrap();
+    for (d, name) in read["disparity"].as_array().unwrap().iter().zip(dataset.names()) {
+        let ours = read_f32(&dir.join("out").join(d["file"].as_str().unwrap()));
+        let reference = infer(&kitti, name, &dir.join("calib_node.txt"), &dir);
+        let worst = ours.iter().zip(&reference).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
+        assert!(worst <= 1e-4, "frame {name}: {worst} px from graftd infer");
+    }
+    assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -343,7 +343,9 @@ def main():
                 w("left/camera_info", CameraInfo), w("right/camera_info", CameraInfo))
     cam, left, right, left_info, right_info = stereo_driver()
     points = writer("points", PointCloud2, reliable)
-    tf_static = writer("tf_static", TFMessage, latched)
+    # GRAFT_PEER_TF_DYNAMIC: the LiDAR transform on /tf (a LiDAR that may move) instead.
+    tf_dynamic = os.environ.get("GRAFT_PEER_TF_DYNAMIC") == "1"
+    tf_static = writer("tf", TFMessage, reliable) if tf_dynamic else writer("tf_static", TFMessage, latched)
     readers = {"disparity": reader("disparity", DisparityImage), "depth": reader("depth", Image),
                "confidence": reader("confidence", Image), "points2": reader("points2", PointCloud2),
                "status": reader("status", Status), "diagnostics": reader("diagnostics", DiagnosticArray)}
@@ -458,6 +460,9 @@ def main():
                                          RegionOfInterest(0, 0, 0, 0, False)))
         scan = np.fromfile(os.path.join(kitti, "velodyne", f"{name}.bin"), dtype=np.float32).reshape(-1, 4)
         fields = [PointField(n, 4 * k, 7, 1) for k, n in enumerate(("x", "y", "z", "intensity"))]
+        if tf_dynamic:  # /tf is volatile: broadcast with every frame, as tf2 does
+            tf.header = header(stamp_ns, "camera_left")
+            tf_static.write(TFMessage([tf]))
         if not 0 <= lidar_stops_at <= i:
             points.write(PointCloud2(header(stamp_ns, "lidar"), 1, len(scan), fields, False, 16, 16 * len(scan),
                                      scan.tobytes(), True))
