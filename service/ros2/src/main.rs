@@ -59,8 +59,12 @@ struct Args {
     topics: Topics,
     #[command(flatten)]
     qos: QosFlags,
-    /// Left and right images pair when their stamps differ by at most this (0: exact stamps).
-    #[arg(long, default_value_t = 0.0)]
+    /// How left and right images pair: `exact` stamps, or `approximate` (within --slop-ms),
+    /// as stereo_image_proc's `approximate_sync`.
+    #[arg(long, value_enum, default_value_t = Sync::Exact)]
+    sync: Sync,
+    /// The largest stamp difference of an approximate pair.
+    #[arg(long, default_value_t = 10.0)]
     slop_ms: f64,
     /// A LiDAR scan guides the pair whose stamp is within this of its own.
     #[arg(long, default_value_t = 60.0)]
@@ -175,6 +179,15 @@ fn ros_name(topic: &str, namespace: &str) -> Result<Name> {
 /// Frames sent to graftd and not answered yet, at most (graftd answers in order; an older
 /// frame still waiting when a newer result comes was superseded).
 const MAX_IN_FLIGHT: usize = 8;
+
+/// How the two cameras' images pair.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum Sync {
+    /// Equal stamps (hardware-triggered cameras).
+    Exact,
+    /// The newest pair within the slop.
+    Approximate,
+}
 
 /// A QoS reliability, as the flags name it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -550,7 +563,10 @@ fn main() -> Result<()> {
     if rectify {
         eprintln!("rectifying {} and {} with their camera_info", t.left_image, t.right_image);
     }
-    let slop_ns = (args.slop_ms.max(0.0) * 1e6) as u64;
+    let slop_ns = match args.sync {
+        Sync::Exact => 0,
+        Sync::Approximate => (args.slop_ms.max(0.0) * 1e6) as u64,
+    };
     let lidar_tolerance_ns = (args.lidar_tolerance_ms.max(0.0) * 1e6) as u64;
     let queue = args.queue_size.max(1);
     let (mut lefts, mut rights): (Waiting, Waiting) = (VecDeque::new(), VecDeque::new());

@@ -410,3 +410,23 @@ fn the_lidar_transform_can_come_on_tf() {
     assert_no_leftovers(domain);
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_stereo_driver_process_killed_and_started_again_is_taken_again() {
+    // The stereo driver runs as a process of its own; the peer SIGKILLs it before frame 2
+    // (no goodbye on the graph) and starts a new one: every frame is answered, the node never
+    // stops.
+    let Some((read, dir, domain)) = run_peer("driver-killed", 4, &[("GRAFT_PEER_DRIVER_KILLED_AT", "2")])
+    else {
+        return;
+    };
+    let log = read["log"].as_str().unwrap_or_default();
+    let stamps: Vec<&serde_json::Value> =
+        read["status"].as_array().unwrap().iter().map(|s| &s["stamp_ns"]).collect();
+    let sent: Vec<&serde_json::Value> =
+        read["sent"].as_array().unwrap().iter().map(|s| &s["stamp_ns"]).collect();
+    assert_eq!(stamps, sent, "every frame answered, before and after the driver died:\n{log}");
+    assert_eq!(read["exit"], 0);
+    assert_no_leftovers(domain);
+    std::fs::remove_dir_all(&dir).unwrap();
+}

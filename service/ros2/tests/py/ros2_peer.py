@@ -313,7 +313,46 @@ def bench(kitti, names, frames, hz, node, log, writers, readers, calib):
             "node_cpu_s": cpu, "seconds": frames / hz, "log": "".join(log)[-4000:], "exit": node.returncode}
 
 
+def publish_cameras(writers, kitti, name, stamp_ns, p2, p3, rect):
+    """One frame of a stereo driver: both camera_infos, then both images (rgb8)."""
+    left, right, left_info, right_info = writers
+    rgb = [cv2.cvtColor(cv2.imread(os.path.join(kitti, d, f"{name}.png")), cv2.COLOR_BGR2RGB)
+           for d in ("image_2", "image_3")]
+    h, w = rgb[0].shape[:2]
+    for info_writer, p, frame in ((left_info, p2, "camera_left"), (right_info, p3, "camera_right")):
+        info_writer.write(CameraInfo(header(stamp_ns, frame), h, w, "plumb_bob", [0.0] * 5,
+                                     list(p[:, :3].ravel()), list(rect.ravel()), list(p.ravel()), 0, 0,
+                                     RegionOfInterest(0, 0, 0, 0, False)))
+    return rgb
+
+
+def driver(kitti):
+    """A stereo driver as a process of its own (`--driver KITTI`): prints `ready` once graft-ros2
+    matched its writers, then per stdin line `NAME STAMP_NS` publishes that frame's camera_infos
+    and images and prints `sent`. The peer SIGKILLs it to test a driver that dies."""
+    cam = DomainParticipant(0)
+    reliable = Qos(Policy.Reliability.Reliable(max_blocking_time=1_000_000_000), Policy.History.KeepLast(5))
+    w = lambda name, kind: DataWriter(cam, Topic(cam, f"rt/{name}", kind), qos=reliable)
+    writers = (w("left/image_rect", Image), w("right/image_rect", Image),
+               w("left/camera_info", CameraInfo), w("right/camera_info", CameraInfo))
+    deadline = time.time() + 30
+    while time.time() < deadline and not all(x.get_matched_subscriptions() for x in writers):
+        time.sleep(0.05)
+    print("ready", flush=True)
+    for line in sys.stdin:
+        name, stamp_ns = line.split()
+        stamp_ns = int(stamp_ns)
+        p2, p3, r0, _ = kitti_calib(os.path.join(kitti, "calib", f"{name}.txt"))
+        rgb = publish_cameras(writers, kitti, name, stamp_ns, p2, p3, r0)
+        h, width = rgb[0].shape[:2]
+        for writer_, img, frame in ((writers[0], rgb[0], "camera_left"), (writers[1], rgb[1], "camera_right")):
+            writer_.write(Image(header(stamp_ns, frame), h, width, "rgb8", 0, 3 * width, img.tobytes()))
+        print("sent", flush=True)
+
+
 def main():
+    if sys.argv[1] == "--driver":
+        return driver(sys.argv[2])
     sep = sys.argv.index("--")
     kitti, out_dir, frames = sys.argv[1], sys.argv[2], int(sys.argv[3])
     node_cmd = sys.argv[sep + 1:]
@@ -422,6 +461,17 @@ def main():
     lidar_stops_at = int(os.environ.get("GRAFT_PEER_LIDAR_STOPS_AT", "-1"))
     cameras_restart_at = int(os.environ.get("GRAFT_PEER_CAMERAS_RESTART_AT", "-1"))
 
+    # A fault: the stereo driver is a process of its own, SIGKILLed before this frame and
+    # started again.
+    driver_killed_at = int(os.environ.get("GRAFT_PEER_DRIVER_KILLED_AT", "-1"))
+
+    def start_driver():
+        d = subprocess.Popen([sys.executable, __file__, "--driver", kitti], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        assert d.stdout.readline().strip() == "ready"
+        return d
+    driver_proc = start_driver() if driver_killed_at >= 0 else None
+
     def collect():
         for kind, r in readers.items():
             for msg in r.take(N=16):
@@ -447,17 +497,18 @@ def main():
             while time.time() < deadline and not all(
                     x.get_matched_subscriptions() for x in (left, right, left_info, right_info)):
                 time.sleep(0.05)
-        rgb = [cv2.cvtColor(cv2.imread(os.path.join(kitti, d, f"{name}.png")), cv2.COLOR_BGR2RGB)
-               for d in ("image_2", "image_3")]
-        h, w = rgb[0].shape[:2]
+        if driver_proc is not None and i == driver_killed_at:
+            driver_proc.kill()  # SIGKILL: no goodbye on the graph, its lease runs out
+            driver_proc.wait()
+            time.sleep(1.0)
+            driver_proc = start_driver()
         p3_now = p3.copy()
         if 0 <= change_at <= i:
             p3_now[0, 3] = p2[0, 3] + (p3[0, 3] - p2[0, 3]) * 1.1
         rect = np.eye(3) if raw else r0
-        for info_writer, p, frame in ((left_info, p2, "camera_left"), (right_info, p3_now, "camera_right")):
-            info_writer.write(CameraInfo(header(stamp_ns, frame), h, w, "plumb_bob", [0.0] * 5,
-                                         list(p[:, :3].ravel()), list(rect.ravel()), list(p.ravel()), 0, 0,
-                                         RegionOfInterest(0, 0, 0, 0, False)))
+        if driver_proc is None:
+            rgb = publish_cameras((left, right, left_info, right_info), kitti, name, stamp_ns, p2, p3_now, rect)
+            h, w = rgb[0].shape[:2]
         scan = np.fromfile(os.path.join(kitti, "velodyne", f"{name}.bin"), dtype=np.float32).reshape(-1, 4)
         fields = [PointField(n, 4 * k, 7, 1) for k, n in enumerate(("x", "y", "z", "intensity"))]
         if tf_dynamic:  # /tf is volatile: broadcast with every frame, as tf2 does
@@ -467,8 +518,13 @@ def main():
             points.write(PointCloud2(header(stamp_ns, "lidar"), 1, len(scan), fields, False, 16, 16 * len(scan),
                                      scan.tobytes(), True))
         time.sleep(0.05)  # the scan is in before the images that close the frame
-        for writer_, img, frame in ((left, rgb[0], "camera_left"), (right, rgb[1], "camera_right")):
-            writer_.write(Image(header(stamp_ns, frame), h, w, "rgb8", 0, 3 * w, img.tobytes()))
+        if driver_proc is None:
+            for writer_, img, frame in ((left, rgb[0], "camera_left"), (right, rgb[1], "camera_right")):
+                writer_.write(Image(header(stamp_ns, frame), h, w, "rgb8", 0, 3 * w, img.tobytes()))
+        else:
+            driver_proc.stdin.write(f"{name} {stamp_ns}\n")
+            driver_proc.stdin.flush()
+            assert driver_proc.stdout.readline().strip() == "sent"
         summary["sent"].append({"name": name, "stamp_ns": stamp_ns})
         until = time.time() + (1.5 if i == kill_at else 60)
         while time.time() < until and not any(stamp(m.header) == stamp_ns for m in got["status"]):
@@ -487,6 +543,9 @@ def main():
         node.wait(30)
     except subprocess.TimeoutExpired:
         node.kill()
+    if driver_proc is not None:
+        driver_proc.stdin.close()
+        driver_proc.wait(10)
     if graftd is not None:
         graftd.send_signal(signal.SIGINT)
         try:
