@@ -14,8 +14,12 @@ use graft_harness::{assert_no_leftovers, ShmDomain};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The frame size of most runs (small: fast in a debug build).
 const WIDTH: u32 = 320;
 const HEIGHT: u32 = 96;
+/// KITTI's, for the main run (`SIZE_KEY` in its `env`).
+const KITTI_SIZE: &str = "1242x375";
+const SIZE_KEY: &str = "GRAFT_TEST_SIZE";
 const FRAMES: usize = 3;
 /// Refinement iterations of graftd and `graftd infer` (fixed: deterministic).
 const ITERS: u32 = 3;
@@ -105,12 +109,16 @@ fn run_peer_with(
         eprintln!("SKIPPED: this DDS test runs only inside a private network namespace: {why}");
         return None;
     }
+    let (width, height) = env.iter().find(|(k, _)| *k == SIZE_KEY).map_or((WIDTH, HEIGHT), |(_, v)| {
+        let (w, h) = v.split_once('x').expect("WxH");
+        (w.parse().unwrap(), h.parse().unwrap())
+    });
     let dir = std::env::temp_dir().join(format!("graft-ros2-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let kitti = dir.join("kitti");
     let sim =
-        graft_sim::Simulator::new(graft_sim::SceneConfig::default().with_size(WIDTH, HEIGHT).with_seed(7))
+        graft_sim::Simulator::new(graft_sim::SceneConfig::default().with_size(width, height).with_seed(7))
             .unwrap();
     let writer = graft_dataset::KittiWriter::create(&kitti).unwrap();
     for i in 0..frames as u64 {
@@ -121,7 +129,7 @@ fn run_peer_with(
     std::fs::write(
         &config,
         format!(
-            "[service]\nshm_prefix = \"{}\"\n\n[engine]\nmodel_dir = \"{}\"\nintra_threads = 1\nwarm_up_size = [{WIDTH}, {HEIGHT}]\n\n\
+            "[service]\nshm_prefix = \"{}\"\n\n[engine]\nmodel_dir = \"{}\"\nintra_threads = 1\nwarm_up_size = [{width}, {height}]\n\n\
              [engine.policy]\nmax_iters = {ITERS}\n\n[deadline]\nbudget_ms = 60000.0\n\n[sync]\nmax_age_ms = 60000.0\n",
             domain.prefix(),
             repo().join(env.iter().find(|(k, _)| *k == MODEL_KEY).map_or("models/golden", |(_, v)| v)).display()
@@ -185,7 +193,8 @@ fn run_peer_with(
 
 #[test]
 fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
-    let Some((read, dir, domain)) = run_peer("live", FRAMES, &[]) else { return };
+    // A KITTI-size stream: 1242x375 images and a full 64-beam scan per frame.
+    let Some((read, dir, domain)) = run_peer("live", FRAMES, &[(SIZE_KEY, KITTI_SIZE)]) else { return };
     let (kitti, out_dir) = (dir.join("kitti"), dir.join("out"));
     let log = read["log"].as_str().unwrap_or_default();
     let disparity = read["disparity"].as_array().unwrap();
@@ -197,9 +206,11 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
     // /diagnostics once a second: graftd running, what came through.
     let diagnostics = read["diagnostics"].as_array().unwrap();
     assert!(!diagnostics.is_empty(), "no /diagnostics:\n{log}");
+    let rig = StereoCalibration::from_kitti_object_file(kitti.join("calib/000000.txt")).unwrap();
     for d in diagnostics {
         assert_eq!(d["values"]["graftd"], "running", "{d}");
-        assert!(d["values"]["calibration"].as_str().unwrap().starts_with("f 185.9"), "{d}");
+        let calibration = d["values"]["calibration"].as_str().unwrap();
+        assert!(calibration.starts_with(&format!("f {:.3} px", rig.focal_px())), "{d}");
     }
     assert!(diagnostics.iter().any(|d| d["level"] == 0 && d["message"] == "ok"), "{diagnostics:?}");
     let dataset = graft_dataset::KittiDataset::open(&kitti).unwrap();
@@ -222,7 +233,7 @@ fn a_ros2_stereo_stream_comes_back_as_graftds_disparity_depth_and_status() {
                 .unwrap();
         assert!((d["f"].as_f64().unwrap() - calib.focal_px()).abs() < 1e-3, "{d}");
         assert!((d["t"].as_f64().unwrap() - calib.baseline_m()).abs() < 1e-5, "{d}");
-        assert_eq!(d["valid_window"], serde_json::json!([0, 0, WIDTH, HEIGHT]), "{d}");
+        assert_eq!(d["valid_window"], serde_json::json!([0, 0, 1242, 375]), "{d}");
         let status = &read["status"][i];
         assert_eq!(
             (&status["stamp_ns"], &status["iterations"]),
