@@ -24,6 +24,8 @@ step "Python client (client/python): pip install into the venv, tests against a 
 cargo build --locked -p graftd --bin graftd
 models/.venv/bin/python -m pip install --quiet ./client/python
 models/.venv/bin/python -m pytest -q client/python/tests
+step "fuzzing, smoke run (each target 30 s from its seeds and past failures; nightly, cargo-fuzz)"
+scripts/fuzz.sh 0.5
 step "micro benches, smoke run (2 samples each; timings are reported, not judged)"
 cargo bench --locked --bench micro -- --sample-count 2 --sample-size 1
 step "end-to-end bench, smoke run (release graftd, 20 frames; timings are reported, not judged)"
