@@ -30,7 +30,9 @@ use clap::Parser;
 use graft_bag::convert;
 use graft_bag::msg::{CameraInfo, DisparityImage, Header, Image, PointCloud2, Status, TfMessage};
 use graft_bag::read::Rectification;
-use graft_client::schemas::{time::monotonic_ns, CameraId, LidarScanHeader, Limits, StereoCalibration};
+use graft_client::schemas::{
+    time::monotonic_ns, CameraFrameHeader, CameraId, LidarScanHeader, Limits, StereoCalibration,
+};
 use graft_client::{CalibrationPublisher, CameraPublisher, DisparitySubscriber, GraftNode, LidarPublisher};
 use graft_harness::{GraftdCommand, Proc};
 use ros2_client::{Context, NodeName, NodeOptions, Publisher, Subscription};
@@ -164,14 +166,14 @@ fn main() -> Result<()> {
         let mut busy = false;
         loop {
             match left_info_sub.take() {
-                Ok(Some((info, _))) => Rig::set_info(&mut rig.left, info, &mut rig.changed),
+                Ok(Some((info, _))) => rig.set_info(CameraId::Left, info),
                 Ok(None) => break,
                 Err(e) => unusable.count(take_err(&t.left_info, &e)),
             }
         }
         loop {
             match right_info_sub.take() {
-                Ok(Some((info, _))) => Rig::set_info(&mut rig.right, info, &mut rig.changed),
+                Ok(Some((info, _))) => rig.set_info(CameraId::Right, info),
                 Ok(None) => break,
                 Err(e) => unusable.count(take_err(&t.right_info, &e)),
             }
@@ -283,11 +285,10 @@ fn main() -> Result<()> {
                         lidar.publish(LidarScanHeader::new(id, now, points.len() as u32), points)?;
                     }
                     for (publisher, img) in [(&left_cam, &l), (&right_cam, &r)] {
-                        let mut loan = publisher.loan(img.encoding, img.width, img.height)?;
-                        loan.pixels_mut().copy_from_slice(&img.pixels);
-                        loan.set_frame_id(id);
-                        loan.set_stamp_ns(now);
-                        loan.send()?;
+                        let (camera, encoding) = (publisher.camera(), img.encoding);
+                        let header =
+                            CameraFrameHeader::packed(camera, encoding, img.width, img.height, id, now);
+                        publisher.publish(header, &img.pixels)?;
                     }
                     Ok(())
                 };

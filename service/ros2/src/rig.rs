@@ -3,9 +3,9 @@
 
 use anyhow::Result;
 use graft_bag::convert::{self, CameraFrame};
-use graft_bag::msg::{CameraInfo, Header, TransformStamped};
+use graft_bag::msg::{CameraInfo, TransformStamped};
 use graft_bag::rectify::RectifyMap;
-use graft_client::schemas::StereoCalibration;
+use graft_client::schemas::{CameraId, StereoCalibration};
 
 /// The camera_infos and transforms seen so far, and the calibration made from them.
 #[derive(Default)]
@@ -16,38 +16,36 @@ pub(crate) struct Rig {
     pub(crate) lidar_frame: Option<String>,
     pub(crate) changed: bool,
     pub(crate) calibration: Option<StereoCalibration>,
-    /// The rectification maps and the camera_infos they were built from (raw images only).
-    pub(crate) maps: Option<((CameraInfo, CameraInfo), (RectifyMap, RectifyMap))>,
+    /// The rectification maps of `left` and `right` (raw images only; None after a change).
+    pub(crate) maps: Option<(RectifyMap, RectifyMap)>,
 }
 
 impl Rig {
-    pub(crate) fn set_info(slot: &mut Option<CameraInfo>, info: CameraInfo, changed: &mut bool) {
-        // Everything but the header: the calibration and the rectification maps depend on it.
-        let same = slot
-            .as_ref()
-            .is_some_and(|old| CameraInfo { header: info.header.clone(), ..old.clone() } == info);
-        if !same {
-            *changed = true;
+    /// Takes `camera`'s newest camera_info; one that differs (header aside) from the last
+    /// invalidates the calibration and the rectification maps.
+    pub(crate) fn set_info(&mut self, camera: CameraId, info: CameraInfo) {
+        let slot = match camera {
+            CameraId::Left => &mut self.left,
+            CameraId::Right => &mut self.right,
+        };
+        if !slot.as_ref().is_some_and(|old| same_but_header(old, &info)) {
+            self.changed = true;
+            self.maps = None;
         }
         *slot = Some(info);
     }
 
-    /// Both cameras' rectification maps for the camera_infos at hand, rebuilt when one changed.
+    /// Both cameras' rectification maps for the camera_infos at hand (built once per change).
     pub(crate) fn maps(&mut self) -> Result<&(RectifyMap, RectifyMap), String> {
         let (Some(left), Some(right)) = (&self.left, &self.right) else {
             return Err("raw image pair before both camera_infos (dropped)".into());
         };
-        let key = (left.clone(), right.clone());
-        let stale = self.maps.as_ref().is_none_or(|(k, _)| {
-            let strip = |i: &CameraInfo| CameraInfo { header: Header::default(), ..i.clone() };
-            (strip(&k.0), strip(&k.1)) != (strip(&key.0), strip(&key.1))
-        });
-        if stale {
+        if self.maps.is_none() {
             let l = RectifyMap::new(left).map_err(|e| format!("left camera_info cannot rectify: {e}"))?;
             let r = RectifyMap::new(right).map_err(|e| format!("right camera_info cannot rectify: {e}"))?;
-            self.maps = Some((key, (l, r)));
+            self.maps = Some((l, r));
         }
-        Ok(&self.maps.as_ref().expect("built above").1)
+        Ok(self.maps.as_ref().expect("built above"))
     }
 
     /// The calibration when something it depends on changed and it can be made; logs why not.
@@ -108,4 +106,10 @@ pub(crate) fn rectify_pair(
     }
     let [l, r] = out;
     Ok((l, r))
+}
+
+/// Whether two camera_infos describe the same camera (everything but the header).
+fn same_but_header(a: &CameraInfo, b: &CameraInfo) -> bool {
+    (a.height, a.width, &a.distortion_model, &a.d, a.k, a.r, a.p, a.binning_x, a.binning_y, &a.roi)
+        == (b.height, b.width, &b.distortion_model, &b.d, b.k, b.r, b.p, b.binning_x, b.binning_y, &b.roi)
 }

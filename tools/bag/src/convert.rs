@@ -471,22 +471,10 @@ pub fn calibration_from_ros(
 
 /// graftd's result as a `stereo_msgs/DisparityImage` (`image` 32FC1, little endian).
 pub fn disparity_image(header: Header, h: &DisparityHeader, disparity: &[f32]) -> DisparityImage {
-    let mut data = Vec::with_capacity(disparity.len() * 4);
-    for d in disparity {
-        data.extend_from_slice(&d.to_le_bytes());
-    }
     let w = &h.valid_window;
     DisparityImage {
         header: header.clone(),
-        image: Image {
-            header,
-            height: h.height,
-            width: h.width,
-            encoding: "32FC1".into(),
-            is_bigendian: 0,
-            step: h.width * 4,
-            data,
-        },
+        image: float_image(header, h, disparity.iter().copied()),
         f: h.focal_px,
         t: h.baseline_m,
         valid_window: RegionOfInterest {

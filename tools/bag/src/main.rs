@@ -9,7 +9,8 @@ use graft_bag::read::{self, CalibrationSource, ReadOptions, Topics};
 use graft_bag::write::BagWriter;
 use graft_bag::{frames, schema, topics};
 use graft_client::schemas::{
-    time::monotonic_ns, CameraId, DisparityHeader, LidarScanHeader, Limits, StereoCalibration,
+    time::monotonic_ns, CameraFrameHeader, CameraId, DisparityHeader, LidarScanHeader, Limits,
+    StereoCalibration,
 };
 use graft_client::{
     CalibrationPublisher, CameraPublisher, DisparityResult, DisparitySubscriber, GraftNode, LidarPublisher,
@@ -611,11 +612,9 @@ fn replay(args: ReplayArgs) -> Result<()> {
                 lidar.publish(LidarScanHeader::new(id, stamp, scan.points.len() as u32), &scan.points)?;
             }
             for (publisher, img) in [(&left, &frame.left.image), (&right, &frame.right.image)] {
-                let mut loan = publisher.loan(img.encoding, img.width, img.height)?;
-                loan.pixels_mut().copy_from_slice(&img.pixels);
-                loan.set_frame_id(id);
-                loan.set_stamp_ns(stamp);
-                loan.send()?;
+                let (camera, encoding) = (publisher.camera(), img.encoding);
+                let header = CameraFrameHeader::packed(camera, encoding, img.width, img.height, id, stamp);
+                publisher.publish(header, &img.pixels)?;
             }
             Ok(())
         };

@@ -348,23 +348,20 @@ pub fn write_plots(report: &EvalReport, path: &Path) -> Result<Vec<PathBuf>, Plo
         save(&chart.render(900, 560)?, path)?;
         written.push(path.to_path_buf());
     }
-    if let Some((epe, iters)) = budget_charts(report) {
-        let (a, b) = (epe.render(800, 500)?, iters.render(800, 500)?);
+    // Two charts side by side, 800 x 500 each.
+    let pair = |(left, right): (Chart, Chart)| -> Result<RgbImage, PlotError> {
         let mut img = RgbImage::from_pixel(1600, 500, Rgb([255, 255, 255]));
-        image::imageops::replace(&mut img, &a, 0, 0);
-        image::imageops::replace(&mut img, &b, 800, 0);
-        let p = budget_path(path);
-        save(&img, &p)?;
-        written.push(p);
-    }
-    if let Some((sparsification, reliability)) = confidence_charts(report) {
-        let (a, b) = (sparsification.render(800, 500)?, reliability.render(800, 500)?);
-        let mut img = RgbImage::from_pixel(1600, 500, Rgb([255, 255, 255]));
-        image::imageops::replace(&mut img, &a, 0, 0);
-        image::imageops::replace(&mut img, &b, 800, 0);
-        let p = confidence_path(path);
-        save(&img, &p)?;
-        written.push(p);
+        image::imageops::replace(&mut img, &left.render(800, 500)?, 0, 0);
+        image::imageops::replace(&mut img, &right.render(800, 500)?, 800, 0);
+        Ok(img)
+    };
+    for (charts, p) in
+        [(budget_charts(report), budget_path(path)), (confidence_charts(report), confidence_path(path))]
+    {
+        if let Some(charts) = charts {
+            save(&pair(charts)?, &p)?;
+            written.push(p);
+        }
     }
     Ok(written)
 }

@@ -510,7 +510,7 @@ fn map_block_row(
     // `representative` (the same values).
     let interior = 1..if w >= 5 { (w - 3) / 2 + 1 } else { 1 };
     gather_interior(&rows, reps, interior.clone(), row);
-    for i in (0..bw).filter(|i| !interior.contains(i)) {
+    for i in (0..interior.start).chain(interior.end.max(interior.start)..bw) {
         row.set(i, &representative(cues, scale, maps, reps[i], i, j));
     }
     if let (Some(_), Some(m)) = (scale, cues.motion) {
@@ -674,7 +674,7 @@ struct FrameRows<'a> {
 
 /// Of a block's four pixels' values, the representative's (`at`, [`representative_offset`]).
 #[inline(always)]
-fn pick(at: u8, top_left: f32, top_right: f32, bottom_left: f32, bottom_right: f32) -> f32 {
+fn pick<T: Copy>(at: u8, top_left: T, top_right: T, bottom_left: T, bottom_right: T) -> T {
     let top = if at & 1 == 1 { top_right } else { top_left };
     let bottom = if at & 1 == 1 { bottom_right } else { bottom_left };
     if at >> 1 == 1 {
@@ -753,7 +753,7 @@ fn census_costs(d: &[f32], left: &[u32], right: &[u32], w: usize, first: usize, 
         for (i, ((c, m), &at)) in cost.iter_mut().zip(margin.iter_mut()).zip(reps).enumerate() {
             let (x0, x1) = (2 * i, (2 * i + 1).min(w - 1));
             let dx = pick(at, d0[x0], d0[x1], d1[x0], d1[x1]);
-            let code = pick_code(at, l0[x0], l0[x1], l1[x0], l1[x1]);
+            let code = pick(at, l0[x0], l0[x1], l1[x0], l1[x1]);
             let x = if at & 1 == 1 { x1 } else { x0 };
             // Clamped into 0..=w + 1 so the casts cannot wrap; out of the frame is "no match".
             let shift = if valid(dx) { (dx + 0.5).min(w as f32 + 1.0) as usize } else { w + 1 };
@@ -766,18 +766,6 @@ fn census_costs(d: &[f32], left: &[u32], right: &[u32], w: usize, first: usize, 
         }
     }
 }
-}
-
-/// [`pick`] for census codes.
-#[inline(always)]
-fn pick_code(at: u8, top_left: u32, top_right: u32, bottom_left: u32, bottom_right: u32) -> u32 {
-    let top = if at & 1 == 1 { top_right } else { top_left };
-    let bottom = if at & 1 == 1 { bottom_right } else { bottom_left };
-    if at >> 1 == 1 {
-        bottom
-    } else {
-        top
-    }
 }
 
 crate::simd::multiversioned! {
