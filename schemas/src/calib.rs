@@ -367,7 +367,7 @@ impl StereoCalibration {
 /// Zero-copy calibration, published with history 1 so a daemon that starts late still gets it.
 /// All matrices are row-major, as in KITTI's files.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.CalibrationWire.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.CalibrationWire.v3"))]
 #[repr(C)]
 pub struct CalibrationWire {
     /// Monotonic ns at which this calibration was published.

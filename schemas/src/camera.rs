@@ -61,7 +61,7 @@ impl PixelEncoding {
 ///
 /// Stamps are `CLOCK_MONOTONIC` nanoseconds ([`crate::time::monotonic_ns`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.CameraFrameHeader.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.CameraFrameHeader.v3"))]
 #[repr(C)]
 pub struct CameraFrameHeader {
     /// Frame counter shared by the left image, right image and LiDAR scan of one capture.

@@ -104,7 +104,7 @@ impl ConfidenceKind {
 
 /// Status bits of a result. Several may be set at once.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ResultStatus.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ResultStatus.v3"))]
 #[repr(C)]
 pub struct ResultStatus {
     /// The set flags, an OR of the constants below; unknown bits are kept, not rejected.
@@ -130,6 +130,9 @@ impl ResultStatus {
     pub const MISSING_CALIBRATION: u32 = 1 << 7;
     /// The engine produced non-finite values; they were published as 0 (no disparity).
     pub const NON_FINITE_OUTPUT: u32 = 1 << 8;
+    /// graftd's registration check found that the LiDAR does not land where the images put
+    /// it ([`DisparityHeader::registration`] says how): the guidance may mislead.
+    pub const LIDAR_MISREGISTERED: u32 = 1 << 9;
 
     /// No flag set.
     pub const fn empty() -> Self {
@@ -148,7 +151,7 @@ impl ResultStatus {
 
     /// Names of the set flags, for logs.
     pub fn names(self) -> impl Iterator<Item = &'static str> {
-        const NAMES: [(u32, &str); 9] = [
+        const NAMES: [(u32, &str); 10] = [
             (ResultStatus::DEADLINE_REACHED, "deadline_reached"),
             (ResultStatus::CONVERGED_EARLY, "converged_early"),
             (ResultStatus::PREFILL_ONLY, "prefill_only"),
@@ -158,6 +161,7 @@ impl ResultStatus {
             (ResultStatus::MAX_ITERATIONS, "max_iterations"),
             (ResultStatus::MISSING_CALIBRATION, "missing_calibration"),
             (ResultStatus::NON_FINITE_OUTPUT, "non_finite_output"),
+            (ResultStatus::LIDAR_MISREGISTERED, "lidar_misregistered"),
         ];
         NAMES.into_iter().filter(move |(bit, _)| self.bits & bit != 0).map(|(_, name)| name)
     }
@@ -165,7 +169,7 @@ impl ResultStatus {
 
 /// Wall time of each stage of one frame, in microseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.StageTimings.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.StageTimings.v3"))]
 #[repr(C)]
 pub struct StageTimings {
     /// Converting and padding the images.
@@ -189,7 +193,7 @@ pub struct StageTimings {
 
 /// A region of interest, as in ROS `sensor_msgs/RegionOfInterest`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ValidWindow.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.ValidWindow.v3"))]
 #[repr(C)]
 pub struct ValidWindow {
     /// Leftmost column of the region, in pixels.
@@ -202,9 +206,87 @@ pub struct ValidWindow {
     pub height: u32,
 }
 
+/// What graftd's registration check says of the calibration in use ([`Registration::verdict`]
+/// as a raw value). The check compares how well the projected LiDAR agrees with the images'
+/// own stereo match for the calibration as given and for the readings users get wrong.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, strum::IntoStaticStr)]
+#[strum(serialize_all = "snake_case")]
+#[repr(u32)]
+pub enum RegistrationVerdict {
+    /// Not measured (yet): no guided frame scored, or the check is off.
+    Unchecked = 0,
+    /// The calibration agrees at least as well as every alternative tried.
+    Agrees = 1,
+    /// Too few textured LiDAR points in the image to say.
+    Inconclusive = 2,
+    /// The calibration agrees poorly and no alternative does clearly better.
+    Poor = 3,
+    /// The LiDAR agrees clearly better when its transform is read as reaching the camera's
+    /// rectified frame (`--camera-frame rectified` in graft-bag and graft-ros2).
+    RectifiedFrameBetter = 4,
+    /// The LiDAR agrees clearly better moved by ([`Registration::shift_x_px`],
+    /// [`Registration::shift_y_px`]) in the image: the extrinsic looks off by about that.
+    ShiftBetter = 5,
+}
+
+impl RegistrationVerdict {
+    /// Decodes a raw header value.
+    pub fn from_raw(raw: u32) -> Option<Self> {
+        match raw {
+            0 => Some(Self::Unchecked),
+            1 => Some(Self::Agrees),
+            2 => Some(Self::Inconclusive),
+            3 => Some(Self::Poor),
+            4 => Some(Self::RectifiedFrameBetter),
+            5 => Some(Self::ShiftBetter),
+            _ => None,
+        }
+    }
+
+    /// Snake-case name, for logs and status messages.
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
+
+    /// Whether the verdict means the LiDAR is misregistered
+    /// ([`ResultStatus::LIDAR_MISREGISTERED`]).
+    pub fn is_misregistered(self) -> bool {
+        matches!(self, Self::Poor | Self::RectifiedFrameBetter | Self::ShiftBetter)
+    }
+}
+
+/// graftd's registration check, as every result carries it (the same until the calibration
+/// changes). Scores are the share of textured LiDAR points whose best stereo match lies within
+/// 1 px of their LiDAR disparity: about 0.23 by chance, 0.7-0.8 on registered KITTI frames.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.Registration.v3"))]
+#[repr(C)]
+pub struct Registration {
+    /// [`RegistrationVerdict`] as a raw value.
+    pub verdict: u32,
+    /// The calibration's score (0 while unchecked).
+    pub score: f32,
+    /// The best alternative's score (the rectified-frame reading or a shift; 0 while
+    /// unchecked).
+    pub alternative_score: f32,
+    /// With [`RegistrationVerdict::ShiftBetter`], the shift in columns; 0 otherwise.
+    pub shift_x_px: f32,
+    /// With [`RegistrationVerdict::ShiftBetter`], the shift in rows; 0 otherwise.
+    pub shift_y_px: f32,
+    /// Textured points the score is over.
+    pub points: u32,
+}
+
+impl Registration {
+    /// The verdict as an enum, `None` when the raw value is unknown.
+    pub fn verdict(&self) -> Option<RegistrationVerdict> {
+        RegistrationVerdict::from_raw(self.verdict)
+    }
+}
+
 /// User header of a disparity result sample.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.DisparityHeader.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.DisparityHeader.v3"))]
 #[repr(C)]
 pub struct DisparityHeader {
     /// Frame id of the input set.
@@ -249,6 +331,8 @@ pub struct DisparityHeader {
     pub confidence: u32,
     /// Per-stage wall time.
     pub timings: StageTimings,
+    /// graftd's LiDAR-camera registration check.
+    pub registration: Registration,
 }
 
 impl DisparityHeader {
@@ -288,8 +372,13 @@ mod tests {
     fn layout_is_fixed() {
         assert_eq!(core::mem::size_of::<StageTimings>(), 32);
         assert_eq!(core::mem::size_of::<ValidWindow>(), 16);
-        // 7 stamps, 2 dims, f and T, window, 3 disparity bounds, 5 u32 fields, timings: no padding.
-        assert_eq!(core::mem::size_of::<DisparityHeader>(), 7 * 8 + 2 * 4 + 2 * 4 + 16 + 3 * 4 + 5 * 4 + 32);
+        assert_eq!(core::mem::size_of::<Registration>(), 24);
+        // 7 stamps, 2 dims, f and T, window, 3 disparity bounds, 5 u32 fields, timings,
+        // registration: no padding.
+        assert_eq!(
+            core::mem::size_of::<DisparityHeader>(),
+            7 * 8 + 2 * 4 + 2 * 4 + 16 + 3 * 4 + 5 * 4 + 32 + 24
+        );
         assert_eq!(core::mem::align_of::<DisparityHeader>(), 8);
     }
 

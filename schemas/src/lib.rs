@@ -29,7 +29,10 @@ pub mod transport;
 
 pub use calib::{CalibrationWire, KittiCalibError, StereoCalibration};
 pub use camera::{CameraFrameHeader, CameraId, FrameError, FrameLayout, PixelEncoding};
-pub use disparity::{ConfidenceKind, DisparityHeader, Guidance, ResultStatus, StageTimings, ValidWindow};
+pub use disparity::{
+    ConfidenceKind, DisparityHeader, Guidance, Registration, RegistrationVerdict, ResultStatus, StageTimings,
+    ValidWindow,
+};
 pub use lidar::{LidarPoint, LidarScanHeader, ScanError};
 pub use limits::Limits;
 pub use services::ServiceNames;
@@ -40,7 +43,7 @@ pub use iceoryx2::prelude::ZeroCopySend;
 
 /// Version of the wire layout. Every type name below ends in `.v{SCHEMA_VERSION}`; bump both
 /// together whenever a field is added, removed, reordered or changes meaning.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 #[cfg(all(test, feature = "shm"))]
 mod tests {
@@ -63,6 +66,7 @@ mod tests {
                 <ResultStatus as ZeroCopySend>::type_name(),
                 <StageTimings as ZeroCopySend>::type_name(),
                 <ValidWindow as ZeroCopySend>::type_name(),
+                <Registration as ZeroCopySend>::type_name(),
             ]
         };
         for name in names {

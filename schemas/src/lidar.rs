@@ -6,7 +6,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// One LiDAR return in the LiDAR frame (KITTI `velodyne/*.bin` layout: x, y, z, reflectance).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.LidarPoint.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.LidarPoint.v3"))]
 #[repr(C)]
 pub struct LidarPoint {
     /// Forward, metres.
@@ -28,7 +28,7 @@ impl LidarPoint {
 
 /// User header of a LiDAR scan sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.LidarScanHeader.v2"))]
+#[cfg_attr(feature = "shm", derive(ZeroCopySend), type_name("graft.LidarScanHeader.v3"))]
 #[repr(C)]
 pub struct LidarScanHeader {
     /// Frame counter matching the camera frames of the same capture.

@@ -48,6 +48,6 @@ from .errors import (
     ScanTooLarge,
     SchemaMismatch,
 )
-from .wire import CameraId, Guidance, Limits, PixelEncoding, Status
+from .wire import CameraId, Guidance, Limits, PixelEncoding, RegistrationVerdict, Status
 
 __version__ = "0.1.0"

@@ -14,7 +14,7 @@ import ctypes
 import enum
 from dataclasses import dataclass
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 
 class _Wire(ctypes.Structure):
@@ -35,9 +35,9 @@ u32, u64, f32, f64 = ctypes.c_uint32, ctypes.c_uint64, ctypes.c_float, ctypes.c_
 
 
 class CameraFrameHeader(_Wire):
-    """User header of a camera frame sample (``graft.CameraFrameHeader.v2``)."""
+    """User header of a camera frame sample (``graft.CameraFrameHeader.v3``)."""
 
-    _type_name_ = "graft.CameraFrameHeader.v2"
+    _type_name_ = "graft.CameraFrameHeader.v3"
     _fields_ = [
         ("frame_id", u64),
         ("stamp_ns", u64),
@@ -52,23 +52,23 @@ class CameraFrameHeader(_Wire):
 
 
 class LidarPoint(_Wire):
-    """One LiDAR return, KITTI velodyne layout (``graft.LidarPoint.v2``)."""
+    """One LiDAR return, KITTI velodyne layout (``graft.LidarPoint.v3``)."""
 
-    _type_name_ = "graft.LidarPoint.v2"
+    _type_name_ = "graft.LidarPoint.v3"
     _fields_ = [("x", f32), ("y", f32), ("z", f32), ("intensity", f32)]
 
 
 class LidarScanHeader(_Wire):
-    """User header of a LiDAR scan sample (``graft.LidarScanHeader.v2``)."""
+    """User header of a LiDAR scan sample (``graft.LidarScanHeader.v3``)."""
 
-    _type_name_ = "graft.LidarScanHeader.v2"
+    _type_name_ = "graft.LidarScanHeader.v3"
     _fields_ = [("frame_id", u64), ("stamp_ns", u64), ("point_count", u32), ("reserved", u32)]
 
 
 class CalibrationWire(_Wire):
-    """The calibration sample, matrices row-major (``graft.CalibrationWire.v2``)."""
+    """The calibration sample, matrices row-major (``graft.CalibrationWire.v3``)."""
 
-    _type_name_ = "graft.CalibrationWire.v2"
+    _type_name_ = "graft.CalibrationWire.v3"
     _fields_ = [
         ("stamp_ns", u64),
         ("p_left", f64 * 12),
@@ -79,16 +79,16 @@ class CalibrationWire(_Wire):
 
 
 class ResultStatus(_Wire):
-    """Status bits of a result (``graft.ResultStatus.v2``); see :class:`Status`."""
+    """Status bits of a result (``graft.ResultStatus.v3``); see :class:`Status`."""
 
-    _type_name_ = "graft.ResultStatus.v2"
+    _type_name_ = "graft.ResultStatus.v3"
     _fields_ = [("bits", u32)]
 
 
 class StageTimings(_Wire):
-    """Wall time of each stage of one frame, microseconds (``graft.StageTimings.v2``)."""
+    """Wall time of each stage of one frame, microseconds (``graft.StageTimings.v3``)."""
 
-    _type_name_ = "graft.StageTimings.v2"
+    _type_name_ = "graft.StageTimings.v3"
     _fields_ = [
         ("preprocess_us", u32),
         ("projection_us", u32),
@@ -102,16 +102,31 @@ class StageTimings(_Wire):
 
 
 class ValidWindow(_Wire):
-    """Where the map is valid, as ROS ``RegionOfInterest`` (``graft.ValidWindow.v2``)."""
+    """Where the map is valid, as ROS ``RegionOfInterest`` (``graft.ValidWindow.v3``)."""
 
-    _type_name_ = "graft.ValidWindow.v2"
+    _type_name_ = "graft.ValidWindow.v3"
     _fields_ = [("x_offset", u32), ("y_offset", u32), ("width", u32), ("height", u32)]
 
 
-class DisparityHeader(_Wire):
-    """User header of a disparity result sample (``graft.DisparityHeader.v2``)."""
+class Registration(_Wire):
+    """graftd's LiDAR-camera registration check (``graft.Registration.v3``); see
+    :class:`RegistrationVerdict`."""
 
-    _type_name_ = "graft.DisparityHeader.v2"
+    _type_name_ = "graft.Registration.v3"
+    _fields_ = [
+        ("verdict", u32),
+        ("score", f32),
+        ("alternative_score", f32),
+        ("shift_x_px", f32),
+        ("shift_y_px", f32),
+        ("points", u32),
+    ]
+
+
+class DisparityHeader(_Wire):
+    """User header of a disparity result sample (``graft.DisparityHeader.v3``)."""
+
+    _type_name_ = "graft.DisparityHeader.v3"
     _fields_ = [
         ("frame_id", u64),
         ("left_stamp_ns", u64),
@@ -134,6 +149,7 @@ class DisparityHeader(_Wire):
         ("status", ResultStatus),
         ("confidence", u32),
         ("timings", StageTimings),
+        ("registration", Registration),
     ]
 
 
@@ -148,6 +164,7 @@ WIRE_TYPES: dict[str, type[_Wire]] = {
         ResultStatus,
         StageTimings,
         ValidWindow,
+        Registration,
         DisparityHeader,
     )
 }
@@ -181,6 +198,17 @@ class Guidance(enum.IntEnum):
     NEURAL = 3
 
 
+class RegistrationVerdict(enum.IntEnum):
+    """What graftd's registration check says of the calibration (``RegistrationVerdict``)."""
+
+    UNCHECKED = 0
+    AGREES = 1
+    INCONCLUSIVE = 2
+    POOR = 3
+    RECTIFIED_FRAME_BETTER = 4
+    SHIFT_BETTER = 5
+
+
 class Status(enum.IntFlag):
     """Status bits of a result (``ResultStatus``'s constants); several may be set."""
 
@@ -193,6 +221,7 @@ class Status(enum.IntFlag):
     MAX_ITERATIONS = 1 << 6
     MISSING_CALIBRATION = 1 << 7
     NON_FINITE_OUTPUT = 1 << 8
+    LIDAR_MISREGISTERED = 1 << 9
 
     @property
     def names(self) -> list[str]:

@@ -17,6 +17,7 @@ pub mod fusion;
 pub mod models;
 pub mod prefill;
 pub mod projection;
+pub mod registration;
 pub mod runtime;
 mod simd;
 

@@ -8,8 +8,8 @@
 
 use graft_schemas::transport;
 use graft_schemas::{
-    CalibrationWire, CameraFrameHeader, DisparityHeader, LidarPoint, LidarScanHeader, Limits, ResultStatus,
-    StageTimings, ValidWindow, ZeroCopySend, SCHEMA_VERSION,
+    CalibrationWire, CameraFrameHeader, DisparityHeader, LidarPoint, LidarScanHeader, Limits, Registration,
+    ResultStatus, StageTimings, ValidWindow, ZeroCopySend, SCHEMA_VERSION,
 };
 use std::fmt::Write;
 
@@ -80,6 +80,7 @@ fn types() -> Vec<TypeLayout> {
             total_us
         }),
         layout!(ValidWindow { x_offset, y_offset, width, height }),
+        layout!(Registration { verdict, score, alternative_score, shift_x_px, shift_y_px, points }),
         layout!(DisparityHeader {
             frame_id,
             left_stamp_ns,
@@ -101,7 +102,8 @@ fn types() -> Vec<TypeLayout> {
             lidar_points_used,
             status,
             confidence,
-            timings
+            timings,
+            registration
         }),
     ]
 }

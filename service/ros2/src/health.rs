@@ -3,6 +3,7 @@
 
 use crate::rig::Rig;
 use graft_bag::msg::Header;
+use graft_client::schemas::Registration;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
@@ -58,6 +59,8 @@ pub(crate) struct Health {
     pub(crate) unguided: u64,
     pub(crate) dropped_before: u64,
     pub(crate) last_result: Option<Instant>,
+    /// graftd's registration check, as the last result carried it.
+    pub(crate) registration: Registration,
 }
 
 impl Health {
@@ -71,6 +74,7 @@ impl Health {
             unguided: 0,
             dropped_before: 0,
             last_result: None,
+            registration: Registration::default(),
         }
     }
 
@@ -95,6 +99,8 @@ impl Health {
             (1, "image pairs in, no results out".to_string())
         } else if self.deadline_missed > 0 || new_drops > 0 {
             (1, format!("{} deadline misses, {new_drops} frames dropped", self.deadline_missed))
+        } else if let Some(warning) = graft_bag::convert::registration_warning(&self.registration) {
+            (1, warning)
         } else {
             (0, "ok".to_string())
         };
@@ -117,6 +123,10 @@ impl Health {
                 }),
             ),
         ];
+        let r = &self.registration;
+        values.push(kv("registration", r.verdict().map_or("unknown", |v| v.name()).into()));
+        values.push(kv("registration score", format!("{:.2}", r.score)));
+        values.push(kv("registration best alternative", format!("{:.2}", r.alternative_score)));
         values.extend(unusable.0.iter().map(|(reason, n)| kv(&format!("dropped: {reason}"), n.to_string())));
         self.since = Instant::now();
         (self.pairs, self.results, self.deadline_missed, self.unguided) = (0, 0, 0, 0);

@@ -326,6 +326,7 @@ fn main() -> Result<()> {
             health.iterations.push(h.iterations);
             health.deadline_missed += u64::from(!h.deadline_held());
             health.last_result = Some(Instant::now());
+            health.registration = h.registration;
         }
         if health.since.elapsed() >= DIAGNOSTICS_PERIOD {
             use iceoryx2::prelude::PortFactory;

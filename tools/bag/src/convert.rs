@@ -4,7 +4,10 @@ use crate::msg::{
     Calibration, CameraInfo, CompressedImage, DisparityImage, Header, Image, PointCloud2, PointField,
     Quaternion, RegionOfInterest, Status, Time, Transform, TransformStamped, Vector3,
 };
-use graft_client::schemas::{DisparityHeader, Guidance, LidarPoint, PixelEncoding, StereoCalibration};
+use graft_client::schemas::{
+    DisparityHeader, Guidance, LidarPoint, PixelEncoding, Registration, RegistrationVerdict,
+    StereoCalibration,
+};
 use nalgebra::{Isometry3, Matrix3, Matrix3x4, Matrix4, Translation3, UnitQuaternion};
 use std::collections::HashMap;
 
@@ -524,6 +527,27 @@ pub fn confidence_image(header: Header, h: &DisparityHeader, confidence: &[f32])
     float_image(header, h, confidence.iter().copied())
 }
 
+/// What to tell a user of a misregistered LiDAR (graftd's registration check), if it is:
+/// both scores and what to try.
+pub fn registration_warning(r: &Registration) -> Option<String> {
+    let (score, other) = (r.score, r.alternative_score);
+    match r.verdict()? {
+        RegistrationVerdict::RectifiedFrameBetter => Some(format!(
+            "the LiDAR agrees better with the images when tf is read as reaching the camera's rectified \
+             frame ({other:.2} vs {score:.2} as read): pass --camera-frame rectified"
+        )),
+        RegistrationVerdict::ShiftBetter => Some(format!(
+            "the LiDAR lands about ({}, {}) px from where the images put it ({other:.2} moved vs {score:.2} \
+             as given): check the LiDAR-camera extrinsic",
+            r.shift_x_px, r.shift_y_px
+        )),
+        RegistrationVerdict::Poor => Some(format!(
+            "the LiDAR agrees poorly with the images (score {score:.2}, about 0.23 by chance): check the calibration"
+        )),
+        _ => None,
+    }
+}
+
 /// graftd's result header as graft's Status message.
 pub fn status(header: Header, h: &DisparityHeader, latency_us: u32) -> Status {
     let t = &h.timings;
@@ -545,6 +569,11 @@ pub fn status(header: Header, h: &DisparityHeader, latency_us: u32) -> Status {
         publish_us: t.publish_us,
         total_us: t.total_us,
         latency_us,
+        registration: h.registration.verdict().map_or("unknown", |v| v.name()).into(),
+        registration_score: h.registration.score,
+        registration_alternative_score: h.registration.alternative_score,
+        registration_shift_x_px: h.registration.shift_x_px,
+        registration_shift_y_px: h.registration.shift_y_px,
     }
 }
 

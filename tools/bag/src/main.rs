@@ -160,6 +160,10 @@ struct ReplayArgs {
     /// equidistant) as stereo_image_proc does: `auto` when the left topic is an `image_raw`.
     #[arg(long, value_enum, default_value_t = read::Rectification::Auto)]
     rectify: read::Rectification,
+    /// Write the calibration replay sends to graftd to this file, KITTI object layout, every
+    /// value exact (what `graftd infer --calib` reads).
+    #[arg(long)]
+    calibration_out: Option<PathBuf>,
     /// Playback speed: a factor of the recorded rate, or `max` (next frame once the result
     /// of the previous one came back).
     #[arg(long, default_value = "1.0", value_parser = parse_rate)]
@@ -391,6 +395,10 @@ struct Tally {
     foreign: u64,
     /// Frames graftd skipped because a newer one was complete first.
     superseded: u64,
+    /// graftd's registration check as the latest result carried it.
+    registration: graft_client::schemas::Registration,
+    /// Whether its warning was printed.
+    registration_warned: bool,
 }
 
 /// Turns graftd's results into the output bag's messages.
@@ -429,6 +437,13 @@ impl ResultWriter {
         t.deadline_held += u64::from(h.deadline_held());
         for name in h.status.names() {
             *t.flags.entry(name).or_insert(0) += 1;
+        }
+        t.registration = h.registration;
+        if let Some(warning) =
+            convert::registration_warning(&h.registration).filter(|_| !t.registration_warned)
+        {
+            t.registration_warned = true;
+            eprintln!("warning: graftd's registration check: {warning}");
         }
         Ok(())
     }
@@ -497,6 +512,10 @@ fn replay(args: ReplayArgs) -> Result<()> {
         CalibrationSource::Ros => "camera_info + tf_static",
     };
     let calib = inputs.calibration.clone();
+    if let Some(path) = &args.calibration_out {
+        std::fs::write(path, calib.to_kitti_object_string_exact())
+            .with_context(|| format!("--calibration-out {}", path.display()))?;
+    }
     eprintln!(
         "graft-bag replay: {} frames from {} (calibration from {source}: f {:.3} px, baseline {:.4} m)",
         inputs.frames.len(),
@@ -686,6 +705,14 @@ fn replay(args: ReplayArgs) -> Result<()> {
     }
     println!("  frames out: {} in {:.2} s -> {}", tally.results, elapsed.as_secs_f64(), args.out.display());
     println!("    with a confidence ({}): {}", topics::CONFIDENCE, tally.confidence);
+    let r = &tally.registration;
+    println!(
+        "  LiDAR registration (graftd's check): {} (score {:.2}, best alternative {:.2}, {} points)",
+        r.verdict().map_or("unknown", |v| v.name()),
+        r.score,
+        r.alternative_score,
+        r.points
+    );
     let dropped = no_result + tally.superseded + publish_failed.len() as u64;
     println!("  frames dropped: {dropped}");
     if tally.superseded > 0 {

@@ -293,6 +293,17 @@ pub struct Status {
     /// From the frame's publication by graft-bag to the result's arrival, in microseconds
     /// (0 when recorded live).
     pub latency_us: u32,
+    /// graftd's registration verdict (`graft_schemas::RegistrationVerdict`'s name, `unknown`
+    /// if graft-bag does not know graftd's value).
+    pub registration: String,
+    /// The calibration's registration score (share of agreeing textured LiDAR points).
+    pub registration_score: f32,
+    /// The best alternative reading's score.
+    pub registration_alternative_score: f32,
+    /// With `shift_better`, the image shift (columns) that agrees better.
+    pub registration_shift_x_px: f32,
+    /// With `shift_better`, the image shift (rows) that agrees better.
+    pub registration_shift_y_px: f32,
 }
 
 /// `graft_msgs/msg/Calibration`: graft's calibration exactly as graftd receives it (KITTI

@@ -102,7 +102,7 @@ sensor_msgs/RegionOfInterest valid_window\nfloat32 min_disparity\nfloat32 max_di
 
 /// `graft_msgs/msg/Status`: one per result, beside `/graft/disparity` with the same header.
 pub const GRAFT_STATUS: &str = "\
-# graft's status of one disparity result (graftd's DisparityHeader, schema graft.DisparityHeader.v2).
+# graft's status of one disparity result (graftd's DisparityHeader, schema graft.DisparityHeader.v3).
 # header: the left image's stamp and frame_id, as on /graft/disparity.
 std_msgs/Header header
 # Bits of status_bits (graft_schemas::ResultStatus).
@@ -115,6 +115,7 @@ uint32 DEADLINE_MISSED=32
 uint32 MAX_ITERATIONS=64
 uint32 MISSING_CALIBRATION=128
 uint32 NON_FINITE_OUTPUT=256
+uint32 LIDAR_MISREGISTERED=512
 # graft's frame id (the sequence number the producer gave the frame).
 uint64 frame_id
 # Refinement iterations the anytime loop ran.
@@ -138,6 +139,16 @@ uint32 publish_us
 uint32 total_us
 # From the frame's publication by graft-bag to the result's arrival (0 when recorded live).
 uint32 latency_us
+# graftd's LiDAR-camera registration check: unchecked, agrees, inconclusive, poor,
+# rectified_frame_better (try --camera-frame rectified) or shift_better (the extrinsic looks
+# off by registration_shift_x_px, registration_shift_y_px).
+string registration
+# Share of textured LiDAR points whose best stereo match is within 1 px of their LiDAR
+# disparity, for the calibration as given (about 0.23 by chance) and for the best alternative.
+float32 registration_score
+float32 registration_alternative_score
+float32 registration_shift_x_px
+float32 registration_shift_y_px
 ";
 
 /// `graft_msgs/msg/Status`, named, with [`GRAFT_STATUS`] as its text.

@@ -7,7 +7,8 @@ mod common;
 use common::*;
 use graft_client::schemas::StereoCalibration;
 use graft_client::testing::ShmDomain;
-use std::path::Path;
+use std::ffi::OsStr;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 const FRAMES: u64 = 3;
@@ -18,6 +19,11 @@ fn read_f32(path: &Path) -> Vec<f32> {
 
 /// `graftd infer` on frame `name` of the KITTI folder with the test graftd's settings.
 fn infer(kitti: &Path, name: &str, dir: &Path) -> Vec<f32> {
+    infer_with(kitti, name, dir, &kitti.join("calib").join(format!("{name}.txt")))
+}
+
+/// [`infer`] with the calibration in `calib` (KITTI layout).
+fn infer_with(kitti: &Path, name: &str, dir: &Path, calib: &Path) -> Vec<f32> {
     let path = |sub: &str, ext: &str| kitti.join(sub).join(format!("{name}.{ext}"));
     let raw = dir.join(format!("infer-{name}.f32"));
     run_ok(
@@ -30,7 +36,7 @@ fn infer(kitti: &Path, name: &str, dir: &Path) -> Vec<f32> {
             .arg("--velodyne")
             .arg(path("velodyne", "bin"))
             .arg("--calib")
-            .arg(path("calib", "txt"))
+            .arg(calib)
             .args(["--points", "0", "--iters", &ITERS.to_string(), "--threads", "1"])
             .arg("--model")
             .arg(repo().join("models/golden"))
@@ -388,5 +394,189 @@ fn rosbag2_folders_db3_files_and_compressed_images_replay_and_a_folder_comes_out
         let worst = raw.iter().zip(png).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max);
         assert!(worst <= 1e-4, "png images replay {worst} px away from raw ones");
     }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A KITTI-layout folder holding `copies` copies of the shared real frame `name` (so that a bag
+/// from it has one calibration and enough frames for graftd's registration check).
+fn real_frame_copies(dir: &Path, name: &str, copies: usize) -> PathBuf {
+    let shared = std::env::var_os("GRAFT_SHARED_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join("../shared"))
+        .join("data/kitti-object-sample");
+    assert!(shared.exists(), "KITTI sample missing at {} (set GRAFT_SHARED_DIR)", shared.display());
+    let root = dir.join("real");
+    for (sub, ext) in [("image_2", "png"), ("image_3", "png"), ("velodyne", "bin"), ("calib", "txt")] {
+        std::fs::create_dir_all(root.join(sub)).unwrap();
+        for i in 0..copies {
+            std::fs::copy(
+                shared.join(sub).join(format!("{name}.{ext}")),
+                root.join(sub).join(format!("{i:06}.{ext}")),
+            )
+            .unwrap();
+        }
+    }
+    root
+}
+
+/// `graft-bag replay` of `input` with extra flags: (stdout, stderr).
+fn replay_flags(input: &Path, out: &Path, config: &Path, flags: &[&OsStr]) -> (String, String) {
+    let output = run_ok(
+        Command::new(graft_bag())
+            .arg("replay")
+            .arg(input)
+            .arg("--out")
+            .arg(out)
+            .args(["--rate", "max", "--graftd"])
+            .arg(workspace_bin("graftd"))
+            .arg("--config")
+            .arg(config)
+            .args(flags),
+    );
+    (
+        String::from_utf8_lossy(&output.stdout).into_owned(),
+        String::from_utf8_lossy(&output.stderr).into_owned(),
+    )
+}
+
+/// Every result's disparity of a replayed bag, decoded by Python, and its statuses.
+fn replayed(out: &Path, dir: &Path) -> (Vec<Vec<f32>>, Vec<serde_json::Value>) {
+    let read = python_read(out, dir);
+    let maps = read["disparity"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| read_f32(&dir.join(d["file"].as_str().unwrap())))
+        .collect();
+    (maps, read["status"].as_array().unwrap().clone())
+}
+
+fn worst_difference(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(a, b)| (a - b).abs()).fold(0.0f32, f32::max)
+}
+
+/// A real KITTI frame in ROS conventions through rosbag2 folders that Python `rosbags` wrote,
+/// each split into two storage files (sqlite3, mcap): replay equals `graftd infer` with the
+/// calibration replay derived (which projects as KITTI's own), and graftd's registration check
+/// agrees. The same frame from a converter whose tf already reaches the rectified frame: the
+/// check warns and names `--camera-frame rectified`; with it, the answer is the ROS-convention
+/// bag's. A calibration moved by 5 px on purpose: the score drops and the warning says so.
+#[test]
+fn real_kitti_split_rosbag2_bags_replay_as_infer_and_the_registration_check_names_each_misregistration() {
+    const COPIES: usize = 4; // the check scores 3 frames; the 4th result carries its verdict
+    let dir = scratch("replay-registration");
+    let kitti = real_frame_copies(&dir, "000000", COPIES);
+    let write = |name: &str, storage: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        run_ok(
+            Command::new(python())
+                .arg(script("write_rosbag2.py"))
+                .arg(&kitti)
+                .arg(&out)
+                .args([&COPIES.to_string(), storage, "raw", "split"])
+                .args(extra),
+        );
+        assert!(out.join(format!("{name}_1.{}", if storage == "mcap" { "mcap" } else { "db3" })).is_file());
+        out
+    };
+    let ros = write("ros-sqlite3", "sqlite3", &[]);
+    let converter = write("rectified-tf-mcap", "mcap", &["tf=rectified"]);
+    let domain = ShmDomain::new("bag_registration");
+    let config = graftd_config(&domain, &dir);
+    let calib_out = dir.join("ros-calib.txt");
+    let flag = |s: &'static str| OsStr::new(s);
+
+    // ROS conventions: as graftd infer, and the check agrees.
+    let (summary, log) = replay_flags(
+        &ros,
+        &dir.join("ros.mcap"),
+        &config,
+        &[flag("--calibration-out"), calib_out.as_os_str()],
+    );
+    assert!(summary.contains(&format!("frames out: {COPIES}")), "{summary}");
+    assert!(summary.contains("LiDAR registration (graftd's check): agrees"), "{summary}");
+    assert!(!log.contains("registration check:"), "{log}");
+    let (ros_maps, statuses) = replayed(&dir.join("ros.mcap"), &dir.join("ros"));
+    let last = statuses.last().unwrap();
+    assert_eq!(last["registration"], "agrees", "{last}");
+    let good_score = last["registration_score"].as_f64().unwrap();
+    assert!(good_score > 0.6, "{last}");
+    assert_eq!(statuses[0]["registration"], "unchecked", "{}", statuses[0]);
+    let derived = StereoCalibration::from_kitti_object_file(&calib_out).unwrap();
+    let kitti_calib = StereoCalibration::from_kitti_object_file(kitti.join("calib/000000.txt")).unwrap();
+    let scan = graft_dataset::kitti::read_velodyne(&kitti.join("velodyne/000000.bin")).unwrap();
+    // Within 1e-4 px, not exactly: KITTI's Tr_velo_to_cam is a rotation to about 1e-6, tf a
+    // unit quaternion (the nearest rotation).
+    for p in scan.iter().step_by(97) {
+        let x = nalgebra::Vector3::new(p.x as f64, p.y as f64, p.z as f64);
+        let in_image =
+            |q: &(f64, f64, f64)| q.2 > 1.0 && (0.0..1242.0).contains(&q.0) && (0.0..375.0).contains(&q.1);
+        let (a, b) = (derived.project_velo_to_left(x), kitti_calib.project_velo_to_left(x));
+        if let (Some(a), Some(b)) = (a.filter(in_image), b.filter(in_image)) {
+            assert!((a.0 - b.0).abs() < 1e-4 && (a.1 - b.1).abs() < 1e-4, "{a:?} vs {b:?}");
+        }
+    }
+    let reference = infer_with(&kitti, "000000", &dir, &calib_out);
+    for (i, map) in ros_maps.iter().enumerate() {
+        let worst = worst_difference(map, &reference);
+        assert!(worst <= 1e-4, "frame {i}: replay differs from graftd infer by {worst} px");
+    }
+
+    // The converter's tf read as the ROS convention: warned, with both numbers and the flag.
+    let (summary, log) = replay_flags(&converter, &dir.join("optical.mcap"), &config, &[]);
+    assert!(summary.contains("LiDAR registration (graftd's check): rectified_frame_better"), "{summary}");
+    assert!(log.contains("pass --camera-frame rectified") && log.contains(" vs "), "{log}");
+    assert_eq!(log.matches("registration check:").count(), 1, "warned once: {log}");
+    let (_, statuses) = replayed(&dir.join("optical.mcap"), &dir.join("optical"));
+    let last = statuses.last().unwrap();
+    assert_eq!(last["registration"], "rectified_frame_better", "{last}");
+    assert!(last["status_flags"].as_array().unwrap().iter().any(|f| f == "lidar_misregistered"), "{last}");
+    assert!(
+        last["registration_alternative_score"].as_f64().unwrap()
+            >= last["registration_score"].as_f64().unwrap() + 0.06,
+        "{last}"
+    );
+
+    // ... and with the flag it is the ROS-convention bag's answer: exactly graftd infer's with
+    // the calibration it derived, and within 1e-3 px of the ROS-convention bag's (the two
+    // calibrations are the same rig rounded differently: a LiDAR depth 1e-16 m apart flips an
+    // IP-Basic tie, a few 1e-4 px).
+    let rectified_calib = dir.join("rectified-calib.txt");
+    let (summary, _) = replay_flags(
+        &converter,
+        &dir.join("rectified.mcap"),
+        &config,
+        &[flag("--camera-frame"), flag("rectified"), flag("--calibration-out"), rectified_calib.as_os_str()],
+    );
+    assert!(summary.contains("LiDAR registration (graftd's check): agrees"), "{summary}");
+    let (maps, _) = replayed(&dir.join("rectified.mcap"), &dir.join("rectified"));
+    let reference = infer_with(&kitti, "000000", &dir, &rectified_calib);
+    for (i, (a, b)) in maps.iter().zip(&ros_maps).enumerate() {
+        let worst = worst_difference(a, &reference);
+        assert!(worst <= 1e-4, "frame {i}: --camera-frame rectified differs from graftd infer by {worst} px");
+        let worst = worst_difference(a, b);
+        assert!(
+            worst <= 1e-3,
+            "frame {i}: --camera-frame rectified is {worst} px from the ROS-convention bag"
+        );
+    }
+
+    // A calibration moved 5 px down the image on purpose: a lower score, and a warning that says so.
+    let mut shifted = kitti_calib.clone();
+    shifted.p_left[(1, 2)] += 5.0;
+    shifted.p_right[(1, 2)] += 5.0;
+    let shifted_path = dir.join("shifted.txt");
+    std::fs::write(&shifted_path, shifted.to_kitti_object_string_exact()).unwrap();
+    let (summary, log) =
+        replay_flags(&ros, &dir.join("shifted.mcap"), &config, &[flag("--calib"), shifted_path.as_os_str()]);
+    assert!(summary.contains("LiDAR registration (graftd's check): shift_better"), "{summary}");
+    assert!(log.contains("px from where the images put it") && log.contains("extrinsic"), "{log}");
+    let (_, statuses) = replayed(&dir.join("shifted.mcap"), &dir.join("shifted"));
+    let last = statuses.last().unwrap();
+    assert!(last["registration_score"].as_f64().unwrap() < good_score - 0.1, "{last} vs {good_score}");
+    let dy = last["registration_shift_px"][1].as_f64().unwrap();
+    assert!((-8.0..=-2.0).contains(&dy), "points moved down 5 px are found up: {last}");
+    finish(domain);
     std::fs::remove_dir_all(&dir).unwrap();
 }

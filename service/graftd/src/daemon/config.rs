@@ -2,6 +2,7 @@
 //!
 //! Every field is optional; `graftd run` without `--config` uses the defaults below.
 
+use super::registration::CheckMode;
 use super::sync::MatchBy;
 use graft_engine::{EngineConfig, EngineConfigError};
 use graft_schemas::calib::{CalibrationConfig, KittiCalibError};
@@ -42,6 +43,15 @@ pub struct GraftdConfig {
     pub limits: LimitsConfig,
     pub calibration: CalibrationSource,
     pub stats: StatsConfig,
+    pub registration: RegistrationConfig,
+}
+
+/// The LiDAR-camera registration check (`daemon::registration`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RegistrationConfig {
+    /// `"on"` (default) or `"off"`.
+    pub check: CheckMode,
 }
 
 /// Where graftd's services live.
@@ -241,6 +251,15 @@ mod tests {
             assert!(matches!(err, ConfigError::OutOfRange { .. } | ConfigError::Engine(_)), "{toml}: {err}");
             assert!(err.to_string().contains(name), "{toml}: {err}");
         }
+    }
+
+    #[test]
+    fn the_registration_check_is_on_unless_turned_off() {
+        assert_eq!(GraftdConfig::default().registration.check, CheckMode::On);
+        let off = GraftdConfig::from_toml("[registration]\ncheck = \"off\"").unwrap();
+        assert_eq!(off.registration.check, CheckMode::Off);
+        let err = GraftdConfig::from_toml("[registration]\ncheck = \"maybe\"").unwrap_err();
+        assert!(err.to_string().contains("maybe"), "{err}");
     }
 
     /// A command-line override is checked too (`Daemon::new` calls `check`).

@@ -9,6 +9,7 @@
 pub mod config;
 pub mod ingest;
 pub mod publish;
+pub mod registration;
 pub mod shm;
 pub mod stats;
 pub mod sync;
@@ -26,6 +27,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use ingest::{Ingest, Input, ReceivedCalibration};
 use publish::ResultPublisher;
+use registration::RegistrationWatch;
 use stats::Stats;
 use std::time::{Duration, Instant};
 use sync::{FrameSet, FrameSync, Poll};
@@ -79,6 +81,8 @@ struct Core {
     max_frames: Option<u64>,
     /// When graftd last warned that it runs without a calibration.
     missing_calibration_warned: Option<Instant>,
+    /// Whether the LiDAR lands where the images put it, for the calibration in use.
+    registration: RegistrationWatch,
 }
 
 /// How often graftd repeats that it runs without a calibration.
@@ -177,6 +181,7 @@ impl Daemon {
             calibration = if calibration.is_some() { "config" } else { "service" },
             "graftd ready"
         );
+        let config_registration = config.registration.check;
         let mut core = Core {
             config,
             node,
@@ -193,6 +198,7 @@ impl Daemon {
             stats: Stats::default(),
             max_frames: None,
             missing_calibration_warned: None,
+            registration: RegistrationWatch::new(config_registration),
         };
         core.stats.network_fits = network_fits;
         Ok(Self { ingest, core })
@@ -360,6 +366,9 @@ impl Core {
                         "calibration received"
                     ),
                 }
+                if self.calibration.as_ref() != Some(&new) {
+                    self.registration.calibration_changed();
+                }
                 self.calibration = Some(new);
                 self.calibration_owner = CalibrationOwner::Publisher(received.origin);
             }
@@ -421,6 +430,8 @@ impl Core {
             dropped = s.dropped,
             rejected = s.rejected,
             detail = %s.drop_detail,
+            registration = self.registration.current().verdict().map_or("unknown", |v| v.name()),
+            registration_score = format_args!("{:.2}", self.registration.current().score),
             "stats"
         );
     }
@@ -470,6 +481,18 @@ impl Core {
             lidar_points,
             guidance,
         );
+        if let (Ok(_), Some(points), Some(calibration)) = (&load, lidar_points, &self.calibration) {
+            self.registration.capture(
+                (left_layout, left_pixels),
+                (right_layout, right_pixels),
+                points,
+                calibration,
+            );
+        }
+        let registration = self.registration.current();
+        if registration.verdict().is_some_and(|v| v.is_misregistered()) {
+            status.insert(ResultStatus::LIDAR_MISREGISTERED);
+        }
         let (width, height) = (left_layout.width, left_layout.height);
         let header_base = DisparityHeader {
             frame_id: set.left.frame_id,
@@ -486,6 +509,7 @@ impl Core {
             min_disparity: 0.0,
             max_disparity: 192.0,
             delta_d: 0.0,
+            registration,
             ..Default::default()
         };
         // The engine holds its own copy now: release the shared-memory samples before inference.
@@ -608,6 +632,8 @@ impl Core {
                 self.stats.engine_errors += 1;
             }
         }
+        // Off this frame's deadline: the next frame's starts when it is complete.
+        self.registration.evaluate();
     }
 }
 

@@ -181,6 +181,11 @@ class Status(IdlStruct, typename="graft_msgs::msg::dds_::Status_"):
     publish_us: t.uint32
     total_us: t.uint32
     latency_us: t.uint32
+    registration: str
+    registration_score: t.float32
+    registration_alternative_score: t.float32
+    registration_shift_x_px: t.float32
+    registration_shift_y_px: t.float32
 
 
 @final

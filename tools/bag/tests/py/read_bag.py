@@ -65,6 +65,10 @@ def main():
                     "lidar_points_used": msg.lidar_points_used,
                     "total_us": msg.total_us,
                     "latency_us": msg.latency_us,
+                    "registration": msg.registration,
+                    "registration_score": msg.registration_score,
+                    "registration_alternative_score": msg.registration_alternative_score,
+                    "registration_shift_px": [msg.registration_shift_x_px, msg.registration_shift_y_px],
                 })
             elif schema.name == "sensor_msgs/msg/PointCloud2":
                 points.append({

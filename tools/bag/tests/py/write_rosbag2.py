@@ -4,10 +4,17 @@ folder: CameraInfo, the LiDAR -> camera transform on /tf_static, PointCloud2, an
 as sensor_msgs/Image (bgr8) or sensor_msgs/CompressedImage (png or jpeg, encoded by OpenCV,
 with image_transport's `format` string).
 
-usage: write_rosbag2.py KITTI_DIR OUT_DIR FRAMES sqlite3|mcap raw|png|jpeg
+usage: write_rosbag2.py KITTI_DIR OUT_DIR FRAMES sqlite3|mcap raw|png|jpeg [split] [tf=rectified]
+
+`split`: the second half of the frames goes into a second storage file, listed after the
+first in metadata.yaml (as `ros2 bag record --max-bag-size` splits). `tf=rectified`: the
+/tf_static transform reaches the left camera's rectified frame (R0_rect and the offset of
+KITTI's reference camera folded in), as some KITTI converters write it, while CameraInfo keeps
+R = R0_rect and the left P's Tx.
 """
 
 import os
+import shutil
 import sys
 
 import cv2
@@ -27,14 +34,10 @@ def read_calib(path):
 
 def main():
     root, out, count, storage, images = sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4], sys.argv[5]
+    split, rectified_tf = "split" in sys.argv[6:], "tf=rectified" in sys.argv[6:]
     ts = get_typestore(Stores.ROS2_HUMBLE)
     T = ts.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
-    Image, Compressed = T["sensor_msgs/msg/Image"], T["sensor_msgs/msg/CompressedImage"]
-    Info, Roi = T["sensor_msgs/msg/CameraInfo"], T["sensor_msgs/msg/RegionOfInterest"]
-    Cloud, Field = T["sensor_msgs/msg/PointCloud2"], T["sensor_msgs/msg/PointField"]
-    Tf, Stamped = T["tf2_msgs/msg/TFMessage"], T["geometry_msgs/msg/TransformStamped"]
-    Transform, Vec3, Quat = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
 
     def header(ns, frame):
         return Header(stamp=Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000), frame_id=frame)
@@ -42,6 +45,54 @@ def main():
     names = sorted(n[:-4] for n in os.listdir(os.path.join(root, "image_2")) if n.endswith(".png"))[:count]
     plugin = {"sqlite3": StoragePlugin.SQLITE3, "mcap": StoragePlugin.MCAP}[storage]
     start = 1_700_000_000 * 1_000_000_000
+    parts = [(out, names[: (len(names) + 1) // 2], 0), (out + ".part2", names[(len(names) + 1) // 2:], (len(names) + 1) // 2)] \
+        if split else [(out, names, 0)]
+    for folder, part, first in parts:
+        write_part(folder, part, first, root, ts, plugin, images, rectified_tf, start, T, header)
+    if split:
+        merge(out, out + ".part2")
+
+
+def merge(out, second):
+    """Moves the second folder's storage file into `out` and lists it in out's metadata.yaml."""
+    from ruamel.yaml import YAML
+
+    yaml = YAML()
+    meta_path = os.path.join(out, "metadata.yaml")
+    meta = yaml.load(open(meta_path))
+    other = yaml.load(open(os.path.join(second, "metadata.yaml")))
+    info, extra = meta["rosbag2_bagfile_information"], other["rosbag2_bagfile_information"]
+    name = os.path.basename(out)
+    moved = []
+    for rel in extra["relative_file_paths"]:
+        ext = rel.rsplit(".", 1)[1]
+        target = f"{name}_1.{ext}"
+        shutil.move(os.path.join(second, rel), os.path.join(out, target))
+        moved.append((rel, target))
+    info["relative_file_paths"] = list(info["relative_file_paths"]) + [t for _, t in moved]
+    for f in extra.get("files", []):
+        f["path"] = dict(moved)[f["path"]]
+        info["files"].append(f)
+    info["message_count"] = info["message_count"] + extra["message_count"]
+    counts = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    for t in extra["topics_with_message_count"]:
+        name_ = t["topic_metadata"]["name"]
+        if name_ in counts:
+            counts[name_]["message_count"] += t["message_count"]
+        else:
+            info["topics_with_message_count"].append(t)
+    end = extra["starting_time"]["nanoseconds_since_epoch"] + extra["duration"]["nanoseconds"]
+    info["duration"]["nanoseconds"] = end - info["starting_time"]["nanoseconds_since_epoch"]
+    yaml.dump(meta, open(meta_path, "w"))
+    shutil.rmtree(second)
+
+
+def write_part(out, names, first, root, ts, plugin, images, rectified_tf, start, T, header):
+    Image, Compressed = T["sensor_msgs/msg/Image"], T["sensor_msgs/msg/CompressedImage"]
+    Info, Roi = T["sensor_msgs/msg/CameraInfo"], T["sensor_msgs/msg/RegionOfInterest"]
+    Cloud, Field = T["sensor_msgs/msg/PointCloud2"], T["sensor_msgs/msg/PointField"]
+    Tf, Stamped = T["tf2_msgs/msg/TFMessage"], T["geometry_msgs/msg/TransformStamped"]
+    Transform, Vec3, Quat = T["geometry_msgs/msg/Transform"], T["geometry_msgs/msg/Vector3"], T["geometry_msgs/msg/Quaternion"]
     with Writer(out, version=8, storage_plugin=plugin) as w:
         image_type = Image if images == "raw" else Compressed
         conn = {}
@@ -53,12 +104,15 @@ def main():
         def write(topic, msg, ns):
             w.write(conn[topic], ns, ts.serialize_cdr(msg, msg.__msgtype__))
 
-        for i, name in enumerate(names):
+        for i, name in enumerate(names, start=first):
             ns = start + i * 100_000_000
             calib = read_calib(os.path.join(root, "calib", name + ".txt"))
             p2, p3 = calib["P2"].reshape(3, 4), calib["P3"].reshape(3, 4)
             r0 = calib["R0_rect"].reshape(3, 3)
             tr = calib["Tr_velo_to_cam"].reshape(3, 4)
+            if rectified_tf:
+                offset = np.linalg.solve(p2[:, :3], p2[:, 3])
+                tr = np.hstack([r0 @ tr[:, :3], (r0 @ tr[:, 3] + offset)[:, None]])
             if i == 0:
                 q = _quaternion(tr[:, :3])
                 write("/tf_static", Tf(transforms=[Stamped(
