@@ -5,11 +5,15 @@
 //! cargo bench --bench end_to_end -- [--frames N] [--budget-ms B] [--load] [--check] [--json FILE]
 //!                                   [--model DIR] [--points N] [--rate-hz R] [--guidance G]
 //!                                   [--slow-cpu SHARE] [--graftd-log FILE]
+//!                                   [--sample-every-s S [--warm-up-s W]]
 //! ```
 //! Prints p50/p90/p99/p99.9/max latency, deadline-miss rate, iterations, per-stage medians,
 //! graftd's CPU time per frame, peak RSS and drops. `--load` runs a competing busy process on
 //! the machine; `--slow-cpu 0.4` emulates a slower machine (`graft_rig::slow_cpu`: each core keeps
 //! 40 % of its time for graftd, the rig and this process; needs root); `--check` exits non-zero if p99.9 exceeds the budget or misses exceed 0.1%.
+//! `--sample-every-s` samples graftd's resident memory and the domain's files in `/dev/shm`
+//! and `/tmp/iceoryx2` as it runs (the soak, `scripts/soak.sh`): their spread after
+//! `--warm-up-s` says whether anything grows.
 
 use anyhow::{bail, Context, Result};
 use clap::Parser;
@@ -61,6 +65,32 @@ struct Args {
     /// Write graftd's whole log here (set RUST_LOG=debug for its per-frame lines).
     #[arg(long)]
     graftd_log: Option<PathBuf>,
+    /// Sample graftd's RSS and the domain's shared-memory files this often (0: never).
+    #[arg(long, default_value_t = 0.0)]
+    sample_every_s: f64,
+    /// Samples before this much time are warm-up: not in the spreads.
+    #[arg(long, default_value_t = 30.0)]
+    warm_up_s: f64,
+}
+
+/// One soak sample: seconds since the rig started, graftd's RSS (KiB), the domain's files and
+/// their bytes.
+#[derive(Debug, Clone, Copy)]
+struct Sample {
+    at_s: f64,
+    rss_kib: u64,
+    files: usize,
+    bytes: u64,
+}
+
+fn sample(pid: u32, prefix: &str, started: Instant) -> Option<Sample> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss_kib =
+        status.lines().find(|l| l.starts_with("VmRSS:"))?.split_whitespace().nth(1)?.parse().ok()?;
+    let files = graft_client::testing::leftovers(prefix);
+    let bytes =
+        files.iter().filter_map(|f| std::fs::metadata(f).ok()).filter(|m| m.is_file()).map(|m| m.len()).sum();
+    Some(Sample { at_s: started.elapsed().as_secs_f64(), rss_kib, files: files.len(), bytes })
 }
 
 /// graftd's user + system CPU seconds and peak RSS (KiB) from /proc.
@@ -121,6 +151,10 @@ fn main() -> Result<()> {
     let subscriber = DisparitySubscriber::builder().create(&node)?;
     let usage_start = proc_usage(graftd.pid());
     let rig = spawn_rig(domain.prefix().to_string(), scenes, args.frames, args.rate_hz);
+    let rig_started = Instant::now();
+    let sample_every = (args.sample_every_s > 0.0).then(|| Duration::from_secs_f64(args.sample_every_s));
+    let mut samples = Vec::new();
+    let mut next_sample = Instant::now();
 
     let mut latency_us = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)?;
     let mut iterations = std::collections::BTreeMap::<u32, u64>::new();
@@ -132,6 +166,10 @@ fn main() -> Result<()> {
     let (mut received, mut missed) = (0u64, 0u64);
     let mut last_seen = Instant::now();
     while received < args.frames && last_seen.elapsed() < Duration::from_secs(5) {
+        if sample_every.is_some_and(|_| Instant::now() >= next_sample) {
+            next_sample += sample_every.unwrap_or_default();
+            samples.extend(sample(graftd.pid(), domain.prefix(), rig_started));
+        }
         let Some(result) = subscriber.wait(Duration::from_millis(200))? else { continue };
         let now = monotonic_ns();
         last_seen = Instant::now();
@@ -173,6 +211,9 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
         received += 1;
     }
     rig.join().expect("rig thread")?;
+    if sample_every.is_some() {
+        samples.extend(sample(graftd.pid(), domain.prefix(), rig_started));
+    }
     let usage_end = proc_usage(graftd.pid());
     drop(subscriber);
     drop(node);
@@ -273,6 +314,27 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
     if !leftovers.is_empty() {
         eprintln!("warning: shared-memory files left behind: {leftovers:?}");
     }
+    let warm: Vec<Sample> = samples.iter().copied().filter(|s| s.at_s >= args.warm_up_s).collect();
+    let spread = |f: fn(&Sample) -> u64| {
+        let (lo, hi) = warm.iter().map(f).fold((u64::MAX, 0), |(lo, hi), v| (lo.min(v), hi.max(v)));
+        (!warm.is_empty()).then_some((lo, hi))
+    };
+    let rss = spread(|s| s.rss_kib);
+    let shm_files = spread(|s| s.files as u64);
+    let shm_bytes = spread(|s| s.bytes);
+    if let (Some((rss_lo, rss_hi)), Some((files_lo, files_hi)), Some((bytes_lo, bytes_hi))) =
+        (rss, shm_files, shm_bytes)
+    {
+        println!(
+            "soak: {} samples after {:.0} s of warm-up: graftd RSS {:.1}-{:.1} MiB (spread {:.2} MB); shared-memory files {files_lo}-{files_hi}, {bytes_lo}-{bytes_hi} bytes; left behind at the end: {}",
+            warm.len(),
+            args.warm_up_s,
+            rss_lo as f64 / 1024.0,
+            rss_hi as f64 / 1024.0,
+            (rss_hi - rss_lo) as f64 * 1024.0 / 1e6,
+            leftovers.len()
+        );
+    }
     if let Some(path) = &args.json {
         let json = serde_json::json!({
             "frames_sent": args.frames, "frames_received": received, "budget_ms": args.budget_ms, "load": args.load, "slow_cpu_share_left": args.slow_cpu,
@@ -285,6 +347,14 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
             "cpu_ms_per_frame": cpu_per_frame_ms, "peak_rss_mib": peak_rss_mib, "dropped": drops,
             "encoder_stopped": encoder_stopped, "first_step_stopped": first_step_stopped,
             "local_match": {"skipped": match_skipped, "census_fallback": match_fallback, "rejected": match_rejected, "rested": match_rested},
+            "soak": {
+                "warm_up_s": args.warm_up_s,
+                "samples": samples.iter().map(|s| serde_json::json!([s.at_s, s.rss_kib, s.files, s.bytes])).collect::<Vec<_>>(),
+                "rss_spread_mb": rss.map(|(lo, hi)| (hi - lo) as f64 * 1024.0 / 1e6),
+                "shm_files_spread": shm_files.map(|(lo, hi)| hi - lo),
+                "shm_bytes_spread": shm_bytes.map(|(lo, hi)| hi - lo),
+                "left_behind": leftovers.len(),
+            },
         });
         std::fs::write(path, serde_json::to_string_pretty(&json)?)?;
     }

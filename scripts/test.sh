@@ -31,3 +31,5 @@ cargo bench --locked --bench micro -- --sample-count 2 --sample-size 1
 step "end-to-end bench, smoke run (release graftd, 20 frames; timings are reported, not judged)"
 cargo build --release --locked -p graftd --bin graftd
 cargo bench --locked --bench end_to_end -- --frames 20 --model models/golden
+step "soak, short run (1 minute idle + 1 with a busy core: every frame back, RSS flat, no shared-memory growth; late results reported, not judged)"
+scripts/soak.sh 1 --allow-late --out out/soak/ci.md
