@@ -210,10 +210,8 @@ iterations {:.1}, upsample {:.1}, publish {:.1}, graftd total {:.1}",
         }
         received += 1;
     }
+    // No sample after this: the rig's ports are gone, and so are its files.
     rig.join().expect("rig thread")?;
-    if sample_every.is_some() {
-        samples.extend(sample(graftd.pid(), domain.prefix(), rig_started));
-    }
     let usage_end = proc_usage(graftd.pid());
     drop(subscriber);
     drop(node);
