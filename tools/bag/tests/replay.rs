@@ -54,20 +54,7 @@ fn replay(domain: &ShmDomain, dir: &Path, input: &Path, out: &Path, rate: &str) 
 
 /// [`replay`] with graftd's config file `config`.
 fn replay_with(input: &Path, out: &Path, rate: &str, config: &Path) -> String {
-    let output = run_ok(
-        Command::new(graft_bag())
-            .arg("replay")
-            .arg(input)
-            .arg("--out")
-            .arg(out)
-            // No --shm-prefix: the domain comes from the graftd.toml, for graftd and replay alike.
-            .args(["--rate", rate])
-            .arg("--graftd")
-            .arg(workspace_bin("graftd"))
-            .arg("--config")
-            .arg(config),
-    );
-    String::from_utf8_lossy(&output.stdout).into_owned()
+    replay_flags(input, out, rate, config, &[]).0
 }
 
 #[test]
@@ -419,15 +406,18 @@ fn real_frame_copies(dir: &Path, name: &str, copies: usize) -> PathBuf {
     root
 }
 
-/// `graft-bag replay` of `input` with extra flags: (stdout, stderr).
-fn replay_flags(input: &Path, out: &Path, config: &Path, flags: &[&OsStr]) -> (String, String) {
+/// `graft-bag replay` of `input` at `rate` with graftd's config file `config` and extra flags:
+/// (stdout, stderr).
+fn replay_flags(input: &Path, out: &Path, rate: &str, config: &Path, flags: &[&OsStr]) -> (String, String) {
     let output = run_ok(
         Command::new(graft_bag())
             .arg("replay")
             .arg(input)
             .arg("--out")
             .arg(out)
-            .args(["--rate", "max", "--graftd"])
+            // No --shm-prefix: the domain comes from the graftd.toml, for graftd and replay alike.
+            .args(["--rate", rate])
+            .arg("--graftd")
             .arg(workspace_bin("graftd"))
             .arg("--config")
             .arg(config)
@@ -491,6 +481,7 @@ fn real_kitti_split_rosbag2_bags_replay_as_infer_and_the_registration_check_name
     let (summary, log) = replay_flags(
         &ros,
         &dir.join("ros.mcap"),
+        "max",
         &config,
         &[flag("--calibration-out"), calib_out.as_os_str()],
     );
@@ -524,7 +515,7 @@ fn real_kitti_split_rosbag2_bags_replay_as_infer_and_the_registration_check_name
     }
 
     // The converter's tf read as the ROS convention: warned, with both numbers and the flag.
-    let (summary, log) = replay_flags(&converter, &dir.join("optical.mcap"), &config, &[]);
+    let (summary, log) = replay_flags(&converter, &dir.join("optical.mcap"), "max", &config, &[]);
     assert!(summary.contains("LiDAR registration (graftd's check): rectified_frame_better"), "{summary}");
     assert!(log.contains("pass --camera-frame rectified") && log.contains(" vs "), "{log}");
     assert_eq!(log.matches("registration check:").count(), 1, "warned once: {log}");
@@ -546,6 +537,7 @@ fn real_kitti_split_rosbag2_bags_replay_as_infer_and_the_registration_check_name
     let (summary, _) = replay_flags(
         &converter,
         &dir.join("rectified.mcap"),
+        "max",
         &config,
         &[flag("--camera-frame"), flag("rectified"), flag("--calibration-out"), rectified_calib.as_os_str()],
     );
@@ -568,8 +560,13 @@ fn real_kitti_split_rosbag2_bags_replay_as_infer_and_the_registration_check_name
     shifted.p_right[(1, 2)] += 5.0;
     let shifted_path = dir.join("shifted.txt");
     std::fs::write(&shifted_path, shifted.to_kitti_object_string_exact()).unwrap();
-    let (summary, log) =
-        replay_flags(&ros, &dir.join("shifted.mcap"), &config, &[flag("--calib"), shifted_path.as_os_str()]);
+    let (summary, log) = replay_flags(
+        &ros,
+        &dir.join("shifted.mcap"),
+        "max",
+        &config,
+        &[flag("--calib"), shifted_path.as_os_str()],
+    );
     assert!(summary.contains("LiDAR registration (graftd's check): shift_better"), "{summary}");
     assert!(log.contains("px from where the images put it") && log.contains("extrinsic"), "{log}");
     let (_, statuses) = replayed(&dir.join("shifted.mcap"), &dir.join("shifted"));
