@@ -14,6 +14,8 @@ differs. Recipe knobs for the longer run (defaults = train.py's recipe):
   --zero-p-schedule      e.g. "0:0.5,1000:0.25": zero-init probability from a given step on
                          (overrides --zero-p; naive stays --naive-p, the rest is ipbasic)
   --settle-weight        price of the late iterations' updates (recipe.sequence_loss)
+  --augment              basic (train.py's photometric jitter) or sim2real (recipe.Augment:
+                         camera and LiDAR defects, issue 36)
 Writes OUT/last.pth (resume state, atomic), OUT/weights.pth and OUT/log.jsonl.
 --resume continues from OUT/last.pth (same --steps). --init W starts from the weights W
 (fresh optimiser and schedule). SIGTERM / SIGINT (`kill PID`) finish the current step, save
@@ -73,6 +75,8 @@ def main() -> int:
     p.add_argument("--naive-p", type=float, default=0.15)
     p.add_argument("--settle-weight", type=float, default=0.0,
                    help="price of late updates (recipe.sequence_loss's settle; 0 = train.py's loss)")
+    p.add_argument("--augment", choices=[a.value for a in recipe.Augment], default=recipe.Augment.BASIC.value,
+                   help="the Sampler's augmentation (recipe.Augment)")
     p.add_argument("--lr", type=float, default=4e-4)
     p.add_argument("--wd", type=float, default=1e-5)
     p.add_argument("--pct-start", type=float, default=0.05)
@@ -109,8 +113,8 @@ def main() -> int:
     n_params = sum(q.numel() for q in model.parameters())
     print(f"{args.config}: {n_params} parameters, crop {args.crop}, batch {args.batch}, "
           f"iters {schedule}, steps {args.steps}, zero p {zero_sched}, naive p {args.naive_p}, "
-          f"settle {args.settle_weight}, threads {args.threads}", flush=True)
-    sampler = recipe.Sampler(SimDataset(args.data), args.crop, rng)
+          f"settle {args.settle_weight}, augment {args.augment}, threads {args.threads}", flush=True)
+    sampler = recipe.Sampler(SimDataset(args.data), args.crop, rng, recipe.Augment(args.augment))
     log = open(args.out / "log.jsonl", "a")
     state = {"step": step, "elapsed": elapsed}
 
