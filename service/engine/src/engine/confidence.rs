@@ -37,9 +37,9 @@ pub const FEATURES: usize = 14;
 /// Bits of a census code (5x5 window less its centre), the largest Hamming cost.
 const CENSUS_BITS: f32 = 24.0;
 
-/// Chunks of block rows the map is shared in ([`PixelHelper::share`]): more than two, so
-/// that a helper that starts late still takes some.
-const BANDS: usize = 4;
+/// Chunks of block rows the map is shared in ([`PixelHelper::share`]): many more than two,
+/// so that a helper that starts late (a parked thread's wake-up) still takes half the rest.
+const BANDS: usize = 16;
 
 /// The file in a model folder that holds a [`ConfidenceModel`].
 pub const FILE_NAME: &str = "confidence.json";
@@ -259,13 +259,13 @@ pub struct ConfidenceMap {
     /// Per feature cell, |s Δ| and |D − D₀| in frame pixels.
     step: Vec<f32>,
     moved: Vec<f32>,
-    /// Per block, the census cost and margin at the representative's answer, then their 3x3
-    /// means over blocks, and the means' horizontal sums.
-    cost: Vec<f32>,
-    margin: Vec<f32>,
-    cost_mean: Vec<f32>,
-    margin_mean: Vec<f32>,
-    sums: Vec<f32>,
+    /// Per block, the horizontal sums over 3 blocks of the census cost and margin at the
+    /// representative's answer (the 3x3 means' first half; each row of blocks takes the
+    /// vertical half when it is mapped, so that no pass over the frame runs alone). The
+    /// costs themselves live one block row at a time in the thread's [`BlockRow`]: a frame
+    /// of them would be written and read back once more (the map is memory-bound).
+    cost_sums: Vec<f32>,
+    margin_sums: Vec<f32>,
     /// Per block, its representative's offset: bit 0 the column, bit 1 the row.
     reps: Vec<u8>,
     /// Per thread, one row of blocks: the representatives' cues, and the map's values.
@@ -286,11 +286,20 @@ struct BlockRow {
     textured: Vec<f32>,
     step: Vec<f32>,
     moved: Vec<f32>,
+    /// The census cost's and margin's 3x3 means (in the first pass, the block row's raw
+    /// costs and margins: [`block_cues`]' scratch).
+    cost: Vec<f32>,
+    margin: Vec<f32>,
     out: Vec<f32>,
+    /// `out` per frame column ([`widen`]).
+    widened: Vec<f32>,
 }
 
 impl BlockRow {
-    fn resize(&mut self, blocks: usize) {
+    /// Sized for a frame `width` wide.
+    fn resize(&mut self, width: usize) {
+        let blocks = width.div_ceil(2);
+        self.widened.resize(width, 0.0);
         for v in [
             &mut self.centre,
             &mut self.left,
@@ -301,6 +310,8 @@ impl BlockRow {
             &mut self.textured,
             &mut self.step,
             &mut self.moved,
+            &mut self.cost,
+            &mut self.margin,
             &mut self.out,
         ] {
             v.resize(blocks, 0.0);
@@ -312,6 +323,7 @@ impl BlockRow {
         (self.centre[i], self.left[i], self.right[i], self.up[i], self.down[i], self.before[i]) =
             (r.centre, r.left, r.right, r.up, r.down, r.before);
         (self.textured[i], self.step[i], self.moved[i]) = (r.mapped.textured, r.mapped.step, r.mapped.moved);
+        (self.cost[i], self.margin[i]) = (r.mapped.cost, r.mapped.margin);
     }
 }
 
@@ -334,11 +346,8 @@ impl ConfidenceMap {
             cell_rows: Vec::new(),
             step: Vec::new(),
             moved: Vec::new(),
-            cost: Vec::new(),
-            margin: Vec::new(),
-            cost_mean: Vec::new(),
-            margin_mean: Vec::new(),
-            sums: Vec::new(),
+            cost_sums: Vec::new(),
+            margin_sums: Vec::new(),
             reps: Vec::new(),
             rows: Default::default(),
             size: (0, 0),
@@ -369,35 +378,35 @@ impl ConfidenceMap {
         let (bw, bh) = (w.div_ceil(2), h.div_ceil(2));
         let blocks = bw * bh;
         self.reps.resize(blocks, 0);
-        for v in
-            [&mut self.cost, &mut self.margin, &mut self.cost_mean, &mut self.margin_mean, &mut self.sums]
-        {
+        for v in [&mut self.cost_sums, &mut self.margin_sums] {
             v.resize(blocks, 0.0);
         }
+        for row in &mut self.rows {
+            row.resize(w);
+        }
         let band = bh.div_ceil(BANDS);
+        let scratch: [Mutex<&mut BlockRow>; 2] = {
+            let [a, b] = &mut self.rows;
+            [Mutex::new(a), Mutex::new(b)]
+        };
         // Each block's representative and census cues, a band of block rows per chunk.
         {
             let mut reps = self.reps.chunks_mut(band * bw);
-            let (mut costs, mut margins) =
-                (self.cost.chunks_mut(band * bw), self.margin.chunks_mut(band * bw));
-            let parts: [Mutex<Option<BlockBand<'_>>>; BANDS] = std::array::from_fn(|_| {
-                Mutex::new(reps.next().zip(costs.next()).zip(margins.next()).map(|((r, c), m)| (r, c, m)))
+            let (mut cost_sums, mut margin_sums) =
+                (self.cost_sums.chunks_mut(band * bw), self.margin_sums.chunks_mut(band * bw));
+            let mut next = || {
+                Some(BlockBand {
+                    reps: reps.next()?,
+                    cost_sums: cost_sums.next()?,
+                    margin_sums: margin_sums.next()?,
+                })
+            };
+            let parts: [Mutex<Option<BlockBand<'_>>>; BANDS] = std::array::from_fn(|_| Mutex::new(next()));
+            share_on(helper, BANDS, |worker, k| {
+                let Some(b) = lock(&parts[k]).take() else { return };
+                let row = &mut **lock(&scratch[worker.index()]);
+                block_cues(cues.disparity, cues.codes, w, k * band, b, &mut row.cost, &mut row.margin);
             });
-            share_on(helper, BANDS, |_, k| {
-                let Some((reps, cost, margin)) = lock(&parts[k]).take() else { return };
-                choose_representatives(cues.disparity, w, h, k * band, reps);
-                if let Some((left, right)) = cues.codes {
-                    census_costs(cues.disparity, left, right, w, k * band, reps, cost, margin);
-                }
-            });
-        }
-        if cues.codes.is_some() {
-            box3(&self.cost, bw, bh, &mut self.sums, &mut self.cost_mean);
-            box3(&self.margin, bw, bh, &mut self.sums, &mut self.margin_mean);
-        } else {
-            // Without the census codes, every block has the largest cost and no margin.
-            self.cost_mean.fill(CENSUS_BITS);
-            self.margin_mean.fill(0.0);
         }
         // The map, a band of block rows (two frame rows each) per chunk.
         let maps = Maps {
@@ -405,12 +414,8 @@ impl ConfidenceMap {
             cell_rows: &self.cell_rows,
             step: &self.step,
             moved: &self.moved,
-            cost: &self.cost_mean,
-            margin: &self.margin_mean,
-        };
-        let scratch: [Mutex<&mut BlockRow>; 2] = {
-            let [a, b] = &mut self.rows;
-            [Mutex::new(a), Mutex::new(b)]
+            cost_sums: &self.cost_sums,
+            margin_sums: &self.margin_sums,
         };
         let mut bands = out.chunks_mut(2 * band * w);
         let outs: [Mutex<Option<&mut [f32]>>; BANDS] = std::array::from_fn(|_| Mutex::new(bands.next()));
@@ -418,7 +423,6 @@ impl ConfidenceMap {
         share_on(helper, BANDS, |worker, k| {
             let Some(out) = lock(&outs[k]).take() else { return };
             let row = &mut **lock(&scratch[worker.index()]);
-            row.resize(bw);
             for j in k * band..((k + 1) * band).min(bh) {
                 let at = 2 * (j - k * band) * w;
                 let end = (at + 2 * w).min(out.len());
@@ -440,8 +444,8 @@ impl ConfidenceMap {
             cell_rows: &self.cell_rows,
             step: &self.step,
             moved: &self.moved,
-            cost: &self.cost_mean,
-            margin: &self.margin_mean,
+            cost_sums: &self.cost_sums,
+            margin_sums: &self.margin_sums,
         };
         let (i, j) = (x / 2, y / 2);
         let at = self.reps[j * cues.width.div_ceil(2) + i];
@@ -477,8 +481,12 @@ impl ConfidenceMap {
     }
 }
 
-/// A band of block rows' representatives, census costs and margins.
-type BlockBand<'a> = (&'a mut [u8], &'a mut [f32], &'a mut [f32]);
+/// A band of block rows' representatives and their census costs' and margins' horizontal sums.
+struct BlockBand<'a> {
+    reps: &'a mut [u8],
+    cost_sums: &'a mut [f32],
+    margin_sums: &'a mut [f32],
+}
 
 /// Block row `j`'s map into `out` (its one or two frame rows), with `row` as scratch.
 #[allow(clippy::too_many_arguments)]
@@ -524,10 +532,22 @@ fn map_block_row(
         row.step.fill(0.0);
         row.moved.fill(0.0);
     }
-    let (cost, margin) = (&maps.cost[j * bw..(j + 1) * bw], &maps.margin[j * bw..(j + 1) * bw]);
-    confidence_row(row, cost, margin, weights, iterations);
+    if cues.codes.is_some() {
+        let bh = h.div_ceil(2);
+        let (above, centre, below) = (j.saturating_sub(1), j, (j + 1).min(bh - 1));
+        for (sums, mean) in [(maps.cost_sums, &mut row.cost), (maps.margin_sums, &mut row.margin)] {
+            let [a, c, b] = [above, centre, below].map(|j| frame_row(sums, bw, j));
+            mean3(a, c, b, mean);
+        }
+    } else {
+        // Without the census codes, every block has the largest cost and no margin.
+        row.cost.fill(CENSUS_BITS);
+        row.margin.fill(0.0);
+    }
+    confidence_row(row, weights, iterations);
+    widen(&row.out, &mut row.widened);
     for (d, o) in d[y0 * w..].chunks_exact(w).zip(out.chunks_exact_mut(w)) {
-        spread_row(d, &row.out, o);
+        spread_row(d, &row.widened, o);
     }
 }
 
@@ -551,17 +571,18 @@ impl Representative {
     }
 }
 
-/// The maps [`ConfidenceMap::prepare`] and [`ConfidenceMap::prepare_costs`] made.
+/// The maps [`ConfidenceMap::prepare`] and the first pass of [`ConfidenceMap::compute_on`] made.
 struct Maps<'a> {
     columns: &'a [u32],
     cell_rows: &'a [u32],
     step: &'a [f32],
     moved: &'a [f32],
-    cost: &'a [f32],
-    margin: &'a [f32],
+    /// Per block, the census cost's and margin's horizontal sums over 3 blocks.
+    cost_sums: &'a [f32],
+    margin_sums: &'a [f32],
 }
 
-/// The representative of block `(i, j)` (at offset `at`, [`choose_representatives`]'), from
+/// The representative of block `(i, j)` (at offset `at`, [`block_cues`]'), from
 /// the frame and the maps.
 #[inline(always)]
 fn representative(
@@ -574,8 +595,7 @@ fn representative(
 ) -> Representative {
     let (w, h) = (cues.width, cues.height);
     let (x, y) = ((2 * i + (at & 1) as usize).min(w - 1), (2 * j + (at >> 1) as usize).min(h - 1));
-    let (columns, step, moved, cost_mean, margin_mean) =
-        (maps.columns, maps.step, maps.moved, maps.cost, maps.margin);
+    let (columns, step, moved) = (maps.columns, maps.step, maps.moved);
     let d = cues.disparity;
     let at = |x: usize, y: usize| d[y * w + x];
     let (step, moved) = match (scale, cues.motion) {
@@ -585,9 +605,14 @@ fn representative(
         }
         _ => (0.0, 0.0),
     };
-    let bw = w.div_ceil(2);
+    let (bw, bh) = (w.div_ceil(2), h.div_ceil(2));
+    let mean = |sums: &[f32]| {
+        let [a, c, b] = [j.saturating_sub(1), j, (j + 1).min(bh - 1)].map(|j| sums[j * bw + i]);
+        // The arithmetic of `mean3`.
+        (a + c + b) * (1.0 / 9.0)
+    };
     let (cost, margin) = match cues.codes {
-        Some(_) => (cost_mean[j * bw + i], margin_mean[j * bw + i]),
+        Some(_) => (mean(maps.cost_sums), mean(maps.margin_sums)),
         None => (CENSUS_BITS, 0.0),
     };
     Representative {
@@ -608,22 +633,6 @@ fn representative(
     }
 }
 
-/// The Hamming cost of `code` against `right[xr]` of the top or the bottom row, the largest
-/// off the row (branch-free: both loads are clamped into the row, the results selected).
-#[inline(always)]
-fn hamming_at(code: u32, top: &[u32], bottom: &[u32], use_bottom: bool, xr: isize) -> f32 {
-    let n = top.len().min(bottom.len());
-    let inside = xr >= 0 && xr < n as isize;
-    let at = xr.clamp(0, n as isize - 1) as usize;
-    let other = if use_bottom { bottom[at] } else { top[at] };
-    let cost = (code ^ other).count_ones() as f32;
-    if inside {
-        cost
-    } else {
-        CENSUS_BITS
-    }
-}
-
 /// A block's representative from its four pixels' answers (top-left, top-right, bottom-left,
 /// bottom-right) as an offset (bit 0 the column, bit 1 the row): the first valid one in row
 /// order; the top-left one when none is. Branch-free (the vector loops inline it).
@@ -636,14 +645,19 @@ fn representative_offset(a: f32, b: f32, c: f32, d: f32) -> u8 {
 }
 
 crate::simd::multiversioned! {
-/// Each block's [`representative_offset`], for the block rows from `first` on.
-fn choose_representatives(d: &[f32], w: usize, h: usize, first: usize, reps: &mut [u8]) {
-    let bw = w.div_ceil(2);
-    for (j, reps) in (first..).zip(reps.chunks_exact_mut(bw)) {
-        let top = &d[2 * j * w..(2 * j + 1) * w];
-        let bottom = if 2 * j + 1 < h { &d[(2 * j + 1) * w..(2 * j + 2) * w] } else { top };
+/// Each block's [`representative_offset`] and, with the census codes, its [`census_costs`]'
+/// [`sums3`], for `band`'s block rows from `first` on: one block row at a time, so that the
+/// census reads the answer's rows while they are still in cache (`cost`, `margin`: one block
+/// row of scratch).
+fn block_cues(d: &[f32], codes: Option<(&[u32], &[u32])>, w: usize, first: usize, band: BlockBand<'_>, cost: &mut [f32], margin: &mut [f32]) {
+    let (bw, h) = (w.div_ceil(2), d.len() / w);
+    let rows = band.reps.chunks_exact_mut(bw).zip(band.cost_sums.chunks_exact_mut(bw)).zip(band.margin_sums.chunks_exact_mut(bw));
+    for (j, ((reps, cost_sums), margin_sums)) in (first..).zip(rows) {
+        let (y0, y1) = (2 * j, (2 * j + 1).min(h - 1));
+        let (top, bottom) = (frame_row(d, w, y0), frame_row(d, w, y1));
         let pairs = w / 2;
-        for (r, (t, b)) in reps[..pairs].iter_mut().zip(top.chunks_exact(2).zip(bottom.chunks_exact(2))) {
+        // Pairs of columns, not indices: the loop vectorises without bounds checks.
+        for ((r, t), b) in reps[..pairs].iter_mut().zip(top.chunks_exact(2)).zip(bottom.chunks_exact(2)) {
             *r = representative_offset(t[0], t[1], b[0], b[1]);
         }
         if pairs < bw {
@@ -651,8 +665,52 @@ fn choose_representatives(d: &[f32], w: usize, h: usize, first: usize, reps: &mu
             let x = w - 1;
             reps[pairs] = representative_offset(top[x], top[x], bottom[x], bottom[x]);
         }
+        if let Some((left, right)) = codes {
+            let rows = [(top, frame_row(left, w, y0), frame_row(right, w, y0)), (bottom, frame_row(left, w, y1), frame_row(right, w, y1))];
+            census_costs(rows, w, reps, cost, margin);
+            sums3(cost, cost_sums);
+            sums3(margin, margin_sums);
+        }
     }
 }
+}
+
+/// At each block's representative of one block row (`reps`; `rows`: the answer's, the left
+/// and the right codes' top and bottom rows), the census Hamming cost of the left code
+/// against the right one at the rounded answer, and the better of the costs at ±1 px less it
+/// (an answer off the frame, or invalid: the largest cost, no margin). The row is chosen by a
+/// branch, not a select: nearly every block's representative is its top-left pixel, and the
+/// right code's loads depend on the answer, so the loop is scalar either way.
+#[inline(always)]
+fn census_costs(
+    rows: [(&[f32], &[u32], &[u32]); 2],
+    w: usize,
+    reps: &[u8],
+    cost: &mut [f32],
+    margin: &mut [f32],
+) {
+    for (i, ((c, m), &at)) in cost.iter_mut().zip(margin.iter_mut()).zip(reps).enumerate() {
+        let (d, left, right) = rows[(at >> 1) as usize];
+        let x = (2 * i + (at & 1) as usize).min(w - 1);
+        let (dx, code) = (d[x], left[x]);
+        // Clamped into 0..=w + 1 so the casts cannot wrap; out of the frame is "no match".
+        let shift = if valid(dx) { (dx + 0.5).min(w as f32 + 1.0) as usize } else { w + 1 };
+        let xr = x.wrapping_sub(shift);
+        // Selects, not branches: whether the match is inside the frame varies with the answer.
+        let hamming = |x: usize| {
+            let inside = x < right.len();
+            let other = right[if inside { x } else { 0 }];
+            if inside {
+                (code ^ other).count_ones() as f32
+            } else {
+                CENSUS_BITS
+            }
+        };
+        let here = hamming(xr);
+        let beside = hamming(xr.wrapping_sub(1)).min(hamming(xr.wrapping_add(1)));
+        *c = here;
+        *m = if shift <= w { beside - here } else { 0.0 };
+    }
 }
 
 /// Row `y` of a `w`-wide frame.
@@ -700,12 +758,7 @@ fn gather_interior(rows: &FrameRows<'_>, reps: &[u8], blocks: std::ops::Range<us
     }
     let textured = &mut out.textured[blocks.clone()];
     match rows.textured {
-        Some((top, bottom)) => {
-            for ((t, &at), i) in textured.iter_mut().zip(&reps[blocks.clone()]).zip(blocks) {
-                let x = 2 * i + (at & 1) as usize;
-                *t = if at >> 1 == 1 { bottom[x] } else { top[x] } as u8 as f32;
-            }
-        }
+        Some((top, bottom)) => gather_flags(top, bottom, &reps[blocks.clone()], blocks.start, textured),
         None => textured.fill(1.0),
     }
 }
@@ -736,78 +789,65 @@ fn gather_map(top: &[f32], bottom: &[f32], reps: &[u8], first: usize, out: &mut 
 }
 }
 
-crate::simd::multiversioned! {
-/// At each block's representative (`reps`, offsets into the `w`-wide frame), the census
-/// Hamming cost of the left code against the right one at the rounded answer, and the better
-/// of the costs at ±1 px less it (an answer off the frame, or invalid: the largest cost, no
-/// margin), for the block rows from `first` on. Branch-free per block: both of the block's rows are read and one is selected.
-#[allow(clippy::too_many_arguments)]
-fn census_costs(d: &[f32], left: &[u32], right: &[u32], w: usize, first: usize, reps: &[u8], cost: &mut [f32], margin: &mut [f32]) {
-    let (bw, h) = (w.div_ceil(2), d.len() / w);
-    let blocks = cost.chunks_exact_mut(bw).zip(margin.chunks_exact_mut(bw)).zip(reps.chunks_exact(bw));
-    for (j, ((cost, margin), reps)) in (first..).zip(blocks) {
-        let (y0, y1) = (2 * j, (2 * j + 1).min(h - 1));
-        let (d0, d1) = (frame_row(d, w, y0), frame_row(d, w, y1));
-        let (l0, l1) = (frame_row(left, w, y0), frame_row(left, w, y1));
-        let (r0, r1) = (frame_row(right, w, y0), frame_row(right, w, y1));
-        for (i, ((c, m), &at)) in cost.iter_mut().zip(margin.iter_mut()).zip(reps).enumerate() {
-            let (x0, x1) = (2 * i, (2 * i + 1).min(w - 1));
-            let dx = pick(at, d0[x0], d0[x1], d1[x0], d1[x1]);
-            let code = pick(at, l0[x0], l0[x1], l1[x0], l1[x1]);
-            let x = if at & 1 == 1 { x1 } else { x0 };
-            // Clamped into 0..=w + 1 so the casts cannot wrap; out of the frame is "no match".
-            let shift = if valid(dx) { (dx + 0.5).min(w as f32 + 1.0) as usize } else { w + 1 };
-            let xr = x as isize - shift as isize;
-            let bottom = at >> 1 == 1;
-            let here = hamming_at(code, r0, r1, bottom, xr);
-            let beside = hamming_at(code, r0, r1, bottom, xr - 1).min(hamming_at(code, r0, r1, bottom, xr + 1));
-            *c = here;
-            *m = if shift <= w { beside - here } else { 0.0 };
+/// The horizontal sums over 3 of a row `v` into `out`, the edge values repeated beyond it:
+/// the first half of a 3x3 mean ([`mean3`] the second). Inlined into [`block_cues`]' copies.
+#[inline(always)]
+fn sums3(v: &[f32], out: &mut [f32]) {
+    let w = v.len().min(out.len());
+    if w < 2 {
+        if w == 1 {
+            out[0] = 3.0 * v[0];
         }
+        return;
+    }
+    out[0] = v[0] + v[0] + v[1];
+    for x in 1..w - 1 {
+        out[x] = v[x - 1] + v[x] + v[x + 1];
+    }
+    out[w - 1] = v[w - 2] + v[w - 1] + v[w - 1];
+}
+
+crate::simd::multiversioned! {
+/// [`gather_map`] of a mask, as 0 or 1.
+fn gather_flags(top: &[bool], bottom: &[bool], reps: &[u8], first: usize, out: &mut [f32]) {
+    for (k, (o, &at)) in out.iter_mut().zip(reps).enumerate() {
+        let x = 2 * (first + k);
+        *o = pick(at, top[x] as u8, top[x + 1] as u8, bottom[x] as u8, bottom[x + 1] as u8) as f32;
     }
 }
 }
 
 crate::simd::multiversioned! {
-/// The 3x3 mean of `v` (`w × h`) into `out`, the edge values repeated beyond it; `sums` is
-/// scratch of the same size (the horizontal sums).
-fn box3(v: &[f32], w: usize, h: usize, sums: &mut [f32], out: &mut [f32]) {
-    for y in 0..h {
-        let (src, dst) = (&v[y * w..(y + 1) * w], &mut sums[y * w..(y + 1) * w]);
-        if w < 2 {
-            for (o, v) in dst.iter_mut().zip(src) {
-                *o = 3.0 * v;
-            }
-            continue;
-        }
-        dst[0] = src[0] + src[0] + src[1];
-        for x in 1..w - 1 {
-            dst[x] = src[x - 1] + src[x] + src[x + 1];
-        }
-        dst[w - 1] = src[w - 2] + src[w - 1] + src[w - 1];
-    }
-    for y in 0..h {
-        let (above, below) = (y.saturating_sub(1), (y + 1).min(h - 1));
-        let (a, c, b) = (&sums[above * w..(above + 1) * w], &sums[y * w..(y + 1) * w], &sums[below * w..(below + 1) * w]);
-        for (x, o) in out[y * w..(y + 1) * w].iter_mut().enumerate() {
-            *o = (a[x] + c[x] + b[x]) * (1.0 / 9.0);
-        }
+/// A row of 3x3 means from the [`sums3`] rows above, at and below it.
+fn mean3(above: &[f32], centre: &[f32], below: &[f32], out: &mut [f32]) {
+    for (((o, a), c), b) in out.iter_mut().zip(above).zip(centre).zip(below) {
+        *o = (a + c + b) * (1.0 / 9.0);
     }
 }
 }
 
 crate::simd::multiversioned! {
-/// A frame row of the map from its blocks' values: each valid pixel its block's, 0 elsewhere.
-fn spread_row(d: &[f32], blocks: &[f32], out: &mut [f32]) {
-    let pairs = out.chunks_exact_mut(2).zip(d.chunks_exact(2)).zip(blocks);
-    for ((o, d), &b) in pairs {
-        o[0] = if valid(d[0]) { b } else { 0.0 };
-        o[1] = if valid(d[1]) { b } else { 0.0 };
+/// Each block's value twice, once per frame column (`out`: the frame's width): the block
+/// row's two frame rows then read their values contiguously ([`spread_row`]).
+fn widen(blocks: &[f32], out: &mut [f32]) {
+    for (o, &b) in out.chunks_exact_mut(2).zip(blocks) {
+        o[0] = b;
+        o[1] = b;
     }
     if out.len() % 2 == 1 {
         // An odd width: the last block is one column wide.
         let x = out.len() - 1;
-        out[x] = if valid(d[x]) { blocks[x / 2] } else { 0.0 };
+        out[x] = blocks[x / 2];
+    }
+}
+}
+
+crate::simd::multiversioned! {
+/// A frame row of the map from its [`widen`]ed blocks' values: each valid pixel its block's,
+/// 0 elsewhere.
+fn spread_row(d: &[f32], widened: &[f32], out: &mut [f32]) {
+    for ((o, &d), &b) in out.iter_mut().zip(d).zip(widened) {
+        *o = if valid(d) { b } else { 0.0 };
     }
 }
 }
@@ -815,7 +855,8 @@ fn spread_row(d: &[f32], blocks: &[f32], out: &mut [f32]) {
 /// Whether a disparity is an answer (> 0, finite).
 #[inline(always)]
 fn valid(d: f32) -> bool {
-    d > 0.0 && d.abs() < f32::INFINITY
+    // `&`, not `&&`: no branch between the two compares, so the vector loops keep a lane mask.
+    (d > 0.0) & (d.abs() < f32::INFINITY)
 }
 
 /// A neighbour's disparity, or `centre` where the neighbour has none.
@@ -871,12 +912,11 @@ fn pixel_confidence(
 
 crate::simd::multiversioned! {
 /// One row of blocks (`simd::multiversioned!`): the same values as [`features`] and
-/// [`probability`] at each representative, into `row.out`; `cost` and `margin` are the
-/// row's blocks' census cues.
-fn confidence_row(row: &mut BlockRow, cost: &[f32], margin: &[f32], weights: &Weights, iterations: f32) {
+/// [`probability`] at each representative, into `row.out`.
+fn confidence_row(row: &mut BlockRow, weights: &Weights, iterations: f32) {
     let k = row.out.len();
     let (c, l, r, u, d, b) = (&row.centre[..k], &row.left[..k], &row.right[..k], &row.up[..k], &row.down[..k], &row.before[..k]);
-    let (t, s, m, cost, margin) = (&row.textured[..k], &row.step[..k], &row.moved[..k], &cost[..k], &margin[..k]);
+    let (t, s, m, cost, margin) = (&row.textured[..k], &row.step[..k], &row.moved[..k], &row.cost[..k], &row.margin[..k]);
     for (i, out) in row.out.iter_mut().enumerate() {
         let mapped = Mapped { step: s[i], moved: m[i], textured: t[i], cost: cost[i], margin: margin[i] };
         *out = pixel_confidence(c[i], l[i], r[i], u[i], d[i], b[i], mapped, weights, iterations);

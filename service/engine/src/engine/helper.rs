@@ -15,9 +15,17 @@
 
 use std::any::Any;
 use std::panic::{self, AssertUnwindSafe};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// How long the helper polls for the next offer after a piece of work before it parks: the
+/// engine's stages offer work back to back (the confidence map twice in a row), and a parked
+/// thread on a 2-vCPU VM took long enough to wake that the caller had done most chunks alone
+/// (benches/micro.rs `confidence_map`: 2 threads barely faster than 1). It polls with
+/// `yield_now`, so a caller that shares its core still runs.
+const POLL_BEFORE_PARKING: Duration = Duration::from_micros(200);
 
 /// Work offered to the helper: a type-erased `&dyn Fn()` whose borrow [`PixelHelper::share`]
 /// keeps alive until the offer is withdrawn or the helper has reported back.
@@ -39,6 +47,9 @@ enum Slot {
 
 struct Shared {
     slot: Mutex<Slot>,
+    /// Set with every offer (and at shutdown), cleared when the helper takes it: what the
+    /// helper polls before it parks (the slot itself is only read under the mutex).
+    pending: AtomicBool,
     /// Signalled when work is offered (or at shutdown).
     work: Condvar,
     /// Signalled when the helper is done with its part.
@@ -91,8 +102,12 @@ impl Worker {
 impl PixelHelper {
     /// Starts the helper thread (named `graft-pixels`).
     pub fn spawn() -> Result<Self, HelperSpawnError> {
-        let shared =
-            Arc::new(Shared { slot: Mutex::new(Slot::Idle), work: Condvar::new(), done: Condvar::new() });
+        let shared = Arc::new(Shared {
+            slot: Mutex::new(Slot::Idle),
+            pending: AtomicBool::new(false),
+            work: Condvar::new(),
+            done: Condvar::new(),
+        });
         let theirs = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("graft-pixels".into())
@@ -132,6 +147,7 @@ impl PixelHelper {
                 return;
             }
             *slot = Slot::Offered(Offer(offer));
+            self.shared.pending.store(true, Ordering::Release);
         }
         self.shared.work.notify_one();
         let ours = panic::catch_unwind(AssertUnwindSafe(|| claim(Worker::Caller)));
@@ -180,13 +196,21 @@ fn take<T>(m: &Mutex<Option<T>>) -> Option<T> {
 }
 
 fn serve(shared: &Shared) {
+    let mut worked = false;
     loop {
+        if std::mem::take(&mut worked) {
+            let since = Instant::now();
+            while !shared.pending.load(Ordering::Acquire) && since.elapsed() < POLL_BEFORE_PARKING {
+                std::thread::yield_now();
+            }
+        }
         let offer = {
             let mut slot = shared.lock();
             loop {
                 match std::mem::replace(&mut *slot, Slot::Idle) {
                     Slot::Offered(offer) => {
                         *slot = Slot::Running;
+                        shared.pending.store(false, Ordering::Relaxed);
                         break offer;
                     }
                     Slot::Shutdown => return,
@@ -200,12 +224,14 @@ fn serve(shared: &Shared) {
         let result = panic::catch_unwind(AssertUnwindSafe(|| unsafe { (*offer.0)() }));
         *shared.lock() = Slot::Done(result);
         shared.done.notify_one();
+        worked = true;
     }
 }
 
 impl Drop for PixelHelper {
     fn drop(&mut self) {
         *self.shared.lock() = Slot::Shutdown;
+        self.shared.pending.store(true, Ordering::Release);
         self.shared.work.notify_one();
         if let Some(thread) = self.thread.take() {
             let _ = thread.join();
