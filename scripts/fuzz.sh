@@ -14,7 +14,7 @@ minutes=${1:-10}
 shift || true
 command -v cargo-fuzz >/dev/null || cargo install --locked cargo-fuzz@0.13.2
 targets=("$@")
-[[ ${#targets[@]} -gt 0 ]] || targets=(bag_file ros_messages wire_headers kitti_calibration)
+[[ ${#targets[@]} -gt 0 ]] || targets=(bag_file ros_messages wire_headers kitti_calibration graftd_config)
 seconds=$(python3 -c "print(max(1, int(float('$minutes') * 60)))")
 seed=()
 [[ -z ${FUZZ_SEED:-} ]] || seed=("-seed=$FUZZ_SEED")

@@ -433,9 +433,22 @@ fn copy_row_major(column_major: &[f64], rows: usize, cols: usize, out: &mut [f64
     }
 }
 
+/// The largest calibration file read (a KITTI one is about 1 KB): a path to a device or a
+/// huge file is an error, not an unbounded read.
+pub const MAX_CALIBRATION_FILE_BYTES: u64 = 1 << 20;
+
 fn read(path: &std::path::Path) -> Result<String, KittiCalibError> {
-    std::fs::read_to_string(path)
-        .map_err(|source| KittiCalibError::Io { path: path.display().to_string(), source })
+    use std::io::Read;
+    let io = |source| KittiCalibError::Io { path: path.display().to_string(), source };
+    let mut text = String::new();
+    std::fs::File::open(path)
+        .and_then(|file| file.take(MAX_CALIBRATION_FILE_BYTES + 1).read_to_string(&mut text))
+        .map_err(io)?;
+    if text.len() as u64 > MAX_CALIBRATION_FILE_BYTES {
+        let what = format!("larger than {MAX_CALIBRATION_FILE_BYTES} bytes: not a calibration file");
+        return Err(io(std::io::Error::new(std::io::ErrorKind::InvalidData, what)));
+    }
+    Ok(text)
 }
 
 /// `key: v v v ...` lines → key → (line number, values). Lines whose values are not all
@@ -537,6 +550,25 @@ delta_f: 0.000000e+00 0.000000e+00
         let mut wire = StereoCalibration::kitti_default().to_wire();
         wire.p_right[3] = 100.0;
         assert!(matches!(wire.to_calibration(), Err(KittiCalibError::Degenerate(_))));
+    }
+
+    /// A calibration path that names a device or a huge file (a typo in graftd.toml's
+    /// `kitti_file`) is an error after at most 1 MiB, not a read that never ends.
+    #[test]
+    fn an_endless_or_huge_file_is_refused_after_a_bounded_read() {
+        let err = StereoCalibration::from_kitti_object_file("/dev/zero").unwrap_err();
+        assert!(err.to_string().contains("not a calibration file"), "{err}");
+        let path = std::env::temp_dir().join(format!("graft-calib-huge-{}.txt", std::process::id()));
+        let line = StereoCalibration::kitti_default().to_kitti_object_string();
+        let text = line.repeat((MAX_CALIBRATION_FILE_BYTES as usize) / line.len() + 1);
+        std::fs::write(&path, text).unwrap();
+        let err = StereoCalibration::from_kitti_object_file(&path).unwrap_err();
+        std::fs::remove_file(&path).unwrap();
+        assert!(err.to_string().contains("larger than 1048576 bytes"), "{err}");
+        std::fs::write(&path, line).unwrap();
+        let ok = StereoCalibration::from_kitti_object_file(&path);
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(ok.unwrap(), StereoCalibration::kitti_default());
     }
 }
 

@@ -1,14 +1,14 @@
 //! `graftd`: the graft daemon and its tools.
 
-mod daemon;
 mod wire_layout;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
-use daemon::config::GraftdConfig;
-use daemon::Daemon;
 use graft_engine::runtime;
 use graft_engine::{Engine, EngineConfig, SessionOptions};
+use graftd::daemon;
+use graftd::daemon::config::GraftdConfig;
+use graftd::daemon::Daemon;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
