@@ -530,9 +530,11 @@ fn real_kitti_split_rosbag2_bags_replay_as_infer_and_the_registration_check_name
     );
 
     // ... and with the flag it is the ROS-convention bag's answer: exactly graftd infer's with
-    // the calibration it derived, and within 1e-3 px of the ROS-convention bag's (the two
-    // calibrations are the same rig rounded differently: a LiDAR depth 1e-16 m apart flips an
-    // IP-Basic tie, a few 1e-4 px).
+    // the calibration it derived, and all but a few pixels within 1e-3 px of the
+    // ROS-convention bag's. The two calibrations are the same rig rounded differently: a LiDAR
+    // depth 1e-16 m apart flips an IP-Basic tie, and which way depends on the machine (worst
+    // 6.3e-4 px on an AVX-512 Xeon; on an AVX2-only EPYC 535 of 452,880 pixels past 1e-3 px,
+    // up to 2.8 px, mean 3e-5 px). A wrong frame moves most guided pixels, not 0.5 %.
     let rectified_calib = dir.join("rectified-calib.txt");
     let (summary, _) = replay_flags(
         &converter,
@@ -547,10 +549,13 @@ fn real_kitti_split_rosbag2_bags_replay_as_infer_and_the_registration_check_name
     for (i, (a, b)) in maps.iter().zip(&ros_maps).enumerate() {
         let worst = worst_difference(a, &reference);
         assert!(worst <= 1e-4, "frame {i}: --camera-frame rectified differs from graftd infer by {worst} px");
-        let worst = worst_difference(a, b);
+        let apart = a.iter().zip(b).filter(|(a, b)| (*a - *b).abs() > 1e-3).count();
+        let mean = a.iter().zip(b).map(|(a, b)| f64::from((a - b).abs())).sum::<f64>() / a.len() as f64;
         assert!(
-            worst <= 1e-3,
-            "frame {i}: --camera-frame rectified is {worst} px from the ROS-convention bag"
+            apart * 200 <= a.len() && mean <= 1e-3,
+            "frame {i}: --camera-frame rectified is more than 1e-3 px from the ROS-convention bag on \
+             {apart} of {} pixels (mean difference {mean} px)",
+            a.len()
         );
     }
 
