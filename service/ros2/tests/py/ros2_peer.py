@@ -344,11 +344,18 @@ def driver(kitti):
     while time.time() < deadline and not all(x.get_matched_subscriptions() for x in writers):
         time.sleep(0.05)
     print("ready", flush=True)
+    first = True
     for line in sys.stdin:
         name, stamp_ns = line.split()
         stamp_ns = int(stamp_ns)
         p2, p3, r0, _ = kitti_calib(os.path.join(kitti, "calib", f"{name}.txt"))
         rgb = publish_cameras(writers, kitti, name, stamp_ns, p2, p3, r0)
+        if first:
+            # DDS keeps no order across topics: on a slow machine graft-ros2 took this
+            # driver's first image pair before its camera_infos and dropped it, as it should
+            # ("before both camera_infos"). This test is about the driver dying, not that.
+            time.sleep(0.5)
+            first = False
         h, width = rgb[0].shape[:2]
         for writer_, img, frame in ((writers[0], rgb[0], "camera_left"), (writers[1], rgb[1], "camera_right")):
             writer_.write(Image(header(stamp_ns, frame), h, width, "rgb8", 0, 3 * width, img.tobytes()))
