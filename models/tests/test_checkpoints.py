@@ -17,6 +17,9 @@ KEPT_WITH_OPTIMISER = {
     # The main run's final state (step 8,000 of 8,000): its weights are the drift fine-tune's
     # start (train_drift.sh --init), the only committed copy of them.
     "models/default-recipe/checkpoints/main-census2-last.pth",
+    # The sim-to-real fine-tune (issue 36, train_sim2real.sh), paused at step 390 of 600:
+    # remove it (and this line) when the run ends.
+    "models/default-recipe/checkpoints/sim2real-last.pth",
 }
 RESUME_KEYS = ("optimizer", "scheduler")
 
